@@ -1,0 +1,28 @@
+"""Scores with exact, documented definitions (see ``docs/metrics.md``).
+
+Pure numpy/OpenCV; never imports torch.
+"""
+
+from hazebench.metrics.depth import (
+    AGGREGATIONS,
+    DepthMetrics,
+    aggregate_depth_metrics,
+    depth_metrics,
+    median_scale,
+    median_scale_factor,
+)
+from hazebench.metrics.image import FLAVOURS, SSIMFlavour, psnr, ssim, ssim_map
+
+__all__ = [
+    "AGGREGATIONS",
+    "DepthMetrics",
+    "FLAVOURS",
+    "SSIMFlavour",
+    "aggregate_depth_metrics",
+    "depth_metrics",
+    "median_scale",
+    "median_scale_factor",
+    "psnr",
+    "ssim",
+    "ssim_map",
+]

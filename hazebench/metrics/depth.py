@@ -1,0 +1,261 @@
+r"""Depth-estimation metrics (the paper's Eq. 9 and the usual companions).
+
+For a prediction ``p`` and ground truth ``g`` over the valid pixels ``V``:
+
+.. math::
+
+    \mathrm{RMSE} = \sqrt{\tfrac{1}{|V|}\textstyle\sum (p - g)^2}, \quad
+    \mathrm{Rel} = \tfrac{1}{|V|}\textstyle\sum |p - g| / g, \quad
+    \mathrm{SqRel} = \tfrac{1}{|V|}\textstyle\sum (p - g)^2 / g,
+
+    \log_{10} = \tfrac{1}{|V|}\textstyle\sum |\log_{10} p - \log_{10} g|, \quad
+    \mathrm{RMSE}_{\log} = \sqrt{\tfrac{1}{|V|}\textstyle\sum (\ln p - \ln g)^2}, \quad
+    \delta_n = \tfrac{1}{|V|}\,\bigl|\{\max(p/g,\, g/p) < 1.25^n\}\bigr|
+
+Choices, stated once:
+
+- **valid pixels**: ground truth that is finite and within ``[min_depth, max_depth]``
+  (inclusive). Missing measurements (0) and far-away outliers are thus excluded.
+- **predictions** are clipped to ``[min_depth, max_depth]`` before scoring (as BTS and
+  AdaBins do on NYU), so that a zero or negative prediction cannot make the log
+  metrics infinite. A non-finite prediction is an error, not something to clip.
+- ``delta_n`` uses a strict ``<``, exactly as Eq. 9.
+- everything is computed in float64.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable
+
+import numpy as np
+
+from hazebench import _checks
+
+__all__ = [
+    "DepthMetrics",
+    "depth_metrics",
+    "aggregate_depth_metrics",
+    "AGGREGATIONS",
+    "median_scale",
+    "median_scale_factor",
+]
+
+AGGREGATIONS = ("image-mean", "pixel-pooled")
+
+
+@dataclasses.dataclass(frozen=True)
+class DepthMetrics:
+    """Depth errors of one image (or an aggregate over several).
+
+    ``rmse`` and ``rmse_log`` in metres and log-metres; ``rel``, ``sq_rel`` (metres),
+    ``log10``; ``delta1..3`` fractions in [0, 1]; ``n_valid`` the number of pixels
+    scored (summed over images for an aggregate).
+    """
+
+    rmse: float
+    rel: float
+    sq_rel: float
+    log10: float
+    rmse_log: float
+    delta1: float
+    delta2: float
+    delta3: float
+    n_valid: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        return dataclasses.asdict(self)
+
+
+def _check_range(min_depth, max_depth) -> tuple[float, float]:
+    min_depth = _checks.real_scalar(min_depth, "min_depth")
+    max_depth = _checks.real_scalar(max_depth, "max_depth")
+    if not 0 < min_depth < max_depth:
+        raise ValueError(
+            f"need 0 < min_depth < max_depth, got min_depth={min_depth!r}, max_depth={max_depth!r}"
+        )
+    return min_depth, max_depth
+
+
+def _valid_pairs(pred, gt, min_depth, max_depth) -> tuple[np.ndarray, np.ndarray]:
+    """The clipped predictions and ground truth at the valid pixels, float64."""
+    pred = np.asarray(pred)
+    gt = np.asarray(gt)
+    for arr, name in ((pred, "pred"), (gt, "gt")):
+        if arr.dtype.kind not in "fiu":
+            raise ValueError(f"{name} must be a real-valued depth array, got dtype {arr.dtype}")
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred and gt must have the same shape, got pred {pred.shape} and gt {gt.shape}")
+    if pred.ndim != 2:
+        raise ValueError(f"depth maps must be H x W, got shape {pred.shape}")
+    min_depth, max_depth = _check_range(min_depth, max_depth)
+    _checks.require_finite(pred, "pred")
+    g = gt.astype(np.float64, copy=False)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(g) & (g >= min_depth) & (g <= max_depth)
+    n = int(np.count_nonzero(valid))
+    if n == 0:
+        raise ValueError(
+            f"no valid ground-truth pixel: none of the {g.size} is finite and within "
+            f"[{min_depth:g}, {max_depth:g}] m"
+        )
+    p = np.clip(pred[valid].astype(np.float64), min_depth, max_depth)
+    return p, g[valid]
+
+
+def depth_metrics(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0) -> DepthMetrics:
+    """Depth errors of one predicted map against its ground truth.
+
+    Parameters
+    ----------
+    pred : (H, W) real array
+        Predicted depth in metres. Must be finite; clipped to ``[min_depth, max_depth]``.
+    gt : (H, W) real array
+        Ground-truth depth in metres. Pixels that are not finite or lie outside
+        ``[min_depth, max_depth]`` are not scored.
+    min_depth, max_depth : float
+        The valid range in metres, ``0 < min_depth < max_depth``. The defaults suit NYU
+        (the Kinect's range ends near 10 m).
+
+    Returns
+    -------
+    DepthMetrics
+
+    Raises
+    ------
+    ValueError
+        Shapes that differ, maps that are not 2-D, a non-finite prediction, a range that
+        is not ``0 < min_depth < max_depth``, or no valid ground-truth pixel.
+
+    Notes
+    -----
+    The paper (Table V) compares with Ma and Karaman's sparse-to-dense evaluation,
+    which averages these per-image values over the test set: see
+    :func:`aggregate_depth_metrics`.
+    """
+    p, g = _valid_pairs(pred, gt, min_depth, max_depth)
+    return _from_sums(_sums(p, g))
+
+
+def _sums(p: np.ndarray, g: np.ndarray) -> dict[str, float]:
+    """Per-pixel sums from which every metric follows; they add across images."""
+    diff = p - g
+    sq = diff * diff
+    ratio_pg = p / g
+    log_diff = np.log(ratio_pg)  # ln p - ln g in one log
+    ratio = np.maximum(ratio_pg, g / p)
+    return {
+        "n": p.size,
+        "sq": float(sq.sum()),
+        "rel": float((np.abs(diff) / g).sum()),
+        "sq_rel": float((sq / g).sum()),
+        "log10": float(np.abs(log_diff).sum()) / math.log(10.0),
+        "sq_log": float((log_diff * log_diff).sum()),
+        "d1": int(np.count_nonzero(ratio < 1.25)),
+        "d2": int(np.count_nonzero(ratio < 1.25**2)),
+        "d3": int(np.count_nonzero(ratio < 1.25**3)),
+    }
+
+
+def _from_sums(s: dict[str, float]) -> DepthMetrics:
+    n = s["n"]
+    return DepthMetrics(
+        rmse=math.sqrt(s["sq"] / n),
+        rel=s["rel"] / n,
+        sq_rel=s["sq_rel"] / n,
+        log10=s["log10"] / n,
+        rmse_log=math.sqrt(s["sq_log"] / n),
+        delta1=s["d1"] / n,
+        delta2=s["d2"] / n,
+        delta3=s["d3"] / n,
+        n_valid=int(n),
+    )
+
+
+def aggregate_depth_metrics(per_image: Iterable[DepthMetrics], *, how: str = "image-mean") -> DepthMetrics:
+    """Combine per-image depth metrics over a test set.
+
+    Parameters
+    ----------
+    per_image : iterable of DepthMetrics
+        One entry per image, as returned by :func:`depth_metrics`.
+    how : {"image-mean", "pixel-pooled"}
+        ``"image-mean"`` (default): every metric is the mean of the per-image values,
+        each image weighing the same (sparse-to-dense, BTS, AdaBins). ``"pixel-pooled"``:
+        every metric as if all valid pixels of all images formed one image, so large
+        valid areas weigh more (DenseDepth); the root metrics pool their squares, so
+        pooled RMSE is ``sqrt(sum(n_i rmse_i^2) / sum(n_i))``, not a mean of RMSEs.
+
+    Returns
+    -------
+    DepthMetrics
+        With ``n_valid`` the total number of pixels scored.
+
+    Raises
+    ------
+    ValueError
+        No image, or an unknown ``how``.
+    """
+    items = list(per_image)
+    if how not in AGGREGATIONS:
+        raise ValueError(f"unknown aggregation {how!r}; valid: {', '.join(map(repr, AGGREGATIONS))}")
+    if not items:
+        raise ValueError("no per-image depth metrics to aggregate")
+    total = sum(m.n_valid for m in items)
+    if how == "image-mean":
+        fields = [f.name for f in dataclasses.fields(DepthMetrics) if f.name != "n_valid"]
+        means = {f: math.fsum(getattr(m, f) for m in items) / len(items) for f in fields}
+        return DepthMetrics(**means, n_valid=total)
+    # Pooling: the per-image values are means over n_i pixels (roots of means for the
+    # two RMSEs), so their pixel sums are recovered exactly by weighting with n_i.
+    sums = {
+        "n": total,
+        "sq": math.fsum(m.rmse**2 * m.n_valid for m in items),
+        "rel": math.fsum(m.rel * m.n_valid for m in items),
+        "sq_rel": math.fsum(m.sq_rel * m.n_valid for m in items),
+        "log10": math.fsum(m.log10 * m.n_valid for m in items),
+        "sq_log": math.fsum(m.rmse_log**2 * m.n_valid for m in items),
+        "d1": math.fsum(m.delta1 * m.n_valid for m in items),
+        "d2": math.fsum(m.delta2 * m.n_valid for m in items),
+        "d3": math.fsum(m.delta3 * m.n_valid for m in items),
+    }
+    return _from_sums(sums)
+
+
+def median_scale_factor(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0) -> float:
+    """The factor ``median(gt) / median(pred)`` over the valid pixels.
+
+    For predictions known only up to scale (the dark channel's ``-ln t``, the colour
+    attenuation prior's ``d``), as monocular-depth papers do before scoring. Valid pixels
+    are those of :func:`depth_metrics` where the prediction is also positive; the
+    prediction is *not* clipped before the median (its scale is arbitrary).
+
+    Raises
+    ------
+    ValueError
+        As :func:`depth_metrics`, and when no valid pixel has a positive prediction.
+    """
+    pred = np.asarray(pred)
+    gt = np.asarray(gt)
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred and gt must have the same shape, got pred {pred.shape} and gt {gt.shape}")
+    if pred.ndim != 2:
+        raise ValueError(f"depth maps must be H x W, got shape {pred.shape}")
+    min_depth, max_depth = _check_range(min_depth, max_depth)
+    _checks.require_finite(pred, "pred")
+    g = gt.astype(np.float64, copy=False)
+    p = pred.astype(np.float64, copy=False)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(g) & (g >= min_depth) & (g <= max_depth) & (p > 0)
+    if not valid.any():
+        raise ValueError(
+            f"no pixel has both a valid ground truth in [{min_depth:g}, {max_depth:g}] m and a positive prediction"
+        )
+    return float(np.median(g[valid]) / np.median(p[valid]))
+
+
+def median_scale(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0) -> np.ndarray:
+    """``pred`` multiplied by :func:`median_scale_factor` (float64); see there."""
+    factor = median_scale_factor(pred, gt, min_depth=min_depth, max_depth=max_depth)
+    return np.asarray(pred, dtype=np.float64) * factor

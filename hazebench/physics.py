@@ -1,0 +1,267 @@
+r"""The atmospheric scattering model of Lee et al. (ICRA 2020), Eq. 1-3.
+
+.. math::
+
+    I(x) = J(x)\,t(x) + \alpha\,(1 - t(x)), \qquad
+    t(x) = \exp\!\left(-\beta\,\frac{d(x)}{\max_x d(x)}\right)
+
+``I`` is the hazy image, ``J`` the clear scene radiance, ``alpha`` the global
+atmospheric light (airlight), ``t`` the transmission, ``beta`` the scattering
+coefficient and ``d`` the depth. Following the paper (Sec. IV-A), depth is normalised
+by its own per-scene maximum, so ``beta`` is dimensionless and ``t`` does not change
+when the whole depth map is scaled.
+
+Conventions used everywhere in hazebench:
+
+- images are H x W x 3 RGB, floating point, in [0, 1]; maps are H x W;
+- depth is in metres; a depth of exactly 0 marks a missing measurement;
+- all outputs are float32 (the haze itself is computed in float32, so the same
+  input gives the same bytes on every run).
+
+Pure numpy: no file access, no printing, no torch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hazebench import _checks
+
+__all__ = [
+    "transmission",
+    "synthesize_haze",
+    "recover_radiance",
+    "depth_from_transmission",
+    "as_airlight",
+]
+
+
+def as_airlight(airlight) -> np.ndarray:
+    """Validate an airlight and return it as a float32 RGB triple.
+
+    Parameters
+    ----------
+    airlight : float or sequence of 3 floats
+        One grey value for all channels (the paper's protocol) or one per channel,
+        each in (0, 1].
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(3,)``, float32.
+
+    Raises
+    ------
+    ValueError
+        If it is not a scalar or a triple, is not finite, or lies outside (0, 1].
+    """
+    arr = np.asarray(airlight, dtype=np.float64) if not isinstance(airlight, bool) else None
+    if arr is None or arr.dtype.kind not in "fiu" or arr.shape not in ((), (3,)):
+        raise ValueError(f"airlight must be a scalar or an RGB triple, got {airlight!r}")
+    if not np.isfinite(arr).all() or (arr <= 0).any() or (arr > 1).any():
+        raise ValueError(f"airlight must lie in (0, 1], got {airlight!r}")
+    return np.broadcast_to(arr, (3,)).astype(np.float32)
+
+
+def _check_beta(beta, *, strictly_positive: bool = False) -> float:
+    beta = _checks.real_scalar(beta, "beta")
+    if beta < 0 or (strictly_positive and beta == 0):
+        need = "> 0" if strictly_positive else ">= 0"
+        raise ValueError(f"beta must be {need}, got {beta!r}")
+    return beta
+
+
+def _check_depth(depth) -> np.ndarray:
+    depth = _checks.as_float_array(depth, "depth")
+    _checks.require_map(depth, "depth")
+    _checks.require_finite(depth, "depth")
+    if depth.size == 0:
+        raise ValueError(f"depth is empty, got shape {depth.shape}")
+    lo = float(depth.min())
+    if lo < 0:
+        raise ValueError(f"depth must be >= 0 metres (0 = missing), got a minimum of {lo:.6g}")
+    if float(depth.max()) == 0.0:
+        raise ValueError("depth is zero everywhere: no measured pixel to normalise by")
+    return depth
+
+
+def _check_transmission(t, name: str = "transmission", *, allow_zero: bool) -> np.ndarray:
+    t = _checks.as_float_array(t, name)
+    _checks.require_map(t, name)
+    _checks.require_finite(t, name)
+    lo, hi = float(t.min()), float(t.max())
+    if hi > 1 or lo < 0 or (not allow_zero and lo == 0):
+        interval = "[0, 1]" if allow_zero else "(0, 1]"
+        raise ValueError(f"{name} must lie in {interval}, got values in [{lo:.6g}, {hi:.6g}]")
+    return t
+
+
+def transmission(depth, *, beta) -> np.ndarray:
+    r"""Transmission map from depth, normalised by the scene's own maximum (Eq. 3).
+
+    .. math:: t(x) = \exp\!\left(-\beta\, d(x) / \max_{d(y) > 0} d(y)\right)
+
+    Parameters
+    ----------
+    depth : (H, W) float array
+        Depth in metres, finite, >= 0. A value of 0 marks a missing measurement.
+    beta : float
+        Scattering coefficient, >= 0 (the paper draws it from U[0.4, 1.6]).
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) float32 in (0, 1]; ``exp(-beta)`` at the farthest pixel.
+
+    Raises
+    ------
+    ValueError
+        Non-2-D, non-float or non-finite depth, negative depth, depth that is zero
+        everywhere, or ``beta < 0``.
+
+    Notes
+    -----
+    Missing pixels (depth 0) are kept out of the maximum (only measured depths set the
+    normalisation), and the formula gives them ``t = 1``: no haze. Haze generated
+    from raw Kinect depth therefore leaves holes clear; use the in-painted NYU
+    ``depths`` (dense, no zeros) as the paper does.
+    """
+    depth = _check_depth(depth)
+    beta = _check_beta(beta)
+    d = depth.astype(np.float32, copy=False)
+    scale = np.float32(beta / float(d.max()))
+    t = d * -scale
+    np.exp(t, out=t)
+    return t
+
+
+def synthesize_haze(clear, depth, *, airlight, beta) -> tuple[np.ndarray, np.ndarray]:
+    r"""Hazy image from a clear image and its depth (Eq. 1 with Eq. 3).
+
+    .. math:: I = J\,t + \alpha\,(1 - t)
+
+    evaluated as :math:`\alpha + (J - \alpha)\,t` in float32, so ``I`` lies between ``J``
+    and ``alpha`` pixel by pixel.
+
+    Parameters
+    ----------
+    clear : (H, W, 3) float array
+        Clear RGB image J in [0, 1].
+    depth : (H, W) float array
+        Depth in metres (see :func:`transmission`).
+    airlight : float or sequence of 3 floats
+        Atmospheric light alpha in (0, 1], grey or per channel.
+    beta : float
+        Scattering coefficient, >= 0. ``beta = 0`` returns the clear image.
+
+    Returns
+    -------
+    hazy : numpy.ndarray
+        (H, W, 3) float32 in [0, 1].
+    t : numpy.ndarray
+        (H, W) float32 transmission in (0, 1].
+
+    Raises
+    ------
+    ValueError
+        Shapes that do not match, non-finite values, clear images outside [0, 1], and
+        everything :func:`transmission` and :func:`as_airlight` refuse.
+    """
+    clear = _checks.as_float_array(clear, "clear")
+    _checks.require_image(clear, "clear")
+    _checks.require_finite(clear, "clear")
+    _checks.require_unit_range(clear, "clear")
+    depth = _check_depth(depth)
+    _checks.require_same_hw(clear, "clear", depth, "depth")
+    a = as_airlight(airlight)
+    t = transmission(depth, beta=beta)
+    hazy = clear.astype(np.float32, copy=True)
+    hazy -= a
+    hazy *= t[..., None]
+    hazy += a
+    np.clip(hazy, 0.0, 1.0, out=hazy)
+    return hazy, t
+
+
+def recover_radiance(hazy, transmission, *, airlight, t_min=0.1) -> np.ndarray:
+    r"""Invert the scattering model for the scene radiance (Eq. 2).
+
+    .. math:: J = \frac{I - \alpha}{\max(t, t_{min})} + \alpha
+
+    Parameters
+    ----------
+    hazy : (H, W, 3) float array
+        Hazy image I in [0, 1].
+    transmission : (H, W) float array
+        Transmission in [0, 1].
+    airlight : float or sequence of 3 floats
+        Atmospheric light in (0, 1].
+    t_min : float
+        Lower bound on t, in (0, 1], that keeps noise from being amplified where the
+        haze is dense (He et al. use 0.1).
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W, 3) float32. Not clipped: where ``t < t_min`` the result is not the exact
+        radiance and may leave [0, 1]; clip for display.
+
+    Raises
+    ------
+    ValueError
+        Shapes that do not match, non-finite values, values out of range, ``t_min``
+        outside (0, 1].
+    """
+    hazy = _checks.as_float_array(hazy, "hazy")
+    _checks.require_image(hazy, "hazy")
+    _checks.require_finite(hazy, "hazy")
+    _checks.require_unit_range(hazy, "hazy")
+    t = _check_transmission(transmission, allow_zero=True)
+    _checks.require_same_hw(hazy, "hazy", t, "transmission")
+    a = as_airlight(airlight)
+    t_min = _checks.real_scalar(t_min, "t_min")
+    if not 0 < t_min <= 1:
+        raise ValueError(f"t_min must lie in (0, 1], got {t_min!r}")
+    denom = np.maximum(t.astype(np.float32, copy=False), np.float32(t_min))
+    out = hazy.astype(np.float32, copy=True)
+    out -= a
+    out /= denom[..., None]
+    out += a
+    return out
+
+
+def depth_from_transmission(transmission, *, beta, depth_max) -> np.ndarray:
+    r"""Depth from transmission, the inverse of Eq. 3.
+
+    .. math:: d = -\ln(t)\, d_{max} / \beta
+
+    Parameters
+    ----------
+    transmission : (H, W) float array
+        Transmission in (0, 1].
+    beta : float
+        The scattering coefficient the haze was made with, > 0.
+    depth_max : float
+        The scene's maximum depth in metres, > 0 (the normaliser of Eq. 3).
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) float32 depth in metres, >= 0.
+
+    Raises
+    ------
+    ValueError
+        Non-finite transmission, values outside (0, 1], ``beta <= 0`` or
+        ``depth_max <= 0``.
+    """
+    t = _check_transmission(transmission, allow_zero=False)
+    beta = _check_beta(beta, strictly_positive=True)
+    depth_max = _checks.real_scalar(depth_max, "depth_max")
+    if depth_max <= 0:
+        raise ValueError(f"depth_max must be > 0 metres, got {depth_max!r}")
+    d = np.log(t.astype(np.float32, copy=True))
+    d *= np.float32(-depth_max / beta)
+    # -ln(1) is -0.0; report it as 0.
+    d += np.float32(0.0)
+    return d
