@@ -55,8 +55,11 @@ def as_airlight(airlight) -> np.ndarray:
     ValueError
         If it is not a scalar or a triple, is not finite, or lies outside (0, 1].
     """
-    arr = np.asarray(airlight, dtype=np.float64) if not isinstance(airlight, bool) else None
-    if arr is None or arr.dtype.kind not in "fiu" or arr.shape not in ((), (3,)):
+    try:
+        arr = None if isinstance(airlight, (bool, str)) else np.asarray(airlight, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape not in ((), (3,)):
         raise ValueError(f"airlight must be a scalar or an RGB triple, got {airlight!r}")
     if not np.isfinite(arr).all() or (arr <= 0).any() or (arr > 1).any():
         raise ValueError(f"airlight must lie in (0, 1], got {airlight!r}")

@@ -1,0 +1,201 @@
+"""Depth metrics (Eq. 9 and companions), aggregation and median scaling."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hazebench.metrics import (
+    DepthMetrics,
+    aggregate_depth_metrics,
+    depth_metrics,
+    median_scale,
+    median_scale_factor,
+)
+from tests.support import load_nyu_frame, require_shared
+
+
+def reference_compute_errors(gt, pred):
+    """The ``compute_errors`` of Monodepth / BTS / AdaBins (public code, the de-facto
+    standard the field copies), re-typed here from its published formulas as an
+    independent implementation: it takes already-masked, already-clipped 1-D arrays."""
+    thresh = np.maximum(gt / pred, pred / gt)
+    d1 = (thresh < 1.25).mean()
+    d2 = (thresh < 1.25**2).mean()
+    d3 = (thresh < 1.25**3).mean()
+    rmse = np.sqrt(((gt - pred) ** 2).mean())
+    rmse_log = np.sqrt(((np.log(gt) - np.log(pred)) ** 2).mean())
+    abs_rel = np.mean(np.abs(gt - pred) / gt)
+    sq_rel = np.mean(((gt - pred) ** 2) / gt)
+    log10 = np.mean(np.abs(np.log10(gt) - np.log10(pred)))
+    return dict(rmse=rmse, rel=abs_rel, sq_rel=sq_rel, log10=log10, rmse_log=rmse_log, delta1=d1, delta2=d2, delta3=d3)
+
+
+def test_hand_computed_values():
+    """gt [[1, 2], [4, 8]], pred [[1, 1], [5, 8]], worked by hand:
+    errors 0, -1, 1, 0 -> RMSE sqrt(0.5); Rel (0 + 1/2 + 1/4 + 0) / 4 = 0.1875, SqRel the same;
+    log10 (log10 2 + log10 1.25) / 4; rmse_log sqrt((ln^2 2 + ln^2 1.25) / 4);
+    ratios 1, 2, 1.25, 1: 1.25 is *not* < 1.25 (Eq. 9 is strict), so delta1 = 2/4, delta2 = 3/4,
+    and 2 > 1.25^3 = 1.953125, so delta3 = 3/4."""
+    gt = np.array([[1.0, 2.0], [4.0, 8.0]])
+    pred = np.array([[1.0, 1.0], [5.0, 8.0]])
+    m = depth_metrics(pred, gt)
+    assert m.rmse == pytest.approx(math.sqrt(0.5), abs=1e-15)
+    assert m.rel == pytest.approx(0.1875, abs=1e-15)
+    assert m.sq_rel == pytest.approx(0.1875, abs=1e-15)
+    assert m.log10 == pytest.approx((math.log10(2) + math.log10(1.25)) / 4, abs=1e-15)
+    assert m.rmse_log == pytest.approx(math.sqrt((math.log(2) ** 2 + math.log(1.25) ** 2) / 4), abs=1e-15)
+    assert (m.delta1, m.delta2, m.delta3) == (0.5, 0.75, 0.75)
+    assert m.n_valid == 4
+
+
+def test_matches_reference_implementation_on_real_frame():
+    """A perturbed real NYU depth map, scored by us and by the reference formulas."""
+    require_shared()
+    _, gt = load_nyu_frame(1)
+    rng = np.random.default_rng(0)
+    pred = gt * rng.lognormal(0.0, 0.3, gt.shape) + rng.normal(0, 0.1, gt.shape)
+    ours = depth_metrics(pred, gt, min_depth=1e-3, max_depth=10.0)
+    g = gt.astype(np.float64).ravel()
+    p = np.clip(pred.ravel(), 1e-3, 10.0)
+    ref = reference_compute_errors(g, p)
+    for name, value in ref.items():
+        assert getattr(ours, name) == pytest.approx(value, rel=1e-12), name
+    assert ours.n_valid == gt.size
+
+
+def test_perfect_prediction():
+    require_shared()
+    _, gt = load_nyu_frame(4)
+    m = depth_metrics(gt, gt)
+    assert m.rmse == 0 and m.rel == 0 and m.log10 == 0 and m.delta1 == 1 and m.delta3 == 1
+
+
+def test_valid_mask_excludes_missing_nan_and_out_of_range_gt():
+    gt = np.array([[0.0, np.nan, 12.0, 2.0]])
+    pred = np.array([[5.0, 5.0, 5.0, 3.0]])
+    m = depth_metrics(pred, gt, min_depth=1e-3, max_depth=10.0)
+    assert m.n_valid == 1
+    assert m.rmse == pytest.approx(1.0)
+
+
+def test_valid_range_is_inclusive():
+    gt = np.array([[0.5, 10.0]])
+    assert depth_metrics(gt, gt, min_depth=0.5, max_depth=10.0).n_valid == 2
+
+
+def test_predictions_are_clipped_to_the_range():
+    """A zero or negative prediction would make the log metrics infinite; it is clipped to
+    min_depth, and one beyond max_depth to max_depth."""
+    gt = np.array([[1.0, 5.0]])
+    pred = np.array([[-3.0, 50.0]])
+    m = depth_metrics(pred, gt, min_depth=0.1, max_depth=10.0)
+    assert m.rmse == pytest.approx(math.sqrt(((0.1 - 1.0) ** 2 + (10.0 - 5.0) ** 2) / 2))
+    assert math.isfinite(m.log10) and math.isfinite(m.rmse_log)
+
+
+def test_as_dict_has_every_field():
+    m = depth_metrics(np.ones((2, 2)), np.ones((2, 2)))
+    assert set(m.as_dict()) == {"rmse", "rel", "sq_rel", "log10", "rmse_log", "delta1", "delta2", "delta3", "n_valid"}
+
+
+# -- aggregation -----------------------------------------------------------------------------
+
+
+def _two_images():
+    rng = np.random.default_rng(3)
+    gt_a = rng.uniform(0.5, 9.0, (20, 30))
+    gt_b = rng.uniform(0.5, 9.0, (20, 30))
+    gt_b[:, :20] = 0  # image b has far fewer valid pixels, so the two averages differ
+    pred_a = gt_a * rng.lognormal(0, 0.1, gt_a.shape)
+    pred_b = gt_b * rng.lognormal(0, 0.5, gt_b.shape) + 0.5
+    return (pred_a, gt_a), (pred_b, gt_b)
+
+
+def test_image_mean_is_the_mean_of_per_image_values():
+    (pa, ga), (pb, gb) = _two_images()
+    ma, mb = depth_metrics(pa, ga), depth_metrics(pb, gb)
+    agg = aggregate_depth_metrics([ma, mb])
+    assert agg.rmse == pytest.approx((ma.rmse + mb.rmse) / 2, abs=1e-15)
+    assert agg.delta1 == pytest.approx((ma.delta1 + mb.delta1) / 2, abs=1e-15)
+    assert agg.n_valid == ma.n_valid + mb.n_valid
+
+
+def test_pixel_pooled_equals_scoring_all_pixels_as_one_image():
+    (pa, ga), (pb, gb) = _two_images()
+    pooled = aggregate_depth_metrics([depth_metrics(pa, ga), depth_metrics(pb, gb)], how="pixel-pooled")
+    as_one = depth_metrics(np.hstack([pa, pb]), np.hstack([ga, gb]))
+    for name, value in as_one.as_dict().items():
+        assert getattr(pooled, name) == pytest.approx(value, rel=1e-12), name
+    mean = aggregate_depth_metrics([depth_metrics(pa, ga), depth_metrics(pb, gb)], how="image-mean")
+    assert abs(mean.rmse - pooled.rmse) > 0.01, "the example must tell the two averages apart"
+
+
+def test_error_aggregation():
+    with pytest.raises(ValueError, match=r"unknown aggregation 'mean'.*'image-mean', 'pixel-pooled'"):
+        aggregate_depth_metrics([depth_metrics(np.ones((2, 2)), np.ones((2, 2)))], how="mean")
+    with pytest.raises(ValueError, match=r"no per-image depth metrics"):
+        aggregate_depth_metrics([])
+
+
+# -- median scaling --------------------------------------------------------------------------
+
+
+def test_median_scale_recovers_a_scaled_prediction():
+    require_shared()
+    _, gt = load_nyu_frame(70)
+    pred = gt * 0.37
+    assert median_scale_factor(pred, gt) == pytest.approx(1 / 0.37, rel=1e-6)
+    m = depth_metrics(median_scale(pred, gt), gt)
+    assert m.rmse == pytest.approx(0.0, abs=1e-6) and m.delta1 == 1.0
+
+
+def test_median_scale_hand_value():
+    """median(gt) = 3 over valid pixels (the 0 is missing), median(pred) = 2: factor 1.5."""
+    gt = np.array([[0.0, 2.0, 3.0, 4.0]])
+    pred = np.array([[9.0, 1.0, 2.0, 3.0]])
+    assert median_scale_factor(pred, gt) == 1.5
+
+
+def test_error_median_scale_no_positive_prediction():
+    with pytest.raises(ValueError, match=r"positive prediction"):
+        median_scale_factor(np.zeros((2, 2)), np.ones((2, 2)))
+
+
+# -- errors ----------------------------------------------------------------------------------
+
+
+def test_error_shapes_differ():
+    with pytest.raises(ValueError, match=r"pred \(2, 3\) and gt \(3, 2\)"):
+        depth_metrics(np.ones((2, 3)), np.ones((3, 2)))
+
+
+def test_error_not_a_map():
+    with pytest.raises(ValueError, match=r"H x W, got shape \(2, 2, 1\)"):
+        depth_metrics(np.ones((2, 2, 1)), np.ones((2, 2, 1)))
+
+
+def test_error_nan_prediction():
+    pred = np.ones((2, 2))
+    pred[0, 1] = np.nan
+    with pytest.raises(ValueError, match=r"pred has 1 non-finite value"):
+        depth_metrics(pred, np.ones((2, 2)))
+
+
+def test_error_empty_valid_mask():
+    with pytest.raises(ValueError, match=r"no valid ground-truth pixel: none of the 4 .*\[0.001, 10\] m"):
+        depth_metrics(np.ones((2, 2)), np.zeros((2, 2)))
+
+
+def test_error_bad_range():
+    with pytest.raises(ValueError, match=r"0 < min_depth < max_depth"):
+        depth_metrics(np.ones((2, 2)), np.ones((2, 2)), min_depth=5.0, max_depth=1.0)
+
+
+def test_depth_metrics_is_frozen():
+    m = depth_metrics(np.ones((2, 2)), np.ones((2, 2)))
+    assert isinstance(m, DepthMetrics)
+    with pytest.raises(AttributeError):
+        m.rmse = 1.0  # type: ignore[misc]
