@@ -1,0 +1,95 @@
+"""Time hazebench's metrics against the obvious alternatives, in the same run.
+
+    python benchmarks/metrics.py [--repeat N]
+
+- SSIM (wang2004) on a 512 x 512 x 3 pair and a 480 x 640 map, float32 and float64,
+  against ``skimage.metrics.structural_similarity`` with Wang's settings on the same
+  arrays; the score difference is printed beside the times.
+- ``depth_metrics`` on a 480 x 640 frame against a plain numpy implementation of the
+  same definitions.
+
+Prints median milliseconds and the ratio (alternative / ours). Numbers drift with the
+machine; the ratios are the claim.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+from skimage.metrics import structural_similarity
+
+from hazebench.metrics import depth_metrics, ssim
+
+
+def median_ms(fn, repeat: int) -> float:
+    fn()  # warm-up: first-touch page faults, OpenCV thread pool
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def skimage_wang(x, y):
+    return structural_similarity(
+        x, y, data_range=1.0, channel_axis=-1 if x.ndim == 3 else None,
+        gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
+    )
+
+
+def plain_numpy_depth(pred, gt, min_depth=1e-3, max_depth=10.0):
+    valid = np.isfinite(gt) & (gt >= min_depth) & (gt <= max_depth)
+    g = gt[valid].astype(np.float64)
+    p = np.clip(pred[valid].astype(np.float64), min_depth, max_depth)
+    thresh = np.maximum(g / p, p / g)
+    return {
+        "rmse": np.sqrt(np.mean((p - g) ** 2)),
+        "rel": np.mean(np.abs(p - g) / g),
+        "sq_rel": np.mean((p - g) ** 2 / g),
+        "log10": np.mean(np.abs(np.log10(p) - np.log10(g))),
+        "rmse_log": np.sqrt(np.mean((np.log(p) - np.log(g)) ** 2)),
+        "delta1": np.mean(thresh < 1.25),
+        "delta2": np.mean(thresh < 1.25**2),
+        "delta3": np.mean(thresh < 1.25**3),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=15)
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+
+    rows = []
+    for label, shape in (("ssim 512x512x3", (512, 512, 3)), ("ssim 480x640 map", (480, 640))):
+        x = rng.random(shape)
+        y = np.clip(x + 0.1 * rng.standard_normal(shape), 0, 1)
+        for dtype in (np.float32, np.float64):
+            a, b = x.astype(dtype), y.astype(dtype)
+            ours = median_ms(lambda: ssim(a, b, data_range=1.0), args.repeat)
+            theirs = median_ms(lambda: skimage_wang(a, b), args.repeat)
+            diff = abs(ssim(a, b, data_range=1.0) - skimage_wang(a, b))
+            rows.append((f"{label} {np.dtype(dtype).name}", "skimage (Wang settings)", ours, theirs, f"{diff:.1e}"))
+
+    gt = rng.uniform(0.7, 9.5, (480, 640)).astype(np.float32)
+    pred = (gt * rng.lognormal(0, 0.2, gt.shape)).astype(np.float32)
+    ours = median_ms(lambda: depth_metrics(pred, gt), args.repeat)
+    theirs = median_ms(lambda: plain_numpy_depth(pred, gt), args.repeat)
+    ref = plain_numpy_depth(pred, gt)
+    got = depth_metrics(pred, gt)
+    diff = max(abs(getattr(got, k) - v) for k, v in ref.items())
+    rows.append(("depth_metrics 480x640", "plain numpy", ours, theirs, f"{diff:.1e}"))
+
+    header = f"{'case':<26} {'alternative':<24} {'ours ms':>8} {'alt ms':>8} {'ratio':>6}  {'|diff|':>8}"
+    print(header)
+    print("-" * len(header))
+    for case, alt, o, t, d in rows:
+        print(f"{case:<26} {alt:<24} {o:8.2f} {t:8.2f} {t / o:5.1f}x  {d:>8}")
+
+
+if __name__ == "__main__":
+    main()
