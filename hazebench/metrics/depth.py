@@ -78,8 +78,8 @@ def _check_range(min_depth, max_depth) -> tuple[float, float]:
     return min_depth, max_depth
 
 
-def _valid_pairs(pred, gt, min_depth, max_depth) -> tuple[np.ndarray, np.ndarray]:
-    """The clipped predictions and ground truth at the valid pixels, float64."""
+def _check_maps(pred, gt, min_depth, max_depth):
+    """Validate a prediction / ground-truth pair and the valid range."""
     pred = np.asarray(pred)
     gt = np.asarray(gt)
     for arr, name in ((pred, "pred"), (gt, "gt")):
@@ -94,6 +94,12 @@ def _valid_pairs(pred, gt, min_depth, max_depth) -> tuple[np.ndarray, np.ndarray
     g = gt.astype(np.float64, copy=False)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(g) & (g >= min_depth) & (g <= max_depth)
+    return pred, g, valid, min_depth, max_depth
+
+
+def _valid_pairs(pred, gt, min_depth, max_depth) -> tuple[np.ndarray, np.ndarray]:
+    """The clipped predictions and ground truth at the valid pixels, float64."""
+    pred, g, valid, min_depth, max_depth = _check_maps(pred, gt, min_depth, max_depth)
     n = int(np.count_nonzero(valid))
     if n == 0:
         raise ValueError(
@@ -236,18 +242,9 @@ def median_scale_factor(pred, gt, *, min_depth: float = 1e-3, max_depth: float =
     ValueError
         As :func:`depth_metrics`, and when no valid pixel has a positive prediction.
     """
-    pred = np.asarray(pred)
-    gt = np.asarray(gt)
-    if pred.shape != gt.shape:
-        raise ValueError(f"pred and gt must have the same shape, got pred {pred.shape} and gt {gt.shape}")
-    if pred.ndim != 2:
-        raise ValueError(f"depth maps must be H x W, got shape {pred.shape}")
-    min_depth, max_depth = _check_range(min_depth, max_depth)
-    _checks.require_finite(pred, "pred")
-    g = gt.astype(np.float64, copy=False)
+    pred, g, valid, min_depth, max_depth = _check_maps(pred, gt, min_depth, max_depth)
     p = pred.astype(np.float64, copy=False)
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(g) & (g >= min_depth) & (g <= max_depth) & (p > 0)
+    valid &= p > 0
     if not valid.any():
         raise ValueError(
             f"no pixel has both a valid ground truth in [{min_depth:g}, {max_depth:g}] m and a positive prediction"
