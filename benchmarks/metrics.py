@@ -1,6 +1,6 @@
 """Time hazebench's metrics against the obvious alternatives, in the same run.
 
-    python benchmarks/metrics.py [--repeat N]
+    python benchmarks/metrics.py [--repeat N]      (needs the test extra: scikit-image)
 
 - SSIM (wang2004) on a 512 x 512 x 3 pair and a 480 x 640 map, float32 and float64,
   against ``skimage.metrics.structural_similarity`` with Wang's settings on the same
@@ -72,7 +72,8 @@ def main() -> None:
             a, b = x.astype(dtype), y.astype(dtype)
             ours = median_ms(lambda: ssim(a, b, data_range=1.0), args.repeat)
             theirs = median_ms(lambda: skimage_wang(a, b), args.repeat)
-            diff = abs(ssim(a, b, data_range=1.0) - skimage_wang(a, b))
+            # agreement with skimage in float64, whatever dtype was timed
+            diff = abs(ssim(a, b, data_range=1.0) - float(skimage_wang(x, y)))
             rows.append((f"{label} {np.dtype(dtype).name}", "skimage (Wang settings)", ours, theirs, f"{diff:.1e}"))
 
     gt = rng.uniform(0.7, 9.5, (480, 640)).astype(np.float32)

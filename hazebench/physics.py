@@ -66,11 +66,18 @@ def as_airlight(airlight) -> np.ndarray:
     return np.broadcast_to(arr, (3,)).astype(np.float32)
 
 
+# Beyond this, exp(-beta) underflows float32's normal range and t would reach 0 at the
+# farthest pixel; no haze model uses values within orders of magnitude of it.
+BETA_MAX = 80.0
+
+
 def _check_beta(beta, *, strictly_positive: bool = False) -> float:
     beta = _checks.real_scalar(beta, "beta")
     if beta < 0 or (strictly_positive and beta == 0):
         need = "> 0" if strictly_positive else ">= 0"
         raise ValueError(f"beta must be {need}, got {beta!r}")
+    if beta > BETA_MAX:
+        raise ValueError(f"beta must be <= {BETA_MAX:g} (exp(-beta) underflows float32 beyond), got {beta!r}")
     return beta
 
 
@@ -78,8 +85,6 @@ def _check_depth(depth) -> np.ndarray:
     depth = _checks.as_float_array(depth, "depth")
     _checks.require_map(depth, "depth")
     _checks.require_finite(depth, "depth")
-    if depth.size == 0:
-        raise ValueError(f"depth is empty, got shape {depth.shape}")
     lo = float(depth.min())
     if lo < 0:
         raise ValueError(f"depth must be >= 0 metres (0 = missing), got a minimum of {lo:.6g}")
@@ -109,7 +114,7 @@ def transmission(depth, *, beta) -> np.ndarray:
     depth : (H, W) float array
         Depth in metres, finite, >= 0. A value of 0 marks a missing measurement.
     beta : float
-        Scattering coefficient, >= 0 (the paper draws it from U[0.4, 1.6]).
+        Scattering coefficient, in [0, 80] (the paper draws it from U[0.4, 1.6]).
 
     Returns
     -------
@@ -120,7 +125,7 @@ def transmission(depth, *, beta) -> np.ndarray:
     ------
     ValueError
         Non-2-D, non-float or non-finite depth, negative depth, depth that is zero
-        everywhere, or ``beta < 0``.
+        everywhere, or ``beta`` outside [0, 80].
 
     Notes
     -----

@@ -28,6 +28,8 @@ TOL_F32 = 2e-6
 
 def require_shared() -> Path:
     if not NYU_DENSE.is_dir():
+        if os.environ.get("HAZEBENCH_REQUIRE_DATA"):  # CI sets it: a missing folder is a failure there
+            pytest.fail(f"HAZEBENCH_REQUIRE_DATA is set but {NYU_DENSE} does not exist")
         pytest.skip(
             f"real NYU frames not found at {NYU_DENSE} (the ../shared/data folder beside the "
             "repository; set HAZEBENCH_SHARED_DATA to point elsewhere)"

@@ -189,6 +189,20 @@ def test_error_empty_valid_mask():
         depth_metrics(np.ones((2, 2)), np.zeros((2, 2)))
 
 
+def test_error_integer_depth_is_not_taken_as_metres():
+    with pytest.raises(ValueError, match=r"gt must be a floating-point depth map in metres, got dtype uint16.*millimetres"):
+        depth_metrics(np.ones((2, 2)), np.full((2, 2), 1500, np.uint16))
+
+
+def test_error_median_scale_shares_the_input_checks():
+    with pytest.raises(ValueError, match=r"same shape"):
+        median_scale_factor(np.ones((2, 3)), np.ones((3, 2)))
+    with pytest.raises(ValueError, match=r"pred has 1 non-finite value"):
+        median_scale_factor(np.array([[np.nan, 1.0]]), np.ones((1, 2)))
+    with pytest.raises(ValueError, match=r"0 < min_depth < max_depth"):
+        median_scale(np.ones((2, 2)), np.ones((2, 2)), min_depth=0.0)
+
+
 def test_error_bad_range():
     with pytest.raises(ValueError, match=r"0 < min_depth < max_depth"):
         depth_metrics(np.ones((2, 2)), np.ones((2, 2)), min_depth=5.0, max_depth=1.0)

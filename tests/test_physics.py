@@ -194,6 +194,36 @@ def test_error_clear_uint8_is_not_guessed():
         physics.synthesize_haze((clear * 255).astype(np.uint8), depth, airlight=0.8, beta=1.0)
 
 
+def test_error_depth_not_float():
+    with pytest.raises(ValueError, match=r"depth must be a floating-point array, got dtype uint16"):
+        physics.transmission(np.full((4, 4), 1000, np.uint16), beta=1.0)
+
+
+def test_error_beta_beyond_float32():
+    _, depth = _scene()
+    with pytest.raises(ValueError, match=r"beta must be <= 80"):
+        physics.transmission(depth, beta=200.0)
+
+
+def test_error_recover_bad_hazy():
+    clear, depth = _scene()
+    hazy, t = physics.synthesize_haze(clear, depth, airlight=0.8, beta=1.0)
+    with pytest.raises(ValueError, match=r"hazy must lie in \[0, 1\]"):
+        physics.recover_radiance(hazy * 2, t, airlight=0.8)
+    with pytest.raises(ValueError, match=r"hazy must be an H x W x 3 RGB image"):
+        physics.recover_radiance(hazy[..., 0], t, airlight=0.8)
+    with pytest.raises(ValueError, match=r"same height and width"):
+        physics.recover_radiance(hazy, t[:-1], airlight=0.8)
+    bad = hazy.copy()
+    bad[1, 1, 1] = np.nan
+    with pytest.raises(ValueError, match=r"hazy has 1 non-finite value"):
+        physics.recover_radiance(bad, t, airlight=0.8)
+    bad_t = t.copy()
+    bad_t[2, 2] = np.nan
+    with pytest.raises(ValueError, match=r"transmission has 1 non-finite value"):
+        physics.recover_radiance(hazy, bad_t, airlight=0.8)
+
+
 def test_error_negative_beta():
     _, depth = _scene()
     with pytest.raises(ValueError, match=r"beta must be >= 0, got -0.1"):
@@ -229,3 +259,7 @@ def test_error_depth_from_transmission_bad_parameters():
         physics.depth_from_transmission(t, beta=1.0, depth_max=0.0)
     with pytest.raises(ValueError, match=r"transmission must lie in \(0, 1\]"):
         physics.depth_from_transmission(np.zeros((3, 3)), beta=1.0, depth_max=5.0)
+    with pytest.raises(ValueError, match=r"transmission must lie in \(0, 1\]"):
+        physics.depth_from_transmission(np.full((3, 3), 1.5), beta=1.0, depth_max=5.0)
+    with pytest.raises(ValueError, match=r"transmission has 1 non-finite value"):
+        physics.depth_from_transmission(np.array([[0.5, np.inf]]), beta=1.0, depth_max=5.0)

@@ -91,12 +91,41 @@ def test_wang2004_float32_path_agrees_with_skimage_float64(nyu_frame):
 
 def test_float32_keeps_precision_on_bright_flat_images():
     """E[x^2] - E[x]^2 cancels in float32 when the mean is large and the variance tiny;
-    centring first must keep the float32 score close to the float64 one."""
+    centring first keeps the float32 score within ~2e-9 of the float64 one here (without
+    centring it is off by ~2e-7, and the map by ~5e-4)."""
     rng = np.random.default_rng(5)
     x = 0.95 + 0.002 * rng.standard_normal((128, 128))
     y = 0.95 + 0.002 * rng.standard_normal((128, 128))
     ref = skimage_wang(x, y, 1.0)
-    assert abs(ssim(x.astype(np.float32), y.astype(np.float32), data_range=1.0) - ref) < 1e-4
+    assert abs(ssim(x.astype(np.float32), y.astype(np.float32), data_range=1.0) - ref) < 3e-8
+    _, ref_map = skimage_wang(x, y, 1.0, full=True)
+    ours_map = ssim_map(x.astype(np.float32), y.astype(np.float32), data_range=1.0)
+    np.testing.assert_allclose(ours_map, ref_map[5:-5, 5:-5], atol=2e-5)
+
+
+@pytest.mark.parametrize(
+    "view",
+    [
+        lambda a: a[::2],
+        lambda a: a[:, ::3],
+        lambda a: a.transpose(1, 0, 2),
+        lambda a: a[::-1, ::-1],
+        lambda a: np.asfortranarray(a),
+        lambda a: a[..., ::2],
+    ],
+    ids=["row-stride", "col-stride", "transposed", "reversed", "fortran", "channel-stride"],
+)
+def test_non_contiguous_layouts_match_skimage(view):
+    x, y = _pair((70, 90, 3), 23)
+    xv, yv = view(x), view(y)
+    assert abs(ssim(xv, yv, data_range=1.0) - skimage_wang(xv, yv, 1.0)) < TOL_SSIM_F64_TIGHT
+
+
+@pytest.mark.parametrize("channels", [1, 2, 4, 5, 130])
+def test_channel_counts_match_skimage(channels):
+    """Any number of channels, including more than OpenCV's 128 per call."""
+    x, y = _pair((24, 26, channels), 24)
+    assert abs(ssim(x, y, data_range=1.0) - skimage_wang(x, y, 1.0)) < TOL_SSIM_F64_TIGHT
 
 
 def test_uint8_input_with_data_range_255_matches_skimage():
@@ -146,9 +175,13 @@ def test_wang2004_against_ipol_imdiff_reference():
     ``camera`` and its noisy copy, by Gregory Lee, Sep 2020; recorded in scikit-image's
     ``skimage/metrics/tests/test_structural_similarity.py``
     (``test_gaussian_structural_similarity_vs_IPOL``; PR #4913). skimage checks it to 3
-    decimals, as IPOL's code differs slightly at the borders; so do we."""
+    decimals; hazebench agrees to ~5e-6 and is held to 1e-5.
+
+    skimage also recorded 0.327314295673357 from Wang's own ``ssim_index.m``
+    (``test_gaussian_mssim_vs_author_ref``), but on the ``camera`` image it replaced in 0.18;
+    that image is not shipped any more, so the IPOL value on the current one stands in."""
     cam, noisy = _camera_pair()
-    assert ssim(cam, noisy, data_range=255) == pytest.approx(0.357959091663361, abs=1e-3)
+    assert ssim(cam, noisy, data_range=255) == pytest.approx(0.357959091663361, abs=1e-5)
 
 
 def test_skimage_default_flavour_against_skimage_0_17_value():
@@ -166,6 +199,17 @@ def test_skimage_default_flavour_against_skimage_0_17_value():
 def test_wang2009_equals_wang2004_below_384_pixels():
     x, y = _pair((383, 500), 8)  # round(383 / 256) = 1: no downsampling
     assert ssim(x, y, data_range=1.0, flavour="wang2009") == ssim(x, y, data_range=1.0)
+
+
+@pytest.mark.parametrize("side,factor", [(383, 1), (384, 2), (640, 3), (1152, 5)])
+def test_wang2009_rounds_halves_up_like_matlab(side, factor):
+    """MATLAB's round(2.5) is 3 (Python's is 2): at a 640-pixel short side ssim.m uses f = 3."""
+    from hazebench.metrics.image import wang2009_factor
+
+    assert wang2009_factor(side, side + 60) == factor
+    if side == 640:
+        x, y = _pair((640, 700), 25)
+        assert ssim_map(x, y, data_range=1.0, flavour="wang2009").shape == (214 - 10, 234 - 10)
 
 
 def test_wang2009_at_512_is_skimage_on_2x2_block_means():
@@ -194,7 +238,7 @@ def _matlab_imfilter_box_then_subsample(img, f):
 @pytest.mark.parametrize("shape", [(513, 515), (769, 771), (1023, 1030)])
 def test_wang2009_downsampling_matches_matlab_definition(shape):
     img = np.random.default_rng(10).random(shape)
-    f = max(1, round(min(shape) / 256))
+    f = int(np.floor(min(shape) / 256 + 0.5))
     assert f in (2, 3, 4)
     ours = _wang2009_downsample(img)
     assert ours.shape == (-(-shape[0] // f), -(-shape[1] // f))
@@ -327,7 +371,23 @@ def test_error_image_smaller_than_window():
         ssim(np.zeros((10, 30)), np.zeros((10, 30)), data_range=1.0)
 
 
+def test_error_inf():
+    x, y = _pair((20, 20), 26)
+    x[0, 0] = np.inf
+    with pytest.raises(ValueError, match=r"x has 1 non-finite value"):
+        ssim(x, y, data_range=1.0)
+
+
+def test_error_psnr_shapes_and_range():
+    with pytest.raises(ValueError, match=r"same shape"):
+        psnr(np.zeros((4, 4)), np.zeros((4, 5)), data_range=1.0)
+    with pytest.raises(ValueError, match=r"data_range must be > 0"):
+        psnr(np.zeros((4, 4)), np.zeros((4, 4)), data_range=0)
+
+
 def test_error_not_an_image():
+    with pytest.raises(ValueError, match=r"H x W \(grey\) or H x W x C"):
+        ssim(np.zeros((12, 12, 3, 2)), np.zeros((12, 12, 3, 2)), data_range=1.0)
     with pytest.raises(ValueError, match=r"H x W \(grey\) or H x W x C"):
         ssim(np.zeros(30), np.zeros(30), data_range=1.0)
     with pytest.raises(ValueError, match=r"real-valued array, got dtype complex128"):

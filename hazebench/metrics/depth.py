@@ -83,8 +83,9 @@ def _check_maps(pred, gt, min_depth, max_depth):
     pred = np.asarray(pred)
     gt = np.asarray(gt)
     for arr, name in ((pred, "pred"), (gt, "gt")):
-        if arr.dtype.kind not in "fiu":
-            raise ValueError(f"{name} must be a real-valued depth array, got dtype {arr.dtype}")
+        if arr.dtype.kind != "f":
+            hint = " (convert integer depth maps to metres first, e.g. millimetres / 1000)" if arr.dtype.kind in "iu" else ""
+            raise ValueError(f"{name} must be a floating-point depth map in metres, got dtype {arr.dtype}{hint}")
     if pred.shape != gt.shape:
         raise ValueError(f"pred and gt must have the same shape, got pred {pred.shape} and gt {gt.shape}")
     if pred.ndim != 2:

@@ -33,6 +33,7 @@ __all__ = ["SSIMFlavour", "FLAVOURS", "ssim", "ssim_map", "psnr"]
 
 K1 = 0.01
 K2 = 0.03
+_CV_MAX_CHANNELS = 128
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,10 +141,16 @@ def _work_dtype(x: np.ndarray, y: np.ndarray):
     return np.float64 if np.float64 in (x.dtype, y.dtype) else np.float32
 
 
+def wang2009_factor(h: int, w: int) -> int:
+    """ssim.m's ``f = max(1, round(min(M, N) / 256))`` with MATLAB's round (halves away from
+    zero; Python's ``round`` would take 640 / 256 = 2.5 to 2, MATLAB takes it to 3)."""
+    return max(1, math.floor(min(h, w) / 256 + 0.5))
+
+
 def _wang2009_downsample(img: np.ndarray) -> np.ndarray:
     """ssim.m's ``imfilter(img, ones(f)/f^2, 'symmetric', 'same')`` then ``img(1:f:end, 1:f:end)``."""
     h, w = img.shape[:2]
-    f = max(1, round(min(h, w) / 256))
+    f = wang2009_factor(h, w)
     if f == 1:
         return img
     # MATLAB centres an even-sized kernel at floor((f + 1) / 2) (1-based), so sample i of
@@ -167,7 +174,7 @@ class _Workspace(threading.local):
     is kept, and only while it is small enough not to matter.
     """
 
-    MAX_ELEMENTS = 8 * 1024 * 1024  # per array; larger images get fresh arrays
+    MAX_BYTES = 64 * 1024 * 1024  # all arrays together; larger images get fresh arrays
 
     def __init__(self) -> None:
         self.key = None
@@ -175,7 +182,7 @@ class _Workspace(threading.local):
 
     def get(self, shape, dtype, n: int) -> list[np.ndarray]:
         key = (tuple(shape), np.dtype(dtype))
-        if math.prod(shape) > self.MAX_ELEMENTS:
+        if n * math.prod(shape) * np.dtype(dtype).itemsize > self.MAX_BYTES:
             return [np.empty(shape, dtype) for _ in range(n)]
         if self.key != key or len(self.arrays) < n:
             self.key = key
@@ -190,7 +197,8 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     """The SSIM map over the region where the window fits, per channel.
 
     Returns a view into scratch memory that the next call on this thread overwrites:
-    callers reduce it or copy it.
+    callers reduce it or copy it. ``x`` and ``y`` must not be scratch arrays themselves
+    (no public function passes them).
     """
     half = fl.size // 2
     h, w = x.shape[:2]
@@ -288,6 +296,14 @@ def _ssim_map_view(x, y, data_range, flavour) -> np.ndarray:
     if fl.downsample:
         x = _wang2009_downsample(x)
         y = _wang2009_downsample(y)
+    if x.ndim == 3 and x.shape[2] > _CV_MAX_CHANNELS:
+        # OpenCV filters at most 128 channels at once; channels are scored independently.
+        step = _CV_MAX_CHANNELS
+        return np.concatenate(
+            [np.array(_local_ssim(x[..., i : i + step], y[..., i : i + step], fl, data_range, dtype))
+             for i in range(0, x.shape[2], step)],
+            axis=2,
+        )
     return _local_ssim(x, y, fl, data_range, dtype)
 
 
@@ -310,7 +326,7 @@ def ssim_map(x, y, *, data_range, flavour: str = "wang2004") -> np.ndarray:
         The SSIM map, ``(H - 2r, W - 2r[, C])`` with ``r = size // 2`` (5 for the Gaussian
         flavours, 3 for ``"skimage-default"``); for ``"wang2009"`` at the downsampled
         size; ``(1, 1[, C])`` for ``"global"``. Its mean is :func:`ssim`. float64 when an
-        input is float64, float32 otherwise.
+        input is float64 and always for ``"global"``, float32 otherwise.
 
     Raises
     ------
@@ -359,7 +375,9 @@ def ssim(x, y, *, data_range, flavour: str = "wang2004") -> float:
     -----
     With ``flavour="wang2004"`` this equals ``skimage.metrics.structural_similarity(x, y,
     data_range=..., channel_axis=-1 (colour), gaussian_weights=True, sigma=1.5,
-    use_sample_covariance=False)``: to ~1e-15 for float64 input, ~1e-7 for float32.
+    use_sample_covariance=False)``: to ~1e-15 for float64 input of ordinary magnitude, ~2e-7
+    for float32. (Far from zero, e.g. values near 1e6, skimage's own E[x^2] - E[x]^2 loses
+    digits that hazebench keeps by centring first.)
     """
     return float(np.mean(_ssim_map_view(x, y, data_range, flavour), dtype=np.float64))
 
