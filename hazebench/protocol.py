@@ -1,0 +1,312 @@
+"""Protocols: what a hazy dataset is made of and how it is scored, as data.
+
+A protocol is a TOML file (``protocols/*.toml`` ships the built-in ones) loaded into a frozen
+:class:`Protocol`. Unknown keys are rejected, ranges, overlaps and frame counts checked, so a
+typo cannot silently change a dataset. ``version`` is bumped whenever a change could move a
+number; it travels into every dataset and result.
+
+Frame indices are 0-based positions in the source everywhere in hazebench (for NYU: the
+MATLAB index minus one).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib.resources
+import json
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "Protocol",
+    "HazeSpec",
+    "ScoringSpec",
+    "ProtocolError",
+    "load_protocol",
+    "builtin_protocols",
+    "PROTOCOL_DIR",
+    "SOURCE_KINDS",
+    "RESIZE_METHODS",
+]
+
+PROTOCOL_DIR = Path(str(importlib.resources.files("hazebench.protocols")))
+SOURCE_KINDS = ("nyu", "folder", "rooms")
+RESIZE_METHODS = ("bilinear", "area", "nearest", "bicubic")
+
+
+class ProtocolError(ValueError):
+    """A protocol file that cannot be used, with the file and key named."""
+
+
+@dataclasses.dataclass(frozen=True)
+class HazeSpec:
+    draws_per_frame: int
+    airlight: tuple[float, float]
+    airlight_channels: str  # "grey" or "rgb"
+    beta: tuple[float, float]
+    depth_normalisation: str  # "scene-max"
+    size: str  # "native"
+
+
+@dataclasses.dataclass(frozen=True)
+class ScoringSpec:
+    input_size: tuple[int, int]
+    image_score_size: tuple[int, int]
+    depth_score_size: tuple[int, int] | None  # None: each frame's native size
+    image_resize: str
+    map_resize: str
+    ssim_flavour: str
+    depth_range: tuple[float, float]
+    depth_aggregation: str
+
+
+@dataclasses.dataclass(frozen=True)
+class RoomsSpec:
+    seed: int
+    size: tuple[int, int]
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """A loaded, validated protocol. ``splits`` maps a split name to its frame indices,
+    or to ``None`` for "every frame of the source"."""
+
+    name: str
+    version: int
+    description: str
+    source: str
+    seed: int
+    haze: HazeSpec
+    scoring: ScoringSpec
+    splits: Mapping[str, tuple[int, ...] | None]
+    rooms: RoomsSpec | None
+    path: str
+    sha256: str
+
+    def as_dict(self) -> dict[str, Any]:
+        """The resolved protocol, JSON-serialisable (for dataset.json and run records)."""
+        d = dataclasses.asdict(self)
+        d["splits"] = {k: (list(v) if v is not None else "all") for k, v in self.splits.items()}
+        return json.loads(json.dumps(d))
+
+    def frames(self, split: str, n_source: int | None = None) -> tuple[int, ...]:
+        """The frame indices of ``split``; ``n_source`` resolves "all" and is checked against."""
+        if split not in self.splits:
+            raise ProtocolError(
+                f"protocol {self.name!r} has no split {split!r}; it has {', '.join(map(repr, self.splits))}"
+            )
+        frames = self.splits[split]
+        if frames is None:
+            if n_source is None:
+                raise ProtocolError(f"split {split!r} of protocol {self.name!r} takes every frame of the source")
+            return tuple(range(n_source))
+        if n_source is not None and frames and max(frames) >= n_source:
+            raise ProtocolError(
+                f"split {split!r} of protocol {self.name!r} uses frame {max(frames)}, "
+                f"but the source has only {n_source} frames (0-based indices 0..{n_source - 1})"
+            )
+        return frames
+
+
+def _err(path, key, msg) -> ProtocolError:
+    return ProtocolError(f"{path}: {key}: {msg}")
+
+
+class _Table:
+    """Reads one TOML table, rejecting keys it was not asked for."""
+
+    def __init__(self, data: Any, path: str, where: str):
+        if not isinstance(data, dict):
+            raise _err(path, where, f"must be a table, got {type(data).__name__}")
+        self.data, self.path, self.where, self.used = data, path, where, set()
+
+    def _key(self, key):
+        return f"{self.where}.{key}" if self.where else key
+
+    def get(self, key, kind, *, default=dataclasses.MISSING):
+        self.used.add(key)
+        if key not in self.data:
+            if default is dataclasses.MISSING:
+                raise _err(self.path, self._key(key), "is required")
+            return default
+        value = self.data[key]
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            names = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+            raise _err(self.path, self._key(key), f"must be {names}, got {value!r}")
+        return value
+
+    def interval(self, key, *, lo, hi, lo_open=False):
+        value = self.get(key, list)
+        if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise _err(self.path, self._key(key), f"must be [low, high], got {value!r}")
+        a, b = float(value[0]), float(value[1])
+        if not (a <= b) or a < lo or b > hi or (lo_open and a <= lo):
+            bound = f"({lo}, {hi}]" if lo_open else f"[{lo}, {hi}]"
+            raise _err(self.path, self._key(key), f"must satisfy low <= high within {bound}, got {value!r}")
+        return a, b
+
+    def size(self, key, *, allow_native=False):
+        value = self.get(key, (list, str))
+        if allow_native and value == "native":
+            return None
+        if (
+            not isinstance(value, list)
+            or len(value) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
+        ):
+            extra = ' or "native"' if allow_native else ""
+            raise _err(self.path, self._key(key), f"must be [height, width] in pixels{extra}, got {value!r}")
+        return int(value[0]), int(value[1])
+
+    def choice(self, key, options, default=dataclasses.MISSING):
+        value = self.get(key, str, default=default)
+        if value not in options:
+            raise _err(self.path, self._key(key), f"must be one of {', '.join(map(repr, options))}, got {value!r}")
+        return value
+
+    def done(self):
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise _err(self.path, self.where or "top level", f"unknown key(s) {', '.join(map(repr, unknown))}")
+
+
+def _frames(value, path, where) -> tuple[int, ...] | None:
+    if value == "all":
+        return None
+    if isinstance(value, dict):
+        t = _Table(value, path, where)
+        start, stop = t.get("start", int), t.get("stop", int)
+        t.done()
+        if not 0 <= start < stop:
+            raise _err(path, where, f"needs 0 <= start < stop, got start={start}, stop={stop}")
+        return tuple(range(start, stop))
+    if not isinstance(value, list) or not value:
+        raise _err(path, where, f'must be a non-empty list of frame indices, {{ start, stop }}, or "all", got {value!r}')
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
+        bad = next(v for v in value if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0))
+        raise _err(path, where, f"frame indices must be integers >= 0, got {bad!r}")
+    if len(set(value)) != len(value):
+        dup = sorted({v for v in value if value.count(v) > 1})
+        raise _err(path, where, f"lists frame(s) {dup[:10]} more than once")
+    return tuple(value)
+
+
+def _parse(data: dict, path: str, sha256: str) -> Protocol:
+    top = _Table(data, path, "")
+    name = top.get("name", str)
+    version = top.get("version", int)
+    if version < 1:
+        raise _err(path, "version", f"must be >= 1, got {version}")
+    description = top.get("description", str, default="")
+    source = top.choice("source", SOURCE_KINDS)
+    seed = top.get("seed", int)
+    if seed < 0:
+        raise _err(path, "seed", f"must be >= 0, got {seed}")
+
+    h = _Table(top.get("haze", dict), path, "haze")
+    draws = h.get("draws_per_frame", int)
+    if draws < 1:
+        raise _err(path, "haze.draws_per_frame", f"must be >= 1, got {draws}")
+    haze = HazeSpec(
+        draws_per_frame=draws,
+        airlight=h.interval("airlight", lo=0.0, hi=1.0, lo_open=True),
+        airlight_channels=h.choice("airlight_channels", ("grey", "rgb")),
+        beta=h.interval("beta", lo=0.0, hi=float("inf")),
+        depth_normalisation=h.choice("depth_normalisation", ("scene-max",)),
+        size=h.choice("size", ("native",)),
+    )
+    h.done()
+
+    from hazebench.metrics import AGGREGATIONS, FLAVOURS  # the lists the harness will accept
+
+    s = _Table(top.get("scoring", dict), path, "scoring")
+    depth_range = s.interval("depth_range", lo=0.0, hi=float("inf"), lo_open=True)
+    if depth_range[0] >= depth_range[1]:
+        raise _err(path, "scoring.depth_range", f"needs low < high, got {list(depth_range)}")
+    scoring = ScoringSpec(
+        input_size=s.size("input_size"),
+        image_score_size=s.size("image_score_size"),
+        depth_score_size=s.size("depth_score_size", allow_native=True),
+        image_resize=s.choice("image_resize", RESIZE_METHODS),
+        map_resize=s.choice("map_resize", RESIZE_METHODS),
+        ssim_flavour=s.choice("ssim_flavour", tuple(FLAVOURS)),
+        depth_range=depth_range,
+        depth_aggregation=s.choice("depth_aggregation", AGGREGATIONS),
+    )
+    s.done()
+
+    rooms = None
+    if "rooms" in data or source == "rooms":
+        r = _Table(top.get("rooms", dict), path, "rooms")
+        rooms = RoomsSpec(seed=r.get("seed", int), size=r.size("size"))
+        r.done()
+        if source != "rooms":
+            raise _err(path, "rooms", f"only applies to source = 'rooms', not {source!r}")
+
+    sp = _Table(top.get("splits", dict), path, "splits")
+    splits: dict[str, tuple[int, ...] | None] = {}
+    for split_name in list(sp.data):
+        st = _Table(sp.get(split_name, dict), path, f"splits.{split_name}")
+        frames = _frames(st.get("frames", (list, dict, str)), path, f"splits.{split_name}.frames")
+        count = st.get("count", int, default=None)
+        st.done()
+        if count is not None and (frames is None or len(frames) != count):
+            got = "all" if frames is None else len(frames)
+            raise _err(path, f"splits.{split_name}", f"declares count = {count} but lists {got} frames")
+        splits[split_name] = frames
+    sp.done()
+    if not splits:
+        raise _err(path, "splits", "must define at least one split")
+    if any(v is None for v in splits.values()) and len(splits) > 1:
+        raise _err(path, "splits", 'a split with frames = "all" must be the only split')
+    names = list(splits)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            shared = set(splits[a] or ()) & set(splits[b] or ())
+            if shared:
+                raise _err(path, "splits", f"{a!r} and {b!r} share frame(s) {sorted(shared)[:10]}")
+    top.done()
+    return Protocol(
+        name=name, version=version, description=description, source=source, seed=seed,
+        haze=haze, scoring=scoring, splits=splits, rooms=rooms, path=path, sha256=sha256,
+    )
+
+
+def builtin_protocols() -> dict[str, Path]:
+    """Name -> file of the protocols shipped with hazebench."""
+    return {p.stem: p for p in sorted(PROTOCOL_DIR.glob("*.toml"))}
+
+
+def load_protocol(name_or_path: str | Path) -> Protocol:
+    """Load a built-in protocol by name (``"lee2020"``) or a protocol file by path.
+
+    Raises
+    ------
+    ProtocolError
+        An unknown name (the valid ones listed), a file that is not TOML, or any key that is
+        missing, unknown, of the wrong type or out of range, named with its file.
+    """
+    builtin = builtin_protocols()
+    candidate = Path(name_or_path)
+    if str(name_or_path) in builtin:
+        path = builtin[str(name_or_path)]
+    elif candidate.suffix == ".toml" or candidate.exists():
+        path = candidate
+        if not path.is_file():
+            raise ProtocolError(f"protocol file not found: {path}")
+    else:
+        raise ProtocolError(
+            f"unknown protocol {str(name_or_path)!r}; built-in protocols: {', '.join(builtin)} "
+            "(or pass the path of a .toml file)"
+        )
+    raw = path.read_bytes()
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ProtocolError(f"{path}: not a valid TOML file: {exc}") from None
+    return _parse(data, str(path), hashlib.sha256(raw).hexdigest())
