@@ -15,8 +15,9 @@ Conventions used everywhere in hazebench:
 
 - images are H x W x 3 RGB, floating point, in [0, 1]; maps are H x W;
 - depth is in metres; a depth of exactly 0 marks a missing measurement;
-- all outputs are float32 (the haze itself is computed in float32, so the same
-  input gives the same bytes on every run).
+- outputs are float32 unless ``dtype=np.float64`` is asked for (the generator does, so
+  that its 8-bit hazy images are exactly ``round(255 I)``); the same input gives the same
+  bytes on every run.
 
 Pure numpy: no file access, no printing, no torch.
 """
@@ -71,6 +72,12 @@ def as_airlight(airlight) -> np.ndarray:
 BETA_MAX = 80.0
 
 
+def _airlight64(airlight) -> np.ndarray:
+    """The validated airlight as float64, without a detour through float32."""
+    as_airlight(airlight)
+    return np.broadcast_to(np.asarray(airlight, dtype=np.float64), (3,)).copy()
+
+
 def _check_beta(beta, *, strictly_positive: bool = False) -> float:
     beta = _checks.real_scalar(beta, "beta")
     if beta < 0 or (strictly_positive and beta == 0):
@@ -104,7 +111,14 @@ def _check_transmission(t, name: str = "transmission", *, allow_zero: bool) -> n
     return t
 
 
-def transmission(depth, *, beta) -> np.ndarray:
+def _check_dtype(dtype):
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float32, np.float64):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    return dtype.type
+
+
+def transmission(depth, *, beta, dtype=np.float32) -> np.ndarray:
     r"""Transmission map from depth, normalised by the scene's own maximum (Eq. 3).
 
     .. math:: t(x) = \exp\!\left(-\beta\, d(x) / \max_{d(y) > 0} d(y)\right)
@@ -115,11 +129,14 @@ def transmission(depth, *, beta) -> np.ndarray:
         Depth in metres, finite, >= 0. A value of 0 marks a missing measurement.
     beta : float
         Scattering coefficient, in [0, 80] (the paper draws it from U[0.4, 1.6]).
+    dtype : {numpy.float32, numpy.float64}
+        Precision of the computation and the result (the generator uses float64 so that
+        its 8-bit hazy images round exactly).
 
     Returns
     -------
     numpy.ndarray
-        (H, W) float32 in (0, 1]; ``exp(-beta)`` at the farthest pixel.
+        (H, W) in (0, 1]; ``exp(-beta)`` at the farthest pixel.
 
     Raises
     ------
@@ -136,20 +153,21 @@ def transmission(depth, *, beta) -> np.ndarray:
     """
     depth = _check_depth(depth)
     beta = _check_beta(beta)
-    d = depth.astype(np.float32, copy=False)
-    scale = np.float32(beta / float(d.max()))
+    dtype = _check_dtype(dtype)
+    d = depth.astype(dtype, copy=False)
+    scale = dtype(beta / float(d.max()))
     t = d * -scale
     np.exp(t, out=t)
     return t
 
 
-def synthesize_haze(clear, depth, *, airlight, beta) -> tuple[np.ndarray, np.ndarray]:
+def synthesize_haze(clear, depth, *, airlight, beta, dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
     r"""Hazy image from a clear image and its depth (Eq. 1 with Eq. 3).
 
     .. math:: I = J\,t + \alpha\,(1 - t)
 
-    evaluated as :math:`\alpha + (J - \alpha)\,t` in float32, so ``I`` lies between ``J``
-    and ``alpha`` pixel by pixel.
+    evaluated as :math:`\alpha + (J - \alpha)\,t` (float32 by default), so ``I`` lies
+    between ``J`` and ``alpha`` pixel by pixel.
 
     Parameters
     ----------
@@ -161,13 +179,15 @@ def synthesize_haze(clear, depth, *, airlight, beta) -> tuple[np.ndarray, np.nda
         Atmospheric light alpha in (0, 1], grey or per channel.
     beta : float
         Scattering coefficient, >= 0. ``beta = 0`` returns the clear image.
+    dtype : {numpy.float32, numpy.float64}
+        Precision of the computation and the results.
 
     Returns
     -------
     hazy : numpy.ndarray
-        (H, W, 3) float32 in [0, 1].
+        (H, W, 3) in [0, 1].
     t : numpy.ndarray
-        (H, W) float32 transmission in (0, 1].
+        (H, W) transmission in (0, 1].
 
     Raises
     ------
@@ -181,9 +201,10 @@ def synthesize_haze(clear, depth, *, airlight, beta) -> tuple[np.ndarray, np.nda
     _checks.require_unit_range(clear, "clear")
     depth = _check_depth(depth)
     _checks.require_same_hw(clear, "clear", depth, "depth")
-    a = as_airlight(airlight)
-    t = transmission(depth, beta=beta)
-    hazy = clear.astype(np.float32, copy=True)
+    dtype = _check_dtype(dtype)
+    a = as_airlight(airlight).astype(dtype) if dtype == np.float32 else _airlight64(airlight)
+    t = transmission(depth, beta=beta, dtype=dtype)
+    hazy = clear.astype(dtype, copy=True)
     hazy -= a
     hazy *= t[..., None]
     hazy += a

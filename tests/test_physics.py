@@ -263,3 +263,20 @@ def test_error_depth_from_transmission_bad_parameters():
         physics.depth_from_transmission(np.full((3, 3), 1.5), beta=1.0, depth_max=5.0)
     with pytest.raises(ValueError, match=r"transmission has 1 non-finite value"):
         physics.depth_from_transmission(np.array([[0.5, np.inf]]), beta=1.0, depth_max=5.0)
+
+
+def test_float64_haze_matches_the_formula_to_rounding(nyu_frame):
+    rgb, depth = nyu_frame
+    clear = rgb / 255.0
+    hazy, t = physics.synthesize_haze(clear, depth, airlight=(0.6, 0.7, 0.8), beta=1.3, dtype=np.float64)
+    assert hazy.dtype == np.float64 and t.dtype == np.float64
+    t64 = np.exp(-1.3 * depth.astype(np.float64) / float(depth.max()))
+    np.testing.assert_allclose(t, t64, rtol=1e-15)
+    expected = clear * t64[..., None] + np.array([0.6, 0.7, 0.8]) * (1 - t64[..., None])
+    np.testing.assert_allclose(hazy, expected, atol=1e-15)
+
+
+def test_error_dtype():
+    _, depth = _scene()
+    with pytest.raises(ValueError, match=r"dtype must be float32 or float64, got float16"):
+        physics.transmission(depth, beta=1.0, dtype=np.float16)

@@ -1,0 +1,597 @@
+"""The generator: RGB-D frames -> hazy tuples, exactly as a protocol says.
+
+Data flow: a :class:`~hazebench.sources.Source` gives frames; the protocol picks the frames
+of each split and the haze ranges; every (frame, draw) gets its airlight and beta from a
+seed derived only from ``(protocol seed, frame, draw)``; the scattering model makes the
+hazy image, stored 8-bit and rounded (as a camera would give it); the dataset on disk is
+described in ``docs/dataset-format.md``.
+
+Work is cut into *shards* of consecutive frames of a split (``frames_per_shard``, fixed
+per dataset). A shard is written whole by one process under temporary names, then renamed;
+its JSON record, written last, marks it complete. So the output is byte-identical whatever
+the number of workers or the order they finish in, an interrupted run resumes from its
+complete shards, and a half-written file never carries a final name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import datetime
+import hashlib
+import json
+import math
+import multiprocessing
+import os
+import queue
+import signal
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import h5py
+import numpy as np
+
+from hazebench import __version__, _io, physics
+from hazebench.protocol import Protocol
+from hazebench.sources.base import Frame, Source, SourceError
+
+__all__ = [
+    "generate",
+    "draw_parameters",
+    "GenerateError",
+    "BadFrameError",
+    "GenerateSummary",
+    "FORMATS",
+    "DATASET_FORMAT_VERSION",
+]
+
+DATASET_FORMAT_VERSION = 1
+FORMATS = ("hdf5", "png")
+PLAN_FILE = ".hazebench-generate.json"
+DEFAULT_FRAMES_PER_SHARD = 32
+GZIP_LEVEL = 1  # fast; hazy images still shrink to about half
+
+
+class GenerateError(ValueError):
+    """The generation cannot start or go on as asked (the reason is in the message)."""
+
+
+class BadFrameError(GenerateError):
+    """A source frame that cannot be made into haze (non-finite or no positive depth...)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GenerateSummary:
+    out: Path
+    tuples: int
+    frames: int
+    skipped: list[dict[str, Any]]
+    seconds: float
+    bytes_written: int
+    already_complete: bool
+
+
+def draw_parameters(protocol: Protocol, frame: int, draw: int) -> tuple[np.ndarray, float]:
+    """Airlight (RGB triple, float64) and beta of tuple ``(frame, draw)``.
+
+    Drawn from ``numpy.random.Generator(PCG64(SeedSequence([protocol.seed, frame, draw])))``:
+    first the airlight (one uniform value, or three for ``airlight_channels = "rgb"``), then
+    beta, each uniform in the protocol's range. Nothing else enters the seed, so a tuple's
+    haze never depends on which other tuples are made, in which order, or by which worker.
+    """
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([protocol.seed, int(frame), int(draw)])))
+    lo, hi = protocol.haze.airlight
+    if protocol.haze.airlight_channels == "grey":
+        airlight = np.full(3, rng.uniform(lo, hi))
+    else:
+        airlight = rng.uniform(lo, hi, 3)
+    beta = float(rng.uniform(*protocol.haze.beta))
+    return airlight, beta
+
+
+# -- one shard, in whichever process runs it ----------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _ShardTask:
+    split: str
+    shard: int
+    frames: tuple[int, ...]
+    out: str
+    fmt: str
+    skip_bad: bool
+    protocol: Protocol
+    source: Source
+
+
+def shard_stem(split: str, shard: int) -> str:
+    return f"{split}/shard-{shard:04d}"
+
+
+def _check_frame(frame: Frame) -> None:
+    rgb, depth = frame.rgb, frame.depth
+    label = f"frame {frame.index} ({frame.name})"
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise BadFrameError(f"{label}: RGB must be H x W x 3 uint8, got {rgb.shape} {rgb.dtype}")
+    if depth.shape != rgb.shape[:2]:
+        raise BadFrameError(f"{label}: depth is {depth.shape} but RGB is {rgb.shape[:2]}")
+    try:
+        physics.transmission(depth, beta=0.0)  # the physics' own depth checks
+    except ValueError as exc:
+        raise BadFrameError(f"{label}: {exc}") from None
+
+
+def _haze_u8(clear64: np.ndarray, depth: np.ndarray, airlight: np.ndarray, beta: float):
+    hazy, t = physics.synthesize_haze(clear64, depth, airlight=airlight, beta=beta, dtype=np.float64)
+    hazy *= 255.0
+    np.rint(hazy, out=hazy)  # round, not truncate: what an 8-bit camera would record
+    return hazy.astype(np.uint8), t
+
+
+class _HDF5Writer:
+    """One shard file: frames' clear and depth once, every tuple's hazy image."""
+
+    def __init__(self, path: Path, n_frames: int, n_tuples: int, shape: tuple[int, int], task: _ShardTask):
+        h, w = shape
+        self.f = h5py.File(path, "w", libver="earliest", track_order=False)
+        self.f.attrs["hazebench_format"] = DATASET_FORMAT_VERSION
+        self.f.attrs["protocol"] = task.protocol.name
+        self.f.attrs["protocol_version"] = task.protocol.version
+        self.f.attrs["split"] = task.split
+        self.f.attrs["shard"] = task.shard
+        gz = dict(compression="gzip", compression_opts=GZIP_LEVEL, track_times=False)
+        self.clear = self.f.create_dataset("clear", (n_frames, h, w, 3), np.uint8, chunks=(1, h, w, 3), **gz)
+        self.depth = self.f.create_dataset(
+            "depth", (n_frames, h, w), np.float32, chunks=(1, h, w), shuffle=True, **gz
+        )
+        self.hazy = self.f.create_dataset("hazy", (n_tuples, h, w, 3), np.uint8, chunks=(1, h, w, 3), **gz)
+        self.frame = np.zeros(n_frames, np.int64)
+        self.t_frame = np.zeros(n_tuples, np.int64)
+        self.t_row = np.zeros(n_tuples, np.int64)
+        self.t_draw = np.zeros(n_tuples, np.int64)
+        self.t_air = np.zeros((n_tuples, 3), np.float64)
+        self.t_beta = np.zeros(n_tuples, np.float64)
+
+    def add_frame(self, row: int, frame: Frame) -> None:
+        self.clear[row] = frame.rgb
+        self.depth[row] = frame.depth
+        self.frame[row] = frame.index
+
+    def add_tuple(self, i: int, row: int, frame: Frame, draw: int, air, beta, hazy8, t) -> None:
+        self.hazy[i] = hazy8
+        self.t_frame[i], self.t_row[i], self.t_draw[i] = frame.index, row, draw
+        self.t_air[i], self.t_beta[i] = air, beta
+
+    def close(self, n_frames: int, n_tuples: int) -> None:
+        kw = dict(track_times=False)
+        self.f.create_dataset("frame", data=self.frame[:n_frames], **kw)
+        self.f.create_dataset("tuple_frame", data=self.t_frame[:n_tuples], **kw)
+        self.f.create_dataset("tuple_row", data=self.t_row[:n_tuples], **kw)
+        self.f.create_dataset("draw", data=self.t_draw[:n_tuples], **kw)
+        self.f.create_dataset("airlight", data=self.t_air[:n_tuples], **kw)
+        self.f.create_dataset("beta", data=self.t_beta[:n_tuples], **kw)
+        self.f.close()
+
+
+def _png_bytes(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:  # pragma: no cover - OpenCV failure
+        raise GenerateError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Make one shard and its record; returns the record."""
+    out = Path(task.out)
+    draws = task.protocol.haze.draws_per_frame
+    stem = shard_stem(task.split, task.shard)
+    (out / task.split).mkdir(parents=True, exist_ok=True)
+    record: dict[str, Any] = {"split": task.split, "shard": task.shard, "frames": [], "skipped": [],
+                              "tuples": [], "frame_info": [], "files": {}}
+    writer: _HDF5Writer | None = None
+    h5_final = out / f"{stem}.h5"
+    h5_tmp = _io.temp_path_for(h5_final)
+    shape = None
+    written_png: list[Path] = []
+    try:
+        n_frames = n_tuples = 0
+        for index in task.frames:
+            frame = task.source.read(index)
+            try:
+                _check_frame(frame)
+                if shape is not None and frame.depth.shape != shape:
+                    raise BadFrameError(
+                        f"frame {frame.index} ({frame.name}) is {frame.depth.shape[1]} x {frame.depth.shape[0]}, "
+                        f"but earlier frames of this dataset are {shape[1]} x {shape[0]}: frames must share one size"
+                    )
+            except BadFrameError as exc:
+                if not task.skip_bad:
+                    raise
+                record["skipped"].append({"frame": frame.index, "name": frame.name, "reason": str(exc)})
+                if progress:
+                    progress(draws)
+                continue
+            shape = frame.depth.shape
+            if task.fmt == "hdf5" and writer is None:
+                writer = _HDF5Writer(h5_tmp, len(task.frames), len(task.frames) * draws, shape, task)
+            clear64 = frame.rgb / 255.0
+            depth_max = float(frame.depth.max())
+            info = {"frame": frame.index, "name": frame.name, "row": n_frames,
+                    "clear_sha256": _io.sha256_array(frame.rgb), "depth_sha256": _io.sha256_array(frame.depth),
+                    "height": int(shape[0]), "width": int(shape[1]), "depth_max": depth_max}
+            if writer is not None:
+                writer.add_frame(n_frames, frame)
+            else:
+                written_png += _write_png_frame(out, task.split, frame)
+            for draw in range(draws):
+                air, beta = draw_parameters(task.protocol, frame.index, draw)
+                hazy8, t = _haze_u8(clear64, frame.depth, air, beta)
+                row = {"tuple_id": f"{frame.index:05d}_{draw}", "frame": frame.index, "draw": draw,
+                       "airlight": [float(a) for a in air], "beta": beta, "row": n_tuples, "frame_row": n_frames,
+                       "hazy_sha256": _io.sha256_array(hazy8)}
+                if writer is not None:
+                    writer.add_tuple(n_tuples, n_frames, frame, draw, air, beta, hazy8, t)
+                else:
+                    written_png += _write_png_tuple(out, task.split, frame.index, draw, hazy8, t)
+                record["tuples"].append(row)
+                n_tuples += 1
+            record["frames"].append(frame.index)
+            record["frame_info"].append(info)
+            n_frames += 1
+            if progress:
+                progress(draws)
+        if writer is not None:
+            writer.close(n_frames, n_tuples)
+            writer = None
+            if n_frames < len(task.frames):
+                _shrink_hdf5(h5_tmp, n_frames, n_tuples)
+            os.replace(h5_tmp, h5_final)
+            record["files"][f"{stem}.h5"] = _file_entry(h5_final)
+        for p in written_png:
+            record["files"][str(p.relative_to(out))] = _file_entry(p)
+        record["format"] = task.fmt
+        _io.atomic_write_json(out / f"{stem}.json", record)
+        return record
+    finally:
+        if writer is not None:
+            with contextlib.suppress(Exception):
+                writer.f.close()
+        with contextlib.suppress(FileNotFoundError):
+            h5_tmp.unlink()
+        task.source.close()
+
+
+def _shrink_hdf5(path: Path, n_frames: int, n_tuples: int) -> None:
+    """Rewrite a shard whose bad frames were skipped so its arrays hold only good rows."""
+    tmp2 = path.with_name(path.name + ".shrink")
+    with h5py.File(path, "r") as src, h5py.File(tmp2, "w", libver="earliest", track_order=False) as dst:
+        for k, v in src.attrs.items():
+            dst.attrs[k] = v
+        for name in ("clear", "depth", "hazy", "frame", "tuple_frame", "tuple_row", "draw", "airlight", "beta"):
+            ds = src[name]
+            n = n_tuples if name == "hazy" else n_frames if name in ("clear", "depth") else ds.shape[0]
+            kw = dict(track_times=False)
+            if ds.chunks and name in ("clear", "depth", "hazy"):
+                kw.update(chunks=ds.chunks, compression="gzip", compression_opts=GZIP_LEVEL, shuffle=ds.shuffle)
+            dst.create_dataset(name, data=ds[:n], **kw)
+    os.replace(tmp2, path)
+
+
+def _file_entry(path: Path) -> dict[str, Any]:
+    return {"sha256": _io.sha256_file(path), "bytes": path.stat().st_size}
+
+
+def _write_png_frame(out: Path, split: str, frame: Frame) -> list[Path]:
+    if float(frame.depth.max()) * 1000 > 65535:
+        raise GenerateError(
+            f"frame {frame.index} ({frame.name}) has depth up to {float(frame.depth.max()):.1f} m, beyond the "
+            "65.535 m a 16-bit millimetre PNG can hold: use --format hdf5"
+        )
+    files = []
+    for sub, img in (("clear", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)),
+                     ("depth", np.rint(frame.depth.astype(np.float64) * 1000).astype(np.uint16))):
+        path = out / split / sub / f"{frame.index}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _io.atomic_write_bytes(path, _png_bytes(img))
+        files.append(path)
+    return files
+
+
+def _write_png_tuple(out: Path, split: str, frame: int, draw: int, hazy8: np.ndarray, t: np.ndarray) -> list[Path]:
+    files = []
+    for sub, img in (("hazy", cv2.cvtColor(hazy8, cv2.COLOR_RGB2BGR)),
+                     ("transmission", np.rint(t * 65535).astype(np.uint16))):
+        path = out / split / sub / f"{frame}_{draw}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _io.atomic_write_bytes(path, _png_bytes(img))
+        files.append(path)
+    return files
+
+
+# -- worker processes ----------------------------------------------------------------------------
+
+_progress_queue = None
+
+
+def _worker_init(q) -> None:
+    global _progress_queue
+    _progress_queue = q
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    cv2.setNumThreads(1)  # one process per core beats OpenCV's own threads here
+
+
+def _worker_run(task: _ShardTask) -> dict[str, Any]:
+    return _run_shard(task, progress=_progress_queue.put)
+
+
+# -- the run ------------------------------------------------------------------------------------
+
+
+def _plan(protocol: Protocol, source: Source, splits: Sequence[str], fmt: str, limit: int | None,
+          skip_bad: bool, frames_per_shard: int) -> dict[str, Any]:
+    frames = {}
+    for split in splits:
+        f = protocol.frames(split, len(source))
+        frames[split] = list(f[:limit] if limit is not None else f)
+    return {
+        "hazebench_dataset": DATASET_FORMAT_VERSION,
+        "protocol": {"name": protocol.name, "version": protocol.version, "sha256": protocol.sha256},
+        "source": source.describe(),
+        "format": fmt,
+        "frames_per_shard": frames_per_shard,
+        "skip_bad": skip_bad,
+        "limit": limit,
+        "gzip_level": GZIP_LEVEL if fmt == "hdf5" else None,
+        "frames": frames,
+    }
+
+
+def _shards(plan: dict[str, Any]) -> list[tuple[str, int, tuple[int, ...]]]:
+    per = plan["frames_per_shard"]
+    out = []
+    for split, frames in plan["frames"].items():
+        for k in range(math.ceil(len(frames) / per)):
+            out.append((split, k, tuple(frames[k * per : (k + 1) * per])))
+    return out
+
+
+def _describe_plan_difference(old: dict, new: dict) -> str:
+    keys = [k for k in set(old) | set(new) if old.get(k) != new.get(k)]
+    return ", ".join(sorted(keys))
+
+
+def generate(
+    protocol: Protocol,
+    source: Source,
+    out: str | os.PathLike,
+    *,
+    splits: Sequence[str] | None = None,
+    workers: int = 1,
+    fmt: str = "hdf5",
+    resume: bool = False,
+    limit: int | None = None,
+    skip_bad: bool = False,
+    frames_per_shard: int = DEFAULT_FRAMES_PER_SHARD,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> GenerateSummary:
+    """Generate the hazy dataset of ``protocol`` from ``source`` into the folder ``out``.
+
+    Parameters
+    ----------
+    protocol, source
+        What to make and from what. ``source.kind`` must be the protocol's source kind.
+    out : path
+        The dataset folder; must be new or empty, unless ``resume``.
+    splits : sequence of str, optional
+        Which of the protocol's splits to make (default: all).
+    workers : int
+        Processes making shards in parallel (the output does not depend on it).
+    fmt : {"hdf5", "png"}
+        Storage format (see ``docs/dataset-format.md``).
+    resume : bool
+        Continue an interrupted run in ``out`` (same arguments), or do nothing if complete.
+    limit : int, optional
+        Only the first ``limit`` frames of each split (their tuples are byte-identical to
+        those of the full run).
+    skip_bad : bool
+        Skip and list frames that cannot be made into haze, instead of stopping.
+    frames_per_shard : int
+        Frames per unit of work and per HDF5 file; part of the dataset's identity.
+    on_progress : callable(done, total), optional
+        Called with tuple counts as work completes (from the calling process).
+
+    Raises
+    ------
+    GenerateError
+        Anything that prevents a start (raised before anything is written) or a bad frame.
+    SourceError
+        A frame the source cannot read.
+    """
+    t0 = time.perf_counter()
+    if fmt not in FORMATS:
+        raise GenerateError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
+    if source.kind != protocol.source:
+        raise GenerateError(
+            f"protocol {protocol.name!r} is made for the {protocol.source!r} source, got a {source.kind!r} source"
+        )
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise GenerateError(f"workers must be an integer >= 1, got {workers!r}")
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise GenerateError(f"limit must be an integer >= 1, got {limit!r}")
+    if not isinstance(frames_per_shard, int) or frames_per_shard < 1:
+        raise GenerateError(f"frames_per_shard must be an integer >= 1, got {frames_per_shard!r}")
+    splits = list(protocol.splits) if splits is None else list(splits)
+    unknown = [s for s in splits if s not in protocol.splits]
+    if unknown or not splits:
+        raise GenerateError(
+            f"protocol {protocol.name!r} has splits {', '.join(protocol.splits)}; asked for {', '.join(unknown) or 'none'}"
+        )
+    try:
+        plan = _plan(protocol, source, splits, fmt, limit, skip_bad, frames_per_shard)
+    except ValueError as exc:  # e.g. a frame index beyond the source
+        raise GenerateError(str(exc)) from None
+
+    out = Path(out)
+    plan_path = out / PLAN_FILE
+    if (out / "dataset.json").exists():
+        done = json.loads((out / "dataset.json").read_text())
+        if resume and done.get("plan") == plan:
+            return GenerateSummary(out, sum(s["tuples"] for s in done["splits"].values()),
+                                   sum(s["frames"] for s in done["splits"].values()),
+                                   done.get("skipped", []), 0.0, 0, already_complete=True)
+        raise GenerateError(
+            f"{out} already holds a complete dataset"
+            + (" made with other arguments" if resume else "; choose another --out")
+        )
+    if plan_path.exists():
+        if not resume:
+            raise GenerateError(f"{out} holds an interrupted generation: pass --resume to continue it")
+        old = json.loads(plan_path.read_text())
+        if old != plan:
+            raise GenerateError(
+                f"{out} holds an interrupted generation made with other arguments "
+                f"(differs in: {_describe_plan_difference(old, plan)}); resume it with the same ones"
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise GenerateError(f"{out} is not empty; choose a new or empty folder")
+    out.mkdir(parents=True, exist_ok=True)
+    _io.atomic_write_json(plan_path, plan)
+    _io.remove_stale_temporaries(out)
+
+    shards = _shards(plan)
+    draws = protocol.haze.draws_per_frame
+    total = sum(len(fr) for _, _, fr in shards) * draws
+    records: dict[tuple[str, int], dict] = {}
+    pending = []
+    for split, k, frames in shards:
+        rec_path = out / f"{shard_stem(split, k)}.json"
+        if rec_path.exists():
+            records[(split, k)] = json.loads(rec_path.read_text())
+        else:
+            pending.append(_ShardTask(split, k, frames, str(out), fmt, skip_bad, protocol, source))
+    done_tuples = sum(len(fr) for (s, k, fr) in shards if (s, k) in records) * draws
+    if on_progress:
+        on_progress(done_tuples, total)
+
+    def advance(n: int) -> None:
+        nonlocal done_tuples
+        done_tuples += n
+        if on_progress:
+            on_progress(done_tuples, total)
+
+    try:
+        if workers == 1 or len(pending) <= 1:
+            for task in pending:
+                rec = _run_shard(task, progress=advance)
+                records[(task.split, task.shard)] = rec
+        else:
+            _run_parallel(pending, workers, records, advance)
+    except BaseException:
+        _io.remove_stale_temporaries(out)
+        raise
+
+    return _finish(out, protocol, source, plan, shards, records, t0)
+
+
+def _run_parallel(pending: list[_ShardTask], workers: int, records: dict, advance) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    q = ctx.Queue()
+    pool = ctx.Pool(min(workers, len(pending)), initializer=_worker_init, initargs=(q,))
+    try:
+        results = [(t, pool.apply_async(_worker_run, (t,))) for t in pending]
+        remaining = list(results)
+        while remaining:
+            try:
+                while True:
+                    advance(q.get(timeout=0.05))
+            except queue.Empty:
+                pass
+            still = []
+            for task, res in remaining:
+                if res.ready():
+                    records[(task.split, task.shard)] = res.get()  # re-raises a worker's error
+                else:
+                    still.append((task, res))
+            remaining = still
+        with contextlib.suppress(queue.Empty):
+            while True:
+                advance(q.get_nowait())
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, records, t0) -> GenerateSummary:
+    import pandas as pd
+
+    rows, frames_info, skipped, files = [], [], [], {}
+    split_stats: dict[str, dict[str, Any]] = {}
+    for split, k, _ in shards:
+        rec = records[(split, k)]
+        stem = shard_stem(split, k)
+        info_by_frame = {fi["frame"]: fi for fi in rec["frame_info"]}
+        for t in rec["tuples"]:
+            fi = info_by_frame[t["frame"]]
+            air = t["airlight"]
+            rows.append({
+                "tuple_id": t["tuple_id"], "split": split, "frame": t["frame"], "frame_name": fi["name"],
+                "draw": t["draw"], "airlight": float(np.mean(air)), "airlight_r": air[0], "airlight_g": air[1],
+                "airlight_b": air[2], "beta": t["beta"], "depth_max": fi["depth_max"],
+                "height": fi["height"], "width": fi["width"],
+                "file": f"{stem}.h5" if plan["format"] == "hdf5" else f"{split}/hazy/{t['frame']}_{t['draw']}.png",
+                "row": t["row"], "frame_row": t["frame_row"],
+                "hazy_sha256": t["hazy_sha256"], "clear_sha256": fi["clear_sha256"], "depth_sha256": fi["depth_sha256"],
+            })
+        frames_info += rec["frame_info"]
+        skipped += [dict(s, split=split) for s in rec["skipped"]]
+        files.update(rec["files"])
+        st = split_stats.setdefault(split, {"frames": 0, "tuples": 0, "skipped": 0})
+        st["frames"] += len(rec["frames"])
+        st["tuples"] += len(rec["tuples"])
+        st["skipped"] += len(rec["skipped"])
+    if not rows:
+        raise GenerateError("every frame was skipped as bad: nothing to write")
+    manifest = pd.DataFrame(rows)
+    manifest_path = out / "manifest.parquet"
+    with _io.atomic_path(manifest_path) as tmp:
+        manifest.to_parquet(tmp, index=False)
+
+    source_fp = hashlib.sha256(
+        json.dumps([[fi["frame"], fi["clear_sha256"], fi["depth_sha256"]] for fi in frames_info]).encode()
+    ).hexdigest()
+    fingerprint = dataset_fingerprint(manifest)
+    info = {
+        "hazebench_dataset": DATASET_FORMAT_VERSION,
+        "format": plan["format"],
+        "fingerprint": fingerprint,
+        "protocol": protocol.as_dict(),
+        "source": dict(source.describe(), fingerprint=source_fp),
+        "splits": split_stats,
+        "skipped": skipped,
+        "hazebench_version": __version__,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "plan": plan,
+        "manifest": {"path": "manifest.parquet", **_file_entry(manifest_path)},
+        "files": dict(sorted(files.items())),
+    }
+    _io.atomic_write_json(out / "dataset.json", info)  # last: its presence means complete
+    (out / PLAN_FILE).unlink()
+    total_bytes = sum(f["bytes"] for f in files.values()) + info["manifest"]["bytes"]
+    return GenerateSummary(out, len(rows), len(frames_info), skipped, time.perf_counter() - t0, total_bytes, False)
+
+
+def dataset_fingerprint(manifest) -> str:
+    """A content checksum of a dataset: every tuple's id, haze parameters and pixel checksums,
+    independent of the storage format and of library versions that write the files."""
+    cols = ["tuple_id", "split", "frame", "draw", "airlight_r", "airlight_g", "airlight_b", "beta",
+            "hazy_sha256", "clear_sha256", "depth_sha256"]
+    ordered = manifest.sort_values("tuple_id")
+    rows = zip(*(ordered[c].tolist() for c in cols))
+    payload = json.dumps([[repr(v) if isinstance(v, float) else v for v in r] for r in rows])
+    return hashlib.sha256(payload.encode()).hexdigest()
