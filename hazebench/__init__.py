@@ -6,4 +6,11 @@ imports torch.
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+__all__ = ["__version__", "open_dataset"]
+
+
+def open_dataset(path, *, check_pixels: bool = True):
+    """Open a dataset written by ``hazebench generate`` (see :mod:`hazebench.dataset`)."""
+    from hazebench.dataset import open_dataset as _open
+
+    return _open(path, check_pixels=check_pixels)

@@ -541,7 +541,7 @@ def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, r
             air = t["airlight"]
             rows.append({
                 "tuple_id": t["tuple_id"], "split": split, "frame": t["frame"], "frame_name": fi["name"],
-                "draw": t["draw"], "airlight": float(np.mean(air)), "airlight_r": air[0], "airlight_g": air[1],
+                "draw": t["draw"], "airlight": air[0] if air[0] == air[1] == air[2] else math.fsum(air) / 3, "airlight_r": air[0], "airlight_g": air[1],
                 "airlight_b": air[2], "beta": t["beta"], "depth_max": fi["depth_max"],
                 "height": fi["height"], "width": fi["width"],
                 "file": f"{stem}.h5" if plan["format"] == "hdf5" else f"{split}/hazy/{t['frame']}_{t['draw']}.png",

@@ -55,3 +55,42 @@ def load_nyu_frame(index: int) -> tuple[np.ndarray, np.ndarray]:
 
 # Frames with both RGB and in-painted depth (SOURCES.md "Caveats").
 NYU_FRAMES = [1, 4, 70, 73]
+
+
+MATLAB73_HEADER = (
+    b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Thu Jan  1 00:00:00 2026 HDF5 schema 1.00 .")
+
+
+def write_nyu_mat(path: Path, frames: list[tuple[np.ndarray, np.ndarray]], *, n_frames: int | None = None) -> Path:
+    """A small ``nyu_depth_v2_labeled.mat`` in the real layout (REFERENCE.md section 1): HDF5 with
+    MATLAB's 512-byte user block and header text, ``images`` (N, 3, 640, 480) uint8 and ``depths``
+    (N, 640, 480) float32, i.e. MATLAB's column-major arrays as h5py sees them.
+
+    With ``n_frames`` larger than ``len(frames)`` the file claims that many frames through HDF5
+    virtual datasets that cycle over the given ones (frame i is frames[i % len(frames)]), so
+    protocols indexing all 1449 labeled frames can run on a file of a few MB."""
+    import h5py
+
+    images = np.stack([rgb.transpose(2, 1, 0) for rgb, _ in frames])  # (k, 3, 640, 480)
+    depths = np.stack([d.T for _, d in frames]).astype(np.float32)  # (k, 640, 480)
+    n = n_frames or len(frames)
+    with h5py.File(path, "w", userblock_size=512) as f:
+        if n == len(frames):
+            f.create_dataset("images", data=images)
+            f.create_dataset("depths", data=depths)
+        else:
+            f.create_dataset("_frames_images", data=images)
+            f.create_dataset("_frames_depths", data=depths)
+            for name, src in (("images", images), ("depths", depths)):
+                layout = h5py.VirtualLayout(shape=(n,) + src.shape[1:], dtype=src.dtype)
+                vsource = h5py.VirtualSource(".", f"_frames_{name}", shape=src.shape)
+                for i in range(n):
+                    layout[i] = vsource[i % len(frames)]
+                f.create_virtual_dataset(name, layout)
+    with open(path, "r+b") as fh:  # MATLAB writes its text header into the user block
+        fh.write(MATLAB73_HEADER.ljust(116, b" "))
+    return path
+
+
+def nyu_real_frames() -> list[tuple[np.ndarray, np.ndarray]]:
+    return [load_nyu_frame(i) for i in NYU_FRAMES]

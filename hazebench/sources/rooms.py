@@ -13,6 +13,7 @@ Frame ``i`` is a pure function of ``(seed, i)``; rendering one 640 x 480 frame t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -21,7 +22,7 @@ import numpy as np
 
 from hazebench.sources.base import Frame, Source, SourceError
 
-__all__ = ["RoomsSource", "render_room", "RENDERER_VERSION", "NYU_INTRINSICS"]
+__all__ = ["RoomsSource", "RoomScene", "room_scene", "render_room", "camera_intrinsics", "RENDERER_VERSION", "NYU_INTRINSICS"]
 
 RENDERER_VERSION = 1
 NYU_INTRINSICS = (518.86, 519.47, 325.58, 253.74)  # fx, fy, cx, cy at 640 x 480
@@ -62,6 +63,13 @@ class RoomsSource(Source):
 
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "seed": self.seed, "size": list(self.size), "renderer_version": RENDERER_VERSION}
+
+
+def camera_intrinsics(size: tuple[int, int]) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) in pixels for an image of ``size = (height, width)``: NYU's, scaled."""
+    h, w = size
+    fx, fy, cx, cy = NYU_INTRINSICS
+    return fx * w / 640.0, fy * h / 480.0, cx * w / 640.0, cy * h / 480.0
 
 
 def _rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -127,20 +135,30 @@ def _palette(rng: np.random.Generator, kind: str) -> np.ndarray:
     return np.clip(base, 0.03, 0.97)
 
 
-def render_room(seed: int, index: int, size: tuple[int, int] = (480, 640)) -> tuple[np.ndarray, np.ndarray]:
-    """Render room ``index`` of scene seed ``seed``: RGB uint8 (H, W, 3), depth float32 metres (H, W)."""
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([RENDERER_VERSION, seed, index])))
-    h, w = size
-    fx, fy, cx, cy = NYU_INTRINSICS
-    sx, sy = w / 640.0, h / 480.0
-    fx, fy, cx, cy = fx * sx, fy * sy, cx * sx, cy * sy
+@dataclasses.dataclass(frozen=True)
+class RoomScene:
+    """The geometry of one room, in metres: the room is the box [0, room_size] (y up), the
+    camera sits at ``camera`` with world-from-camera rotation ``rotation`` (camera x right,
+    y down, z forward), and ``boxes`` are furniture as (low corner, high corner) pairs."""
 
-    # -- the scene (python floats: numpy float64 scalars would promote float32 arrays) -------
+    room_size: tuple[float, float, float]
+    camera: tuple[float, float, float]
+    rotation: np.ndarray
+    boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]
+
+
+def _streams(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
+    geometry, looks = np.random.SeedSequence([RENDERER_VERSION, seed, index]).spawn(2)
+    return np.random.Generator(np.random.PCG64(geometry)), np.random.Generator(np.random.PCG64(looks))
+
+
+def room_scene(seed: int, index: int) -> RoomScene:
+    """The geometry of room ``index`` of scene seed ``seed`` (what :func:`render_room` draws)."""
+    rng, _ = _streams(seed, index)
     room_hi = [rng.uniform(3.0, 6.0), rng.uniform(2.4, 3.1), rng.uniform(4.0, 8.0)]
     cam = [rng.uniform(0.3, 0.7) * room_hi[0], rng.uniform(1.0, 1.7), rng.uniform(0.3, 1.0)]
     # camera y points down, so a positive pitch looks down a little, as a hand-held Kinect does
     rot = _rotation(rng.uniform(-0.55, 0.55), rng.uniform(-0.05, 0.3), rng.uniform(-0.04, 0.04))
-
     boxes = []
     cam_np = np.array(cam)
     for _ in range(int(rng.integers(3, 7))):
@@ -155,8 +173,21 @@ def render_room(seed: int, index: int, size: tuple[int, int] = (480, 640)) -> tu
             hi = np.minimum(lo + [bw, 0.3 if shelf else bh, bd], np.array(room_hi) - 1e-3)
             if np.all(cam_np > lo - 0.4) and np.all(cam_np < hi + 0.4):
                 continue  # keep the camera out of (and not glued to) furniture
-            boxes.append((lo.tolist(), hi.tolist()))
+            boxes.append((tuple(lo.tolist()), tuple(hi.tolist())))
             break
+    return RoomScene(tuple(room_hi), tuple(cam), rot, tuple(boxes))
+
+
+def render_room(seed: int, index: int, size: tuple[int, int] = (480, 640)) -> tuple[np.ndarray, np.ndarray]:
+    """Render room ``index`` of scene seed ``seed``: RGB uint8 (H, W, 3), depth float32 metres (H, W)."""
+    scene = room_scene(seed, index)
+    _, rng = _streams(seed, index)
+    h, w = size
+    fx, fy, cx, cy = camera_intrinsics(size)
+    # python floats: numpy float64 scalars would promote the float32 arrays
+    room_hi, cam, rot = list(scene.room_size), list(scene.camera), scene.rotation
+    boxes = [(list(lo), list(hi)) for lo, hi in scene.boxes]
+    cam_np = np.array(cam)
 
     # -- rays (world direction with camera z = 1, so the hit parameter is the z-depth) -------
     u = (np.arange(w, dtype=np.float32) + np.float32(0.5 - cx)) / np.float32(fx)

@@ -1,0 +1,233 @@
+"""Reading a generated dataset: ``open_dataset(DIR)``.
+
+The format is specified in ``docs/dataset-format.md``. Opening checks that ``dataset.json``
+(written last by the generator) is there, that ``manifest.parquet`` is the one it names
+(sha256) and that every data file exists with its recorded size; every hazy image read is
+checked against the manifest's pixel checksum. :meth:`HazyDataset.verify` hashes every file.
+
+Samples come as float32 images in [0, 1], depth in metres and the transmission recomputed
+exactly as the generator made it (``exp(-beta d / max d)`` from the stored lossless depth,
+in float64, then float32).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import h5py
+import numpy as np
+
+from hazebench import _io, physics
+from hazebench.generate import DATASET_FORMAT_VERSION, PLAN_FILE
+
+__all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION"]
+
+INTERPOLATION = {
+    "bilinear": cv2.INTER_LINEAR,
+    "area": cv2.INTER_AREA,
+    "nearest": cv2.INTER_NEAREST,
+    "bicubic": cv2.INTER_CUBIC,
+}
+
+
+class DatasetError(ValueError):
+    """A folder that is not a complete, intact hazebench dataset."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Sample:
+    """One hazy tuple. Images H x W x 3 float32 in [0, 1]; maps H x W float32."""
+
+    tuple_id: str
+    split: str
+    frame: int
+    draw: int
+    airlight: np.ndarray  # (3,) float32
+    beta: float
+    hazy: np.ndarray
+    clear: np.ndarray
+    depth: np.ndarray  # metres
+    transmission: np.ndarray
+
+
+def open_dataset(path: str | os.PathLike, *, check_pixels: bool = True) -> HazyDataset:
+    """Open a dataset folder written by ``hazebench generate``.
+
+    Parameters
+    ----------
+    path : path-like
+        The folder.
+    check_pixels : bool
+        Check every hazy image read against its checksum in the manifest (about 1 ms each).
+
+    Raises
+    ------
+    DatasetError
+        The folder is missing, incomplete (an interrupted generation), of an unknown format
+        version, or its manifest or files do not match ``dataset.json``.
+    """
+    return HazyDataset(Path(path), check_pixels=check_pixels)
+
+
+class HazyDataset:
+    """A generated dataset: ``ds.splits``, ``ds["test"]`` or ``ds.split("test", size=...)``."""
+
+    def __init__(self, path: Path, *, check_pixels: bool = True):
+        import pandas as pd
+
+        self.path = path
+        self.check_pixels = check_pixels
+        info_path = path / "dataset.json"
+        if not path.is_dir():
+            raise DatasetError(f"dataset folder not found: {path}")
+        if not info_path.exists():
+            hint = (" it holds an interrupted generation: finish it with `hazebench generate ... --resume`"
+                    if (path / PLAN_FILE).exists() else "")
+            raise DatasetError(f"{path} is not a complete hazebench dataset (no dataset.json);{hint}")
+        try:
+            self.info: dict[str, Any] = json.loads(info_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{info_path} is not valid JSON: {exc}") from None
+        version = self.info.get("hazebench_dataset")
+        if version != DATASET_FORMAT_VERSION:
+            raise DatasetError(
+                f"{path}: dataset format version {version!r}; this hazebench reads version {DATASET_FORMAT_VERSION}"
+            )
+        m = self.info["manifest"]
+        manifest_path = path / m["path"]
+        if not manifest_path.exists() or _io.sha256_file(manifest_path) != m["sha256"]:
+            raise DatasetError(f"{manifest_path} is missing or does not match the checksum in dataset.json")
+        for rel, entry in self.info["files"].items():
+            p = path / rel
+            if not p.exists():
+                raise DatasetError(f"{path}: data file {rel} is missing")
+            if p.stat().st_size != entry["bytes"]:
+                raise DatasetError(
+                    f"{path}: data file {rel} has {p.stat().st_size} bytes, dataset.json records {entry['bytes']}"
+                )
+        self.manifest = pd.read_parquet(manifest_path)
+        self.format = self.info["format"]
+        self.protocol = self.info["protocol"]
+        self.fingerprint = self.info["fingerprint"]
+
+    @property
+    def splits(self) -> list[str]:
+        return list(self.info["splits"])
+
+    def __getitem__(self, split: str) -> SplitView:
+        return self.split(split)
+
+    def split(self, name: str, *, size: tuple[int, int] | str | None = None) -> SplitView:
+        """The tuples of split ``name``.
+
+        ``size``: ``None`` for the stored (native) size, ``(height, width)``, or ``"input"``
+        for the protocol's model input size; images are resized with the protocol's
+        ``image_resize`` method and maps with ``map_resize``.
+        """
+        if name not in self.info["splits"]:
+            raise DatasetError(f"{self.path} has no split {name!r}; it has {', '.join(self.splits)}")
+        if size == "input":
+            size = tuple(self.protocol["scoring"]["input_size"])
+        elif size is not None and (
+            isinstance(size, str) or len(size) != 2 or not all(isinstance(v, int) and v > 0 for v in size)
+        ):
+            raise DatasetError(f'size must be None, "input" or (height, width), got {size!r}')
+        rows = self.manifest[self.manifest["split"] == name].reset_index(drop=True)
+        return SplitView(self, name, rows, size)
+
+    def verify(self) -> None:
+        """Hash every data file and compare with dataset.json (reads the whole dataset)."""
+        for rel, entry in self.info["files"].items():
+            if _io.sha256_file(self.path / rel) != entry["sha256"]:
+                raise DatasetError(f"{self.path}: data file {rel} does not match its checksum in dataset.json")
+
+    def __repr__(self) -> str:
+        counts = ", ".join(f"{k} {v['tuples']}" for k, v in self.info["splits"].items())
+        p = self.protocol
+        return f"<HazyDataset {self.path} protocol {p['name']} v{p['version']}, {self.format}: {counts} tuples>"
+
+
+class SplitView(Sequence):
+    """Indexable tuples of one split; ``view[i]`` is a :class:`Sample`."""
+
+    def __init__(self, ds: HazyDataset, name: str, rows, size: tuple[int, int] | None):
+        self.ds, self.name, self.rows, self.size = ds, name, rows, size
+        self._files: dict[str, h5py.File] = {}
+        self._pid = os.getpid()
+        scoring = ds.protocol["scoring"]
+        self._image_interp = INTERPOLATION[scoring["image_resize"]]
+        self._map_interp = INTERPOLATION[scoring["map_resize"]]
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def _h5(self, rel: str) -> h5py.File:
+        if self._pid != os.getpid():  # h5py handles must not cross a fork (DataLoader workers)
+            self._files, self._pid = {}, os.getpid()
+        if rel not in self._files:
+            self._files[rel] = h5py.File(self.ds.path / rel, "r")
+        return self._files[rel]
+
+    def _read(self, r) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        if self.ds.format == "hdf5":
+            f = self._h5(r.file)
+            return f["hazy"][r.row], f["clear"][r.frame_row], f["depth"][r.frame_row], None
+        base = self.ds.path / self.name
+
+        def png(sub, name):
+            img = cv2.imread(str(base / sub / name), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise DatasetError(f"{base / sub / name} cannot be read")
+            return img
+
+        hazy = cv2.cvtColor(png("hazy", f"{r.frame}_{r.draw}.png"), cv2.COLOR_BGR2RGB)
+        clear = cv2.cvtColor(png("clear", f"{r.frame}.png"), cv2.COLOR_BGR2RGB)
+        depth = png("depth", f"{r.frame}.png").astype(np.float32) / np.float32(1000.0)
+        t = png("transmission", f"{r.frame}_{r.draw}.png").astype(np.float32) / np.float32(65535.0)
+        return hazy, clear, depth, t
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"split {self.name!r} has {len(self)} tuples, index {i} is out of range")
+        r = self.rows.iloc[i]
+        hazy8, clear8, depth, t = self._read(r)
+        if self.ds.check_pixels and _io.sha256_array(hazy8) != r.hazy_sha256:
+            raise DatasetError(f"{self.ds.path}: hazy image of tuple {r.tuple_id} does not match its checksum")
+        if t is None:  # HDF5: recomputed exactly as the generator made it
+            t = physics.transmission(depth, beta=float(r.beta), dtype=np.float64).astype(np.float32)
+        hazy = hazy8.astype(np.float32) / np.float32(255.0)
+        clear = clear8.astype(np.float32) / np.float32(255.0)
+        if self.size is not None:
+            hw = (self.size[1], self.size[0])
+            hazy = cv2.resize(hazy, hw, interpolation=self._image_interp)
+            clear = cv2.resize(clear, hw, interpolation=self._image_interp)
+            depth = cv2.resize(depth, hw, interpolation=self._map_interp)
+            t = cv2.resize(t, hw, interpolation=self._map_interp)
+            np.clip(hazy, 0, 1, out=hazy)  # bicubic can overshoot
+            np.clip(clear, 0, 1, out=clear)
+            np.clip(t, 0, 1, out=t)
+        air = np.array([r.airlight_r, r.airlight_g, r.airlight_b], np.float32)
+        return Sample(r.tuple_id, self.name, int(r.frame), int(r.draw), air, float(r.beta), hazy, clear, depth, t)
+
+    def torch(self):
+        """This split as a ``torch.utils.data.Dataset`` of dicts of CHW tensors (needs torch)."""
+        try:
+            import torch  # noqa: F401
+        except ImportError:  # pragma: no cover - depends on the environment
+            raise ImportError("SplitView.torch() needs torch: pip install 'hazebench[nets]'") from None
+        from hazebench._torch_data import TorchSplit
+
+        return TorchSplit(self)
+
+    def close(self) -> None:
+        for f in self._files.values():
+            f.close()
+        self._files = {}

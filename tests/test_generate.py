@@ -1,0 +1,394 @@
+"""The generator and the dataset reader, end to end."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from hazebench import open_dataset
+from hazebench.cli import main
+from hazebench.dataset import DatasetError
+from hazebench.generate import BadFrameError, GenerateError, draw_parameters, generate
+from hazebench.protocol import builtin_protocols, load_protocol
+from hazebench.sources import FolderSource, NYUSource, RoomsSource
+from tests.support import nyu_real_frames, require_shared, write_nyu_mat
+
+
+def small_rooms_protocol(tmp_path: Path, *, train=6, test=4, draws=2, size=(96, 128), name="small") -> Path:
+    """The built-in rooms protocol, shrunk so that tests run in a second."""
+    text = builtin_protocols()["rooms"].read_text()
+    text = (
+        text.replace('name = "rooms"', f'name = "{name}"')
+        .replace("size = [480, 640]", f"size = [{size[0]}, {size[1]}]")
+        .replace("draws_per_frame = 2", f"draws_per_frame = {draws}")
+        .replace("count = 160\nframes = { start = 0, stop = 160 }", f"count = {train}\nframes = {{ start = 0, stop = {train} }}")
+        .replace("count = 40\nframes = { start = 160, stop = 200 }",
+                 f"count = {test}\nframes = {{ start = {train}, stop = {train + test} }}")
+    )
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def rooms_run(tmp_path, out_name="out", **kw):
+    proto = load_protocol(small_rooms_protocol(tmp_path))
+    source = RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size)
+    kw.setdefault("frames_per_shard", 2)
+    return generate(proto, source, tmp_path / out_name, **kw), proto
+
+
+def data_files(folder: Path) -> dict[str, bytes]:
+    """Every file's bytes, dataset.json without its creation time."""
+    out = {}
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            data = p.read_bytes()
+            if p.name == "dataset.json":
+                info = json.loads(data)
+                info.pop("created")
+                data = json.dumps(info, sort_keys=True).encode()
+            out[str(p.relative_to(folder))] = data
+    return out
+
+
+@pytest.fixture(scope="module")
+def nyu_full_mat(tmp_path_factory):
+    """A 1449-frame file in the real layout whose frames cycle over the four real NYU frames."""
+    require_shared()
+    return write_nyu_mat(tmp_path_factory.mktemp("nyu") / "nyu_depth_v2_labeled.mat", nyu_real_frames(), n_frames=1449)
+
+
+@pytest.fixture(scope="module")
+def lee2020_dataset(nyu_full_mat, tmp_path_factory):
+    out = tmp_path_factory.mktemp("lee") / "nyu-haze"
+    generate(load_protocol("lee2020"), NYUSource(nyu_full_mat), out, limit=3, workers=1)
+    return out
+
+
+# -- the numbers -----------------------------------------------------------------------------
+
+
+def test_every_hazy_pixel_is_rounded_scattering_model(lee2020_dataset, nyu_full_mat):
+    """Read with plain h5py, per docs/dataset-format.md: hazy == round(255 (J t + A (1 - t))) with
+    J = clear / 255, t = exp(-beta d / max d), from the stored clear image, depth, airlight, beta."""
+    manifest = pd.read_parquet(lee2020_dataset / "manifest.parquet")
+    source = NYUSource(nyu_full_mat)
+    assert len(manifest) == 2 * 3 * 4  # two splits x 3 frames x 4 draws
+    for r in manifest.itertuples():
+        with h5py.File(lee2020_dataset / r.file, "r") as f:
+            hazy = f["hazy"][r.row]
+            clear = f["clear"][r.frame_row]
+            depth = f["depth"][r.frame_row]
+            assert f["tuple_frame"][r.row] == r.frame and f["draw"][r.row] == r.draw
+            np.testing.assert_array_equal(f["airlight"][r.row], [r.airlight_r, r.airlight_g, r.airlight_b])
+            assert f["beta"][r.row] == r.beta
+        frame = source.read(r.frame)  # stored frames are the source's, upright, in metres
+        np.testing.assert_array_equal(clear, frame.rgb)
+        np.testing.assert_array_equal(depth, frame.depth)
+        j = clear / 255.0
+        t = np.exp(-r.beta * depth.astype(np.float64) / float(depth.max()))
+        a = np.array([r.airlight_r, r.airlight_g, r.airlight_b])
+        expected = np.rint(255 * (j * t[..., None] + a * (1 - t[..., None])))
+        np.testing.assert_array_equal(hazy, expected.astype(np.uint8))
+
+
+def test_lee2020_uses_the_protocol_frames(lee2020_dataset):
+    p = load_protocol("lee2020")
+    m = pd.read_parquet(lee2020_dataset / "manifest.parquet")
+    assert sorted(m[m.split == "train"].frame.unique()) == list(p.splits["train"][:3])
+    assert sorted(m[m.split == "test"].frame.unique()) == list(p.splits["test"][:3])
+    info = json.loads((lee2020_dataset / "dataset.json").read_text())
+    assert info["protocol"]["name"] == "lee2020" and info["protocol"]["version"] == p.version
+    assert info["source"]["kind"] == "nyu" and len(info["source"]["fingerprint"]) == 64
+
+
+def test_reader_gives_exact_transmission_and_unit_images(lee2020_dataset):
+    ds = open_dataset(lee2020_dataset)
+    s = ds["test"][0]
+    t = np.exp(-s.beta * s.depth.astype(np.float64) / float(s.depth.max()))
+    np.testing.assert_array_equal(s.transmission, t.astype(np.float32))
+    assert s.hazy.dtype == np.float32 and 0 <= s.hazy.min() and s.hazy.max() <= 1
+    assert s.clear.shape == (480, 640, 3) and s.depth.shape == (480, 640)
+    assert 0 < s.transmission.min() and s.transmission.max() <= 1
+    resized = ds.split("test", size="input")[0]
+    assert resized.hazy.shape == (512, 512, 3) and resized.depth.shape == (512, 512)
+    assert ds.split("test", size=(240, 320))[1].transmission.shape == (240, 320)
+
+
+def test_draws_fall_in_the_protocol_ranges(tmp_path):
+    summary, proto = rooms_run(tmp_path)
+    m = pd.read_parquet(summary.out / "manifest.parquet")
+    assert m.airlight.between(0.5, 1.0).all() and m.beta.between(0.4, 1.6).all()
+    assert (m.airlight_r == m.airlight_g).all() and (m.airlight_g == m.airlight_b).all()  # grey
+    assert m[["airlight", "beta"]].drop_duplicates().shape[0] == len(m)
+    for r in m.itertuples():
+        air, beta = draw_parameters(proto, r.frame, r.draw)
+        assert air[0] == r.airlight and beta == r.beta
+
+
+def test_rgb_airlight_draws_one_value_per_channel(tmp_path):
+    proto = load_protocol(small_rooms_protocol(tmp_path))
+    import dataclasses
+
+    rgb_proto = dataclasses.replace(proto, haze=dataclasses.replace(proto.haze, airlight_channels="rgb"))
+    air, _ = draw_parameters(rgb_proto, 3, 1)
+    assert len(set(air.tolist())) == 3 and all(0.5 <= a <= 1.0 for a in air)
+
+
+def test_train_and_test_never_share_a_frame(tmp_path):
+    summary, _ = rooms_run(tmp_path)
+    m = pd.read_parquet(summary.out / "manifest.parquet")
+    assert not set(m[m.split == "train"].frame) & set(m[m.split == "test"].frame)
+
+
+# -- reproducibility ----------------------------------------------------------------------------
+
+
+def test_output_is_byte_identical_across_runs_and_worker_counts(tmp_path):
+    one, _ = rooms_run(tmp_path, "one", workers=1)
+    two, _ = rooms_run(tmp_path, "two", workers=2)
+    again, _ = rooms_run(tmp_path, "again", workers=1)
+    a, b, c = data_files(one.out), data_files(two.out), data_files(again.out)
+    assert a == b == c
+    assert sum(name.endswith(".h5") for name in a) == 5  # 3 train + 2 test shards
+
+
+def test_a_subset_gives_the_same_tuples(tmp_path):
+    full, _ = rooms_run(tmp_path, "full")
+    part, _ = rooms_run(tmp_path, "part", limit=3)
+    mf = pd.read_parquet(full.out / "manifest.parquet").set_index("tuple_id")
+    mp = pd.read_parquet(part.out / "manifest.parquet").set_index("tuple_id")
+    assert len(mp) == 2 * 3 * 2
+    assert (mp.hazy_sha256 == mf.loc[mp.index].hazy_sha256).all()
+    assert (mp.beta == mf.loc[mp.index].beta).all()
+
+
+def test_interrupted_run_resumes_to_identical_output(tmp_path):
+    reference, _ = rooms_run(tmp_path, "reference")
+
+    def stop_midway(done, total):
+        if done >= 10:  # two shards of 4 tuples done, the third half made
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        rooms_run(tmp_path, "resumed", on_progress=stop_midway)
+    out = tmp_path / "resumed"
+    # nothing half-written looks complete
+    assert not (out / "dataset.json").exists() and not (out / "manifest.parquet").exists()
+    assert not [p for p in out.rglob("*") if ".tmp-" in p.name]
+    for h5 in out.rglob("*.h5"):
+        assert h5.with_suffix(".json").exists(), f"{h5} has no completion record"
+    assert len(list(out.rglob("shard-*.json"))) == 2
+    with pytest.raises(DatasetError, match=r"interrupted generation: finish it with .*--resume"):
+        open_dataset(out)
+    with pytest.raises(GenerateError, match=r"holds an interrupted generation: pass --resume"):
+        rooms_run(tmp_path, "resumed")
+    summary, _ = rooms_run(tmp_path, "resumed", resume=True)
+    assert summary.tuples == 20
+    assert data_files(out) == data_files(reference.out)
+    again, _ = rooms_run(tmp_path, "resumed", resume=True)
+    assert again.already_complete
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_the_cli_then_resume(tmp_path):
+    """A real SIGINT to `hazebench generate` with two workers: exit 130, the message, then
+    --resume finishes byte-identical to an uninterrupted run."""
+    proto = small_rooms_protocol(tmp_path, train=24, test=8, size=(240, 320))
+    args = [sys.executable, "-m", "hazebench.cli", "generate", "--protocol", str(proto),
+            "--frames-per-shard", "1", "--workers", "2"]
+    ref = subprocess.run(args + ["--out", str(tmp_path / "ref")], capture_output=True, text=True)
+    assert ref.returncode == 0, ref.stderr
+    out = tmp_path / "cut"
+    proc = subprocess.Popen(args + ["--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while len(list(out.rglob("shard-*.json"))) < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "--resume" in err
+    assert not (out / "dataset.json").exists()
+    done = subprocess.run(args + ["--out", str(out), "--resume"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert data_files(out) == data_files(tmp_path / "ref")
+
+
+# -- the PNG format ----------------------------------------------------------------------------
+
+
+def test_png_format_holds_the_same_tuples(tmp_path):
+    h5, _ = rooms_run(tmp_path, "h5")
+    png, _ = rooms_run(tmp_path, "png", fmt="png")
+    mh = pd.read_parquet(h5.out / "manifest.parquet")
+    mp = pd.read_parquet(png.out / "manifest.parquet")
+    assert (mh.hazy_sha256 == mp.hazy_sha256).all()
+    assert (png.out / "test" / "hazy" / "6_1.png").exists() and (png.out / "test" / "clear" / "6.png").exists()
+    a, b = open_dataset(h5.out)["test"][3], open_dataset(png.out)["test"][3]
+    np.testing.assert_array_equal(a.hazy, b.hazy)
+    np.testing.assert_array_equal(a.clear, b.clear)
+    np.testing.assert_allclose(b.depth, a.depth, atol=0.5e-3 + 1e-6)  # millimetre PNG
+    np.testing.assert_allclose(b.transmission, a.transmission, atol=0.5 / 65535 + 1e-7)  # 16-bit PNG
+
+
+# -- the reader refuses what does not match ----------------------------------------------------
+
+
+def test_reader_refuses_a_changed_manifest(tmp_path):
+    summary, _ = rooms_run(tmp_path)
+    m = pd.read_parquet(summary.out / "manifest.parquet")
+    m.loc[0, "beta"] = 1.0
+    m.to_parquet(summary.out / "manifest.parquet", index=False)
+    with pytest.raises(DatasetError, match=r"manifest.parquet is missing or does not match the checksum"):
+        open_dataset(summary.out)
+
+
+def test_reader_refuses_changed_data(tmp_path):
+    summary, _ = rooms_run(tmp_path)
+    shard = summary.out / "test" / "shard-0000.h5"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # same size, different bytes
+    shard.write_bytes(bytes(data))
+    ds = open_dataset(summary.out)
+    with pytest.raises(DatasetError, match=r"test/shard-0000.h5 does not match its checksum"):
+        ds.verify()
+    with open(shard, "ab") as fh:
+        fh.write(b"x")
+    with pytest.raises(DatasetError, match=r"test/shard-0000.h5 has \d+ bytes, dataset.json records"):
+        open_dataset(summary.out)
+
+
+def test_reader_checks_each_hazy_image(tmp_path):
+    summary, _ = rooms_run(tmp_path)
+    ds = open_dataset(summary.out)
+    ds.manifest.loc[ds.manifest.tuple_id == "00006_0", "hazy_sha256"] = "0" * 64
+    with pytest.raises(DatasetError, match=r"hazy image of tuple 00006_0 does not match its checksum"):
+        ds["test"][0]
+
+
+def test_reader_errors(tmp_path):
+    with pytest.raises(DatasetError, match=r"dataset folder not found"):
+        open_dataset(tmp_path / "none")
+    summary, _ = rooms_run(tmp_path)
+    ds = open_dataset(summary.out)
+    with pytest.raises(DatasetError, match=r"has no split 'val'; it has train, test"):
+        ds.split("val")
+    with pytest.raises(DatasetError, match=r'size must be None, "input" or \(height, width\)'):
+        ds.split("test", size=(0, 5))
+    with pytest.raises(IndexError, match=r"split 'test' has 8 tuples"):
+        ds["test"][8]
+
+
+def test_torch_adapter(tmp_path):
+    torch = pytest.importorskip("torch")
+    summary, _ = rooms_run(tmp_path)
+    item = open_dataset(summary.out).split("test").torch()[0]
+    assert item["hazy"].shape == (3, 96, 128) and item["depth"].shape == (1, 96, 128)
+    assert item["hazy"].dtype == torch.float32 and item["tuple_id"] == "00006_0"
+
+
+# -- errors before anything is written --------------------------------------------------------
+
+
+def test_error_out_not_empty(tmp_path):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "x").write_text("mine")
+    with pytest.raises(GenerateError, match=r"is not empty"):
+        rooms_run(tmp_path)
+    assert (tmp_path / "out" / "x").read_text() == "mine"
+
+
+def test_error_complete_dataset_is_not_overwritten(tmp_path):
+    rooms_run(tmp_path)
+    with pytest.raises(GenerateError, match=r"already holds a complete dataset; choose another --out"):
+        rooms_run(tmp_path)
+
+
+def test_error_resume_with_other_arguments(tmp_path):
+    with pytest.raises(KeyboardInterrupt):
+        rooms_run(tmp_path, on_progress=lambda d, t: (_ for _ in ()).throw(KeyboardInterrupt) if d >= 4 else None)
+    with pytest.raises(GenerateError, match=r"made with other arguments \(differs in: frames, limit\)"):
+        rooms_run(tmp_path, resume=True, limit=2)
+
+
+def test_error_protocol_and_source_disagree(tmp_path):
+    with pytest.raises(GenerateError, match=r"made for the 'nyu' source, got a 'rooms' source"):
+        generate(load_protocol("lee2020"), RoomsSource(), tmp_path / "x")
+
+
+def test_error_frame_beyond_the_source_before_writing(tmp_path):
+    require_shared()
+    small = write_nyu_mat(tmp_path / "small.mat", nyu_real_frames())
+    with pytest.raises(GenerateError, match=r"uses frame 1448, but the source has only 4 frames"):
+        generate(load_protocol("lee2020"), NYUSource(small), tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+def _bad_folder(tmp_path) -> Path:
+    folder = tmp_path / "rgbd"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for name in ("a", "b", "c"):
+        np.save(folder / f"{name}_rgb.npy", rng.integers(0, 256, (32, 40, 3), dtype=np.uint8))
+        depth = rng.uniform(1, 5, (32, 40)).astype(np.float32)
+        if name == "b":
+            depth[3, 4] = np.nan
+        np.save(folder / f"{name}_depth.npy", depth)
+    return folder
+
+
+def test_error_bad_frame_stops_with_its_name(tmp_path):
+    with pytest.raises(BadFrameError, match=r"frame 1 \(b\): depth has 1 non-finite value"):
+        generate(load_protocol("folder"), FolderSource(_bad_folder(tmp_path)), tmp_path / "out")
+
+
+def test_skip_bad_skips_and_lists(tmp_path):
+    summary = generate(load_protocol("folder"), FolderSource(_bad_folder(tmp_path)), tmp_path / "out", skip_bad=True)
+    assert summary.tuples == 2 * 4 and [s["name"] for s in summary.skipped] == ["b"]
+    info = json.loads((tmp_path / "out" / "dataset.json").read_text())
+    assert info["skipped"][0]["frame"] == 1 and "non-finite" in info["skipped"][0]["reason"]
+    ds = open_dataset(tmp_path / "out")
+    assert sorted(ds.manifest.frame.unique()) == [0, 2]
+    assert ds["test"][7].frame == 2
+
+
+# -- the CLI -----------------------------------------------------------------------------------
+
+
+def test_cli_generate_default_rooms(tmp_path):
+    result = CliRunner().invoke(main, ["generate", "--out", str(tmp_path / "demo"), "--limit", "2", "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    assert "made 8 tuples from 4 frames of protocol rooms v1" in result.output
+    assert "tuples/s" in result.output  # the progress line
+    ds = open_dataset(tmp_path / "demo")
+    assert ds.splits == ["train", "test"] and ds["train"][0].hazy.shape == (480, 640, 3)
+    again = CliRunner().invoke(main, ["generate", "--out", str(tmp_path / "demo"), "--limit", "2", "--workers", "1",
+                                      "--resume"])
+    assert again.exit_code == 0 and "already complete" in again.output
+
+
+def test_cli_generate_nyu(nyu_full_mat, tmp_path):
+    result = CliRunner().invoke(main, ["generate", "--protocol", "lee2020", "--nyu", str(nyu_full_mat),
+                                       "--out", str(tmp_path / "nyu-haze"), "--limit", "1", "--split", "test"])
+    assert result.exit_code == 0, result.output
+    assert open_dataset(tmp_path / "nyu-haze").splits == ["test"]
+
+
+def test_cli_generate_usage_errors(tmp_path):
+    r = CliRunner().invoke(main, ["generate", "--source", "nyu", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "--source nyu needs --nyu PATH" in r.output
+    r = CliRunner().invoke(main, ["generate", "--protocol", "lee2020", "--source", "rooms", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "indexes frames of the 'nyu' source" in r.output
+    r = CliRunner().invoke(main, ["generate", "--nyu", str(tmp_path / "none.mat"), "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and r.output.startswith("hazebench: error: NYU file not found")
+    assert not (tmp_path / "x").exists()
