@@ -186,5 +186,43 @@ def generate(protocol_name, source_kind, nyu, folder, depth_scale, depth_suffix,
     )
 
 
+# -- fetch-nyu ------------------------------------------------------------------------------
+
+
+@main.command("fetch-nyu")
+@click.option("--out", "out_dir", default="nyu", show_default=True, type=click.Path(file_okay=False, path_type=str),
+              help="Folder for nyu_depth_v2_labeled.mat and splits.mat.")
+@click.option("--url", "labeled_url", metavar="URL", help="Where to get the labeled .mat [default: the NYU server].")
+@click.option("--splits-url", metavar="URL", help="Where to get splits.mat [default: the NYU server].")
+def fetch_nyu(out_dir: str, labeled_url: str | None, splits_url: str | None) -> None:
+    """Download the NYU-Depth V2 labeled set (2.8 GB) and its official split.
+
+    An interrupted download resumes where it stopped when run again.
+    """
+    from pathlib import Path
+
+    from hazebench.fetch import KNOWN_FILES, NYU_LABELED_URL, NYU_SPLITS_URL, download
+    from hazebench.progress import Progress
+    from hazebench.sources import NYUSource, read_nyu_splits
+
+    out = Path(out_dir)
+    paths = {}
+    for name, url in (("splits.mat", splits_url or NYU_SPLITS_URL), ("nyu_depth_v2_labeled.mat", labeled_url or NYU_LABELED_URL)):
+        known = KNOWN_FILES[name]
+        bar = Progress(f"fetch {name}", "MB")
+        try:
+            paths[name] = download(url, out / name, expected_bytes=known["bytes"], expected_sha256=known["sha256"],
+                                   on_progress=lambda done, total: bar.update(done // 1_000_000, total // 1_000_000))
+        except KeyboardInterrupt:
+            bar.close()
+            click.echo(f"hazebench: interrupted; run the same command again to resume {name}", err=True)
+            sys.exit(130)
+        bar.close()
+    read_nyu_splits(paths["splits.mat"])
+    n = len(NYUSource(paths["nyu_depth_v2_labeled.mat"]))  # the layout is checked on open
+    click.echo(f"{paths['nyu_depth_v2_labeled.mat']} ({n} frames) and {paths['splits.mat']} are ready:")
+    click.echo(f"  hazebench generate --protocol lee2020 --nyu {paths['nyu_depth_v2_labeled.mat']} --out nyu-haze")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

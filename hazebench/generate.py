@@ -33,6 +33,7 @@ from typing import Any
 import cv2
 import h5py
 import numpy as np
+from isal import isal_zlib
 
 from hazebench import __version__, _io, physics
 from hazebench.protocol import Protocol
@@ -124,15 +125,24 @@ def _check_frame(frame: Frame) -> None:
         raise BadFrameError(f"{label}: {exc}") from None
 
 
-def _haze_u8(clear64: np.ndarray, depth: np.ndarray, airlight: np.ndarray, beta: float):
-    hazy, t = physics.synthesize_haze(clear64, depth, airlight=airlight, beta=beta, dtype=np.float64)
-    hazy *= 255.0
-    np.rint(hazy, out=hazy)  # round, not truncate: what an 8-bit camera would record
-    return hazy.astype(np.uint8), t
+def _deflate(data) -> bytes:
+    # ISA-L's deflate writes standard zlib streams (what HDF5's gzip filter reads) about 8x
+    # faster than zlib at level 1, for files about 7% larger.
+    return isal_zlib.compress(data, GZIP_LEVEL)
+
+
+def _byte_shuffle(arr: np.ndarray) -> bytes:
+    """HDF5's shuffle filter: byte k of every element together, for k = 0 .. itemsize - 1."""
+    return np.ascontiguousarray(arr.view(np.uint8).reshape(-1, arr.dtype.itemsize).T).tobytes()
 
 
 class _HDF5Writer:
-    """One shard file: frames' clear and depth once, every tuple's hazy image."""
+    """One shard file: frames' clear and depth once, every tuple's hazy image.
+
+    Images are chunked one per chunk with HDF5's gzip filter (and shuffle for depth), so
+    plain h5py reads them; the chunks are compressed here, in the worker, and written with
+    ``write_direct_chunk``. Arrays are resizable so that skipped bad frames leave no rows.
+    """
 
     def __init__(self, path: Path, n_frames: int, n_tuples: int, shape: tuple[int, int], task: _ShardTask):
         h, w = shape
@@ -143,11 +153,12 @@ class _HDF5Writer:
         self.f.attrs["split"] = task.split
         self.f.attrs["shard"] = task.shard
         gz = dict(compression="gzip", compression_opts=GZIP_LEVEL, track_times=False)
-        self.clear = self.f.create_dataset("clear", (n_frames, h, w, 3), np.uint8, chunks=(1, h, w, 3), **gz)
-        self.depth = self.f.create_dataset(
-            "depth", (n_frames, h, w), np.float32, chunks=(1, h, w), shuffle=True, **gz
-        )
-        self.hazy = self.f.create_dataset("hazy", (n_tuples, h, w, 3), np.uint8, chunks=(1, h, w, 3), **gz)
+        self.clear = self.f.create_dataset("clear", (n_frames, h, w, 3), np.uint8, chunks=(1, h, w, 3),
+                                           maxshape=(None, h, w, 3), **gz)
+        self.depth = self.f.create_dataset("depth", (n_frames, h, w), np.float32, chunks=(1, h, w),
+                                           maxshape=(None, h, w), shuffle=True, **gz)
+        self.hazy = self.f.create_dataset("hazy", (n_tuples, h, w, 3), np.uint8, chunks=(1, h, w, 3),
+                                          maxshape=(None, h, w, 3), **gz)
         self.frame = np.zeros(n_frames, np.int64)
         self.t_frame = np.zeros(n_tuples, np.int64)
         self.t_row = np.zeros(n_tuples, np.int64)
@@ -156,16 +167,21 @@ class _HDF5Writer:
         self.t_beta = np.zeros(n_tuples, np.float64)
 
     def add_frame(self, row: int, frame: Frame) -> None:
-        self.clear[row] = frame.rgb
-        self.depth[row] = frame.depth
+        self.clear.id.write_direct_chunk((row, 0, 0, 0), _deflate(np.ascontiguousarray(frame.rgb)))
+        depth = np.ascontiguousarray(frame.depth, dtype=np.float32)
+        self.depth.id.write_direct_chunk((row, 0, 0), _deflate(_byte_shuffle(depth)))
         self.frame[row] = frame.index
 
-    def add_tuple(self, i: int, row: int, frame: Frame, draw: int, air, beta, hazy8, t) -> None:
-        self.hazy[i] = hazy8
+    def add_tuple(self, i: int, row: int, frame: Frame, draw: int, air, beta, hazy8) -> None:
+        self.hazy.id.write_direct_chunk((i, 0, 0, 0), _deflate(hazy8))
         self.t_frame[i], self.t_row[i], self.t_draw[i] = frame.index, row, draw
         self.t_air[i], self.t_beta[i] = air, beta
 
     def close(self, n_frames: int, n_tuples: int) -> None:
+        if n_frames < self.clear.shape[0]:  # bad frames were skipped
+            self.clear.resize(n_frames, axis=0)
+            self.depth.resize(n_frames, axis=0)
+            self.hazy.resize(n_tuples, axis=0)
         kw = dict(track_times=False)
         self.f.create_dataset("frame", data=self.frame[:n_frames], **kw)
         self.f.create_dataset("tuple_frame", data=self.t_frame[:n_tuples], **kw)
@@ -217,7 +233,6 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
             shape = frame.depth.shape
             if task.fmt == "hdf5" and writer is None:
                 writer = _HDF5Writer(h5_tmp, len(task.frames), len(task.frames) * draws, shape, task)
-            clear64 = frame.rgb / 255.0
             depth_max = float(frame.depth.max())
             info = {"frame": frame.index, "name": frame.name, "row": n_frames,
                     "clear_sha256": _io.sha256_array(frame.rgb), "depth_sha256": _io.sha256_array(frame.depth),
@@ -228,12 +243,12 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
                 written_png += _write_png_frame(out, task.split, frame)
             for draw in range(draws):
                 air, beta = draw_parameters(task.protocol, frame.index, draw)
-                hazy8, t = _haze_u8(clear64, frame.depth, air, beta)
+                hazy8, t = physics.quantised_haze(frame.rgb, frame.depth, airlight=air, beta=beta)
                 row = {"tuple_id": f"{frame.index:05d}_{draw}", "frame": frame.index, "draw": draw,
                        "airlight": [float(a) for a in air], "beta": beta, "row": n_tuples, "frame_row": n_frames,
                        "hazy_sha256": _io.sha256_array(hazy8)}
                 if writer is not None:
-                    writer.add_tuple(n_tuples, n_frames, frame, draw, air, beta, hazy8, t)
+                    writer.add_tuple(n_tuples, n_frames, frame, draw, air, beta, hazy8)
                 else:
                     written_png += _write_png_tuple(out, task.split, frame.index, draw, hazy8, t)
                 record["tuples"].append(row)
@@ -246,8 +261,6 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
         if writer is not None:
             writer.close(n_frames, n_tuples)
             writer = None
-            if n_frames < len(task.frames):
-                _shrink_hdf5(h5_tmp, n_frames, n_tuples)
             os.replace(h5_tmp, h5_final)
             record["files"][f"{stem}.h5"] = _file_entry(h5_final)
         for p in written_png:
@@ -262,22 +275,6 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
         with contextlib.suppress(FileNotFoundError):
             h5_tmp.unlink()
         task.source.close()
-
-
-def _shrink_hdf5(path: Path, n_frames: int, n_tuples: int) -> None:
-    """Rewrite a shard whose bad frames were skipped so its arrays hold only good rows."""
-    tmp2 = path.with_name(path.name + ".shrink")
-    with h5py.File(path, "r") as src, h5py.File(tmp2, "w", libver="earliest", track_order=False) as dst:
-        for k, v in src.attrs.items():
-            dst.attrs[k] = v
-        for name in ("clear", "depth", "hazy", "frame", "tuple_frame", "tuple_row", "draw", "airlight", "beta"):
-            ds = src[name]
-            n = n_tuples if name == "hazy" else n_frames if name in ("clear", "depth") else ds.shape[0]
-            kw = dict(track_times=False)
-            if ds.chunks and name in ("clear", "depth", "hazy"):
-                kw.update(chunks=ds.chunks, compression="gzip", compression_opts=GZIP_LEVEL, shuffle=ds.shuffle)
-            dst.create_dataset(name, data=ds[:n], **kw)
-    os.replace(tmp2, path)
 
 
 def _file_entry(path: Path) -> dict[str, Any]:
@@ -330,6 +327,12 @@ def _worker_run(task: _ShardTask) -> dict[str, Any]:
 # -- the run ------------------------------------------------------------------------------------
 
 
+def _compression_id() -> str:
+    from importlib.metadata import version
+
+    return f"deflate level {GZIP_LEVEL} by isal {version('isal')}"
+
+
 def _plan(protocol: Protocol, source: Source, splits: Sequence[str], fmt: str, limit: int | None,
           skip_bad: bool, frames_per_shard: int) -> dict[str, Any]:
     frames = {}
@@ -344,7 +347,7 @@ def _plan(protocol: Protocol, source: Source, splits: Sequence[str], fmt: str, l
         "frames_per_shard": frames_per_shard,
         "skip_bad": skip_bad,
         "limit": limit,
-        "gzip_level": GZIP_LEVEL if fmt == "hdf5" else None,
+        "compression": _compression_id() if fmt == "hdf5" else None,
         "frames": frames,
     }
 

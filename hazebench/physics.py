@@ -31,6 +31,7 @@ from hazebench import _checks
 __all__ = [
     "transmission",
     "synthesize_haze",
+    "quantised_haze",
     "recover_radiance",
     "depth_from_transmission",
     "as_airlight",
@@ -210,6 +211,55 @@ def synthesize_haze(clear, depth, *, airlight, beta, dtype=np.float32) -> tuple[
     hazy += a
     np.clip(hazy, 0.0, 1.0, out=hazy)
     return hazy, t
+
+
+def quantised_haze(clear, depth, *, airlight, beta) -> tuple[np.ndarray, np.ndarray]:
+    r"""The 8-bit hazy image a camera would record of an 8-bit clear image (Eq. 1 and 3).
+
+    .. math:: I_8 = \operatorname{round}\bigl(255\,(J\,t + \alpha\,(1 - t))\bigr),
+              \qquad J = \text{clear} / 255
+
+    computed in float64 as :math:`\text{clear}\cdot t + 255\,\alpha\,(1 - t)` (the same value;
+    halves round to even, and no float64 value of this formula falls within rounding error of
+    a half in practice). This is what ``hazebench generate`` stores.
+
+    Parameters
+    ----------
+    clear : (H, W, 3) uint8 array
+        The clear image.
+    depth, airlight, beta
+        As :func:`synthesize_haze`.
+
+    Returns
+    -------
+    hazy : numpy.ndarray
+        (H, W, 3) uint8.
+    t : numpy.ndarray
+        (H, W) float64 transmission.
+
+    Raises
+    ------
+    ValueError
+        A clear image that is not H x W x 3 uint8, mismatched shapes, and everything
+        :func:`transmission` and :func:`as_airlight` refuse.
+    """
+    clear = np.asarray(clear)
+    if clear.dtype != np.uint8:
+        raise ValueError(f"clear must be an 8-bit image (uint8), got dtype {clear.dtype}")
+    _checks.require_image(clear, "clear")
+    depth = _check_depth(depth)
+    _checks.require_same_hw(clear, "clear", depth, "depth")
+    a255 = _airlight64(airlight) * 255.0
+    t = transmission(depth, beta=beta, dtype=np.float64)
+    one_minus_t = 1.0 - t
+    hazy = clear.astype(np.float64)
+    hazy *= t[..., None]
+    if a255[0] == a255[1] == a255[2]:
+        hazy += (one_minus_t * a255[0])[..., None]
+    else:
+        hazy += one_minus_t[..., None] * a255
+    np.rint(hazy, out=hazy)
+    return hazy.astype(np.uint8), t
 
 
 def recover_radiance(hazy, transmission, *, airlight, t_min=0.1) -> np.ndarray:

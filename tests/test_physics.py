@@ -280,3 +280,29 @@ def test_error_dtype():
     _, depth = _scene()
     with pytest.raises(ValueError, match=r"dtype must be float32 or float64, got float16"):
         physics.transmission(depth, beta=1.0, dtype=np.float16)
+
+
+def test_quantised_haze_is_rounded_float64_haze(nyu_frame):
+    """The generator's 8-bit haze: round(255 I) with I from synthesize_haze in float64."""
+    rgb, depth = nyu_frame
+    for airlight in (0.73, (0.55, 0.8, 0.95)):
+        hazy8, t = physics.quantised_haze(rgb, depth, airlight=airlight, beta=1.1)
+        ref, t_ref = physics.synthesize_haze(rgb / 255.0, depth, airlight=airlight, beta=1.1, dtype=np.float64)
+        np.testing.assert_array_equal(hazy8, np.rint(ref * 255).astype(np.uint8))
+        np.testing.assert_array_equal(t, t_ref)
+        assert hazy8.dtype == np.uint8 and t.dtype == np.float64
+
+
+def test_quantised_haze_hand_value():
+    """clear 51 (J = 0.2), A = 0.9, t = exp(-0.8) at the far pixel: 255 I = 51 t + 229.5 (1 - t)
+    = 149.25..., stored as 149."""
+    clear = np.full((1, 2, 3), 51, np.uint8)
+    hazy8, _ = physics.quantised_haze(clear, np.array([[5.0, 10.0]]), airlight=0.9, beta=0.8)
+    t = math.exp(-0.8)
+    assert round(51 * t + 229.5 * (1 - t)) == 149 and hazy8[0, 1, 0] == 149
+
+
+def test_error_quantised_haze_needs_uint8():
+    clear, depth = _scene()
+    with pytest.raises(ValueError, match=r"clear must be an 8-bit image \(uint8\), got dtype float64"):
+        physics.quantised_haze(clear, depth, airlight=0.8, beta=1.0)

@@ -1,0 +1,148 @@
+"""Resumable downloads, against a small HTTP server on 127.0.0.1."""
+
+from __future__ import annotations
+
+import hashlib
+import http.server
+import threading
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from hazebench.cli import main
+from hazebench.fetch import DownloadError, download
+from tests.support import SHARED_DATA, nyu_real_frames, require_shared, write_nyu_mat
+
+
+class _Server:
+    """Serves ``files`` (name -> bytes) with Range support. ``cut_after[name] = n`` makes the
+    next response for ``name`` announce the full length but close after ``n`` body bytes;
+    ``ignore_range`` answers every request with the whole file (200)."""
+
+    def __init__(self, files):
+        self.files, self.cut_after, self.ignore_range, self.requests = dict(files), {}, False, []
+        outer = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def log_message(self, *args):  # keep test output clean
+                pass
+
+            def do_GET(self):
+                name = self.path.lstrip("/")
+                outer.requests.append((name, self.headers.get("Range")))
+                if name not in outer.files:
+                    self.send_error(404)
+                    return
+                data = outer.files[name]
+                start = 0
+                rng = self.headers.get("Range")
+                if rng and not outer.ignore_range:
+                    start = int(rng.split("=")[1].split("-")[0])
+                    if start >= len(data):
+                        self.send_error(416)
+                        return
+                    self.send_response(206)
+                    self.send_header("Content-Range", f"bytes {start}-{len(data) - 1}/{len(data)}")
+                else:
+                    self.send_response(200)
+                body = data[start:]
+                self.send_header("Content-Length", str(len(body)))
+                self.end_headers()
+                cut = outer.cut_after.pop(name, None)
+                self.wfile.write(body if cut is None else body[:cut])
+                if cut is not None:
+                    self.wfile.flush()
+                    self.close_connection = True
+
+        self.httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}"
+        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+PAYLOAD = np.random.default_rng(0).integers(0, 256, 3_000_000, dtype=np.uint8).tobytes()
+SHA = hashlib.sha256(PAYLOAD).hexdigest()
+
+
+def test_download_whole_file(tmp_path):
+    with _Server({"f.bin": PAYLOAD}) as srv:
+        seen = []
+        path = download(f"{srv.url}/f.bin", tmp_path / "f.bin", expected_sha256=SHA,
+                        on_progress=lambda d, t: seen.append((d, t)), chunk_size=1 << 18)
+    assert path.read_bytes() == PAYLOAD
+    assert seen[-1] == (len(PAYLOAD), len(PAYLOAD)) and len(seen) > 3
+    assert not (tmp_path / "f.bin.part").exists()
+
+
+def test_interrupted_transfer_resumes_with_range(tmp_path):
+    with _Server({"f.bin": PAYLOAD}) as srv:
+        srv.cut_after["f.bin"] = 1_234_567
+        with pytest.raises(DownloadError, match=r"broke off at 1234567 of 3000000 bytes.*run again to resume"):
+            download(f"{srv.url}/f.bin", tmp_path / "f.bin", expected_sha256=SHA)
+        assert (tmp_path / "f.bin.part").stat().st_size == 1_234_567
+        assert not (tmp_path / "f.bin").exists(), "a partial download never carries the final name"
+        download(f"{srv.url}/f.bin", tmp_path / "f.bin", expected_sha256=SHA)
+        assert srv.requests == [("f.bin", None), ("f.bin", "bytes=1234567-")]
+    assert (tmp_path / "f.bin").read_bytes() == PAYLOAD
+
+
+def test_server_ignoring_range_restarts_cleanly(tmp_path):
+    with _Server({"f.bin": PAYLOAD}) as srv:
+        srv.cut_after["f.bin"] = 100_000
+        with pytest.raises(DownloadError):
+            download(f"{srv.url}/f.bin", tmp_path / "f.bin")
+        srv.ignore_range = True
+        download(f"{srv.url}/f.bin", tmp_path / "f.bin", expected_bytes=len(PAYLOAD))
+    assert (tmp_path / "f.bin").read_bytes() == PAYLOAD
+
+
+def test_complete_file_is_not_downloaded_again(tmp_path):
+    with _Server({"f.bin": PAYLOAD}) as srv:
+        download(f"{srv.url}/f.bin", tmp_path / "f.bin")
+        download(f"{srv.url}/f.bin", tmp_path / "f.bin", expected_sha256=SHA)
+        assert len(srv.requests) == 1
+
+
+def test_error_checksum_mismatch_removes_the_partial_file(tmp_path):
+    with _Server({"f.bin": PAYLOAD}) as srv:
+        with pytest.raises(DownloadError, match=r"has sha256 .* expected 0+; the partial file was removed"):
+            download(f"{srv.url}/f.bin", tmp_path / "f.bin", expected_sha256="0" * 64)
+    assert not (tmp_path / "f.bin").exists() and not (tmp_path / "f.bin.part").exists()
+
+
+def test_error_size_mismatch(tmp_path):
+    with _Server({"f.bin": PAYLOAD}) as srv:
+        with pytest.raises(DownloadError, match=r"has 3000000 bytes, expected 3000001"):
+            download(f"{srv.url}/f.bin", tmp_path / "f.bin", expected_bytes=3_000_001)
+
+
+def test_error_not_found(tmp_path):
+    with _Server({}) as srv:
+        with pytest.raises(DownloadError, match=r"HTTP 404"):
+            download(f"{srv.url}/nope", tmp_path / "nope")
+
+
+def test_cli_fetch_nyu(tmp_path):
+    """The whole command against the local server: splits.mat (checked against its known
+    checksum) and a small labeled file in the real layout, checked by opening it."""
+    require_shared()
+    labeled = write_nyu_mat(tmp_path / "src.mat", nyu_real_frames()).read_bytes()
+    splits = (SHARED_DATA / "nyu_meta" / "splits.mat").read_bytes()
+    with _Server({"labeled.mat": labeled, "splits.mat": splits}) as srv:
+        srv.cut_after["labeled.mat"] = 500_000
+        args = ["fetch-nyu", "--out", str(tmp_path / "nyu"), "--url", f"{srv.url}/labeled.mat",
+                "--splits-url", f"{srv.url}/splits.mat"]
+        first = CliRunner().invoke(main, args)
+        assert first.exit_code == 2 and "run again to resume" in first.output
+        second = CliRunner().invoke(main, args)
+    assert second.exit_code == 0, second.output
+    assert "(4 frames)" in second.output and "hazebench generate --protocol lee2020 --nyu" in second.output
+    assert (tmp_path / "nyu" / "nyu_depth_v2_labeled.mat").read_bytes() == labeled
