@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+from pathlib import Path
 
 import click
 
@@ -222,6 +223,128 @@ def fetch_nyu(out_dir: str, labeled_url: str | None, splits_url: str | None) -> 
     n = len(NYUSource(paths["nyu_depth_v2_labeled.mat"]))  # the layout is checked on open
     click.echo(f"{paths['nyu_depth_v2_labeled.mat']} ({n} frames) and {paths['splits.mat']} are ready:")
     click.echo(f"  hazebench generate --protocol lee2020 --nyu {paths['nyu_depth_v2_labeled.mat']} --out nyu-haze")
+
+
+# -- models, evaluate, leaderboards -----------------------------------------------------------
+
+
+@main.group(cls=_Group)
+def models() -> None:
+    """The model registry (entry-point group hazebench.models)."""
+
+
+@models.command("list")
+def models_list() -> None:
+    """Every registered model and what it predicts."""
+    from hazebench.models import describe_registered
+
+    rows = describe_registered()
+    width = max((len(r["name"]) for r in rows), default=4)
+    for r in rows:
+        if r["error"]:
+            what = f"(failed to load: {r['error']})"
+        else:
+            outs = ", ".join(r["outputs"]) if r["outputs"] else "(does not say)"
+            what = outs + (" (depth up to scale)" if r["depth_scale_free"] else "")
+        click.echo(f"{r['name'].ljust(width)}  {what}  [{r['target']}]")
+
+
+def _summary_table(record) -> str:
+    from hazebench.harness import METRICS
+
+    lines = [f"{'metric':<20} {'mean':>9}  {'95% CI':<21} {'n':>5}"]
+    for m in METRICS:
+        a = record["aggregates"][m]
+        if a["n"] == 0:
+            continue
+        lines.append(f"{m:<20} {a['mean']:9.4f}  [{a['ci_low']:.4f}, {a['ci_high']:.4f}]  {a['n']:5d}")
+    return "\n".join(lines)
+
+
+@main.command()
+@click.option("--model", "model_spec", required=True, metavar="SPEC",
+              help="A registered name (hazebench models list), package.module:attr or path/to/file.py:attr.")
+@click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset.")
+@click.option("--split", default="test", show_default=True)
+@click.option("--weights", type=click.Path(path_type=str), help="Weights file for the model.")
+@click.option("--limit", type=click.IntRange(min=1), help="Only the first N tuples (no leaderboard row unless --leaderboard).")
+@click.option("--out", type=click.Path(file_okay=False, path_type=str),
+              help="Results folder [default: results/MODEL_PROTOCOL_SPLIT].")
+@click.option("--leaderboard", type=click.Path(dir_okay=False, path_type=str),
+              help="Leaderboard CSV to update [default: leaderboards/PROTOCOL.csv].")
+@click.option("--no-leaderboard", is_flag=True, help="Do not touch any leaderboard.")
+def evaluate(model_spec, data, split, weights, limit, out, leaderboard, no_leaderboard) -> None:
+    """Score a model on a generated dataset with hazebench's exact metrics.
+
+    \b
+      hazebench evaluate --model dcp --data demo
+      hazebench evaluate --model my_model.py:MyModel --data nyu-haze --weights w.pt
+    """
+    from hazebench.harness import evaluate as run_evaluate
+    from hazebench.leaderboard import default_path, leaderboard_row, update_leaderboard
+    from hazebench.progress import Progress
+
+    bar = Progress(f"evaluate {model_spec}", "tuples")
+    try:
+        result = run_evaluate(model_spec, data, split=split, weights=weights, limit=limit, out=out,
+                              on_progress=bar.update)
+    except KeyboardInterrupt:
+        bar.close()
+        click.echo("hazebench: interrupted; nothing was written", err=True)
+        sys.exit(130)
+    bar.close()
+    rec = result.record
+    scaling = rec["model"]["depth_scaling"]
+    click.echo(f"{rec['model']['name']} on {rec['protocol']['name']} v{rec['protocol']['version']} / {split}: "
+               f"{rec['dataset']['tuples_scored']} tuples, {1e3 * rec['seconds_per_image']:.1f} ms per image"
+               + (f", depth scaling: {scaling}" if scaling else ""))
+    click.echo(_summary_table(rec))
+    click.echo(f"per-tuple results and run record: {result.out}")
+    if no_leaderboard or (limit is not None and leaderboard is None):
+        return
+    board = Path(leaderboard) if leaderboard else default_path(rec["protocol"]["name"])
+    update_leaderboard(board, leaderboard_row(rec))
+    click.echo(f"leaderboard: {board} and {board.with_suffix('.parquet')}")
+
+
+@main.group(cls=_Group)
+def leaderboard() -> None:
+    """Show leaderboards."""
+
+
+@leaderboard.command("show")
+@click.argument("protocol", required=False, default="lee2020")
+@click.option("--file", "path", type=click.Path(dir_okay=False, path_type=str),
+              help="A leaderboard CSV [default: leaderboards/PROTOCOL.csv].")
+@click.option("--sort", metavar="METRIC", help="Sort by this metric (best first).")
+@click.option("--markdown", is_flag=True, help="As a Markdown table.")
+def leaderboard_show(protocol, path, sort, markdown) -> None:
+    """The leaderboard of PROTOCOL (default lee2020): reported rows beside measured ones."""
+    from hazebench.leaderboard import default_path, format_table, read_leaderboard
+
+    board = Path(path) if path else default_path(protocol)
+    click.echo(format_table(read_leaderboard(board), sort=sort, markdown=markdown))
+
+
+@main.command()
+@click.argument("results_a", type=click.Path(file_okay=False, path_type=str))
+@click.argument("results_b", type=click.Path(file_okay=False, path_type=str))
+def compare(results_a, results_b) -> None:
+    """Paired comparison of two evaluations on the same tuples: mean of A - B per metric with a
+    95% bootstrap interval (an interval that excludes 0 says which is better on these images)."""
+    from hazebench.harness import compare as run_compare
+
+    rows = run_compare(results_a, results_b)
+    a, b = rows[0]["model_a"], rows[0]["model_b"]
+    click.echo(f"A = {a} ({results_a}), B = {b} ({results_b}), {rows[0]['n']} paired tuples")
+    click.echo(f"{'metric':<20} {'mean A-B':>10}  {'95% CI':<23} {'verdict'}")
+    for r in rows:
+        if r["ci_low"] > 0 or r["ci_high"] < 0:
+            a_better = (r["mean_a_minus_b"] > 0) == (r["better"] == "higher")
+            verdict = f"{a if a_better else b} better"
+        else:
+            verdict = "no clear difference"
+        click.echo(f"{r['metric']:<20} {r['mean_a_minus_b']:10.4f}  [{r['ci_low']:.4f}, {r['ci_high']:.4f}]  {verdict}")
 
 
 if __name__ == "__main__":  # pragma: no cover

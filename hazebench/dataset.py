@@ -22,6 +22,7 @@ from typing import Any
 import cv2
 import h5py
 import numpy as np
+from isal import isal_zlib
 
 from hazebench import _io, physics
 from hazebench.generate import DATASET_FORMAT_VERSION, PLAN_FILE
@@ -153,6 +154,21 @@ class HazyDataset:
         return f"<HazyDataset {self.path} protocol {p['name']} v{p['version']}, {self.format}: {counts} tuples>"
 
 
+def _read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
+    """Row ``row`` of a one-image-per-chunk dataset, inflated with ISA-L (several times faster
+    than HDF5's zlib); falls back to h5py for any other layout."""
+    shape = ds.shape[1:]
+    if ds.chunks == (1, *shape) and ds.compression == "gzip" and ds.scaleoffset is None and not ds.fletcher32:
+        mask, raw = ds.id.read_direct_chunk((int(row),) + (0,) * len(shape))
+        if mask == 0:
+            data = isal_zlib.decompress(raw)
+            if ds.shuffle:
+                size = ds.dtype.itemsize
+                data = np.frombuffer(data, np.uint8).reshape(size, -1).T.tobytes()
+            return np.frombuffer(data, ds.dtype).reshape(shape).copy()
+    return ds[int(row)]
+
+
 class SplitView(Sequence):
     """Indexable tuples of one split; ``view[i]`` is a :class:`Sample`."""
 
@@ -160,6 +176,7 @@ class SplitView(Sequence):
         self.ds, self.name, self.rows, self.size = ds, name, rows, size
         self._files: dict[str, h5py.File] = {}
         self._pid = os.getpid()
+        self._frame_cache: tuple[Any, Any] = (None, None)
         scoring = ds.protocol["scoring"]
         self._image_interp = INTERPOLATION[scoring["image_resize"]]
         self._map_interp = INTERPOLATION[scoring["map_resize"]]
@@ -177,7 +194,11 @@ class SplitView(Sequence):
     def _read(self, r) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         if self.ds.format == "hdf5":
             f = self._h5(r.file)
-            return f["hazy"][r.row], f["clear"][r.frame_row], f["depth"][r.frame_row], None
+            key = (r.file, int(r.frame_row))
+            if self._frame_cache[0] != key:  # the draws of a frame are consecutive: read it once
+                self._frame_cache = (key, (_read_chunk(f["clear"], r.frame_row), _read_chunk(f["depth"], r.frame_row)))
+            clear, depth = self._frame_cache[1]
+            return _read_chunk(f["hazy"], r.row), clear.copy(), depth.copy(), None
         base = self.ds.path / self.name
 
         def png(sub, name):

@@ -387,7 +387,8 @@ def psnr(x, y, *, data_range) -> float:
 
     .. math:: \mathrm{PSNR} = 10 \log_{10}\!\left(L^2 / \mathrm{MSE}\right)
 
-    with the mean squared error over all pixels and channels, computed in float64.
+    with the mean squared error over all pixels and channels, accumulated in float64 (float32
+    pairs through OpenCV, which agrees to ~1e-7 relative).
 
     Parameters
     ----------
@@ -407,8 +408,12 @@ def psnr(x, y, *, data_range) -> float:
         As :func:`ssim_map` (shapes, non-finite values, data_range).
     """
     x, y, data_range = _check_pair(x, y, data_range)
-    diff = x.astype(np.float64) - y.astype(np.float64)
-    mse = float(np.mean(diff * diff))
+    if x.dtype == np.float32 and y.dtype == np.float32:
+        # OpenCV sums the squared float32 differences in double: same MSE to ~1e-7 relative
+        mse = cv2.norm(np.ascontiguousarray(x), np.ascontiguousarray(y), cv2.NORM_L2SQR) / x.size
+    else:
+        diff = x.astype(np.float64) - y.astype(np.float64)
+        mse = float(np.mean(diff * diff))
     if mse == 0.0:
         return math.inf
     return 10.0 * math.log10(data_range * data_range / mse)

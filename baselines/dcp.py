@@ -1,0 +1,96 @@
+"""``dcp``: He, Sun and Tang's dark channel prior (CVPR 2009, TPAMI 2011).
+
+Parameter choices, where public implementations differ (REFERENCE.md section 6):
+
+- dark channel: the minimum over colour channels, then over a 15 x 15 square patch (the
+  paper's size), with ``cv2.erode`` as the min filter; borders replicate the edge.
+- airlight: among the brightest 0.1 % of dark-channel pixels, the input pixel of highest
+  intensity (mean of R, G, B), as the paper describes. Some code averages those pixels or
+  takes a per-channel maximum instead, which gives a greyer, brighter airlight.
+- transmission: ``t = 1 - omega * dark_channel(I / A)`` with omega = 0.95 (the paper's value,
+  keeping a little haze for depth perception).
+- refinement: the guided filter (He et al. 2013, which replaced the paper's soft matting),
+  grey guide (ITU-R 601 luma), radius 60, eps 1e-4, the settings of the widely used code;
+  the result is clipped to [0, 1].
+- recovery: ``J = (I - A) / max(t, t0) + A`` with t0 = 0.1, clipped to [0, 1].
+- depth: ``-ln(max(t, t0))``, known only up to the unknown scale beta (scale-free).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+from hazebench.baselines.guided_filter import guided_filter
+from hazebench.models import Model, Prediction
+
+
+@dataclasses.dataclass(frozen=True)
+class DCPResult:
+    dehazed: np.ndarray
+    transmission: np.ndarray
+    airlight: np.ndarray
+    depth: np.ndarray  # up to scale
+    dark_channel: np.ndarray
+
+
+def dark_channel(img: np.ndarray, patch: int = 15) -> np.ndarray:
+    """min over a ``patch`` x ``patch`` square of the min over channels; (H, W) float32."""
+    # np.minimum of the three planes is ~25x faster than img.min(axis=2) (REFERENCE.md section 7)
+    m = np.minimum(np.minimum(img[..., 0], img[..., 1]), img[..., 2])
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (patch, patch))
+    return cv2.erode(m, kernel, borderType=cv2.BORDER_REPLICATE)
+
+
+def brightest_airlight(img: np.ndarray, score: np.ndarray, top: float) -> np.ndarray:
+    """The airlight: among the ``top`` fraction of pixels with the highest ``score``, the input
+    pixel of highest intensity (ties: the first in row-major order). Returns (3,) float32."""
+    flat = score.reshape(-1)
+    n = max(1, int(round(top * flat.size)))
+    candidates = np.sort(np.argpartition(flat, flat.size - n)[flat.size - n :])
+    pixels = img.reshape(-1, 3)[candidates]
+    return pixels[int(np.argmax(pixels.mean(axis=1)))].astype(np.float32)
+
+
+def dark_channel_prior(
+    hazy: np.ndarray,
+    *,
+    patch: int = 15,
+    omega: float = 0.95,
+    top: float = 0.001,
+    t0: float = 0.1,
+    radius: int = 60,
+    eps: float = 1e-4,
+) -> DCPResult:
+    """Dehaze an H x W x 3 float image in [0, 1] with the dark channel prior (see the module
+    docstring for every parameter's meaning and choice)."""
+    img = np.ascontiguousarray(hazy, dtype=np.float32)
+    dark = dark_channel(img, patch)
+    a = brightest_airlight(img, dark, top)
+    a_safe = np.maximum(a, np.float32(1e-3))
+    t_raw = 1.0 - np.float32(omega) * dark_channel(img / a_safe, patch)
+    grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    t = np.clip(guided_filter(grey, t_raw, radius=radius, eps=eps), 0.0, 1.0)
+    t_bounded = np.maximum(t, np.float32(t0))
+    dehazed = np.clip((img - a) / t_bounded[..., None] + a, 0.0, 1.0)
+    depth = -np.log(t_bounded)
+    return DCPResult(dehazed, t, a, depth, dark)
+
+
+class DarkChannelPrior(Model):
+    """He et al.'s dark channel prior; predicts all four outputs, depth up to scale."""
+
+    name = "dcp"
+    outputs = ("dehazed", "transmission", "airlight", "depth")
+    depth_scale_free = True
+
+    def __init__(self, **params):
+        self.params = params
+        dark_channel_prior(np.full((16, 16, 3), 0.5, np.float32), **params)  # reject bad params now
+
+    def predict(self, hazy: np.ndarray) -> Prediction:
+        r = dark_channel_prior(hazy, **self.params)
+        return Prediction(dehazed=r.dehazed, transmission=r.transmission, airlight=r.airlight, depth=r.depth,
+                          depth_scale_free=True)

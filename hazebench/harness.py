@@ -1,0 +1,403 @@
+"""The harness: any model, scored on a generated dataset with the exact metrics.
+
+For each tuple of a split: the hazy image at the protocol's input size goes to the model;
+its prediction is checked (shape, dtype, range, finite values); outputs are brought to the
+protocol's scoring sizes with its resize methods and scored:
+
+- ``ssim_dehazed``, ``psnr_dehazed``: the dehazed image against the clear one, both at
+  ``image_score_size``, RGB, data range 1, SSIM flavour of the protocol;
+- ``ssim_transmission``: predicted against true transmission at ``image_score_size``;
+- ``airlight_abs_error``: mean over channels of ``|A_pred - A_true|``;
+- depth (``depth_rmse``, ``depth_rel``, ... ``depth_delta3``): at ``depth_score_size`` against
+  the stored ground truth, with the protocol's valid range; a scale-free prediction is first
+  median-scaled (``depth_scaling = "median"``).
+
+Metrics a model does not predict are NaN (empty), never zero. Aggregates are means over
+tuples with 95 % percentile-bootstrap confidence intervals (1000 resamples, fixed seed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import math
+import os
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from hazebench import __version__, _io
+from hazebench.dataset import INTERPOLATION, HazyDataset, open_dataset
+from hazebench.metrics import depth_metrics, median_scale_factor, psnr, ssim
+from hazebench.models import ModelError, Prediction, load_model
+
+__all__ = [
+    "evaluate",
+    "EvaluationResult",
+    "METRICS",
+    "bootstrap_ci",
+    "PredictionError",
+]
+
+DEPTH_METRICS = ("rmse", "rel", "sq_rel", "log10", "rmse_log", "delta1", "delta2", "delta3")
+METRICS = (
+    "ssim_dehazed",
+    "psnr_dehazed",
+    "ssim_transmission",
+    "airlight_abs_error",
+    *(f"depth_{m}" for m in DEPTH_METRICS),
+)
+# lower is better for these; higher for the rest
+LOWER_IS_BETTER = {"airlight_abs_error", "depth_rmse", "depth_rel", "depth_sq_rel", "depth_log10", "depth_rmse_log"}
+BOOTSTRAP_RESAMPLES = 1000
+BOOTSTRAP_SEED = 0
+
+
+class PredictionError(ModelError):
+    """A prediction the harness cannot score; the message names the model, tuple and problem."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationResult:
+    out: Path
+    tuples: Any  # pandas.DataFrame, one row per tuple
+    record: dict[str, Any]
+
+
+def bootstrap_ci(values: np.ndarray, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
+                 level: float = 0.95) -> tuple[float, float, float]:
+    """Mean and percentile-bootstrap confidence interval of ``values`` (NaNs must be removed).
+
+    Returns ``(mean, low, high)``; for a single value the interval is that value.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if values.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(values.mean())
+    if values.size == 1:
+        return mean, mean, mean
+    rng = np.random.Generator(np.random.PCG64(seed))
+    idx = rng.integers(0, values.size, (resamples, values.size))
+    means = values[idx].mean(axis=1)
+    alpha = (1 - level) / 2
+    return mean, float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha))
+
+
+# -- checking a prediction -----------------------------------------------------------------------
+
+
+def _check_array(model_name, tuple_id, field, arr, shape) -> np.ndarray:
+    where = f"model {model_name!r}, tuple {tuple_id}: {field}"
+    if not isinstance(arr, np.ndarray):
+        raise PredictionError(f"{where} must be a numpy array, got {type(arr).__name__}")
+    if arr.dtype.kind != "f":
+        raise PredictionError(f"{where} must be floating point, got dtype {arr.dtype}")
+    if arr.shape != shape:
+        raise PredictionError(f"{where} must have shape {shape}, got {arr.shape}")
+    lo, hi = float(arr.min()), float(arr.max())
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        bad = int(arr.size - np.count_nonzero(np.isfinite(arr)))
+        raise PredictionError(f"{where} has {bad} non-finite value(s) (NaN or inf)")
+    if field in ("dehazed", "transmission") and (lo < 0 or hi > 1):
+        raise PredictionError(f"{where} must lie in [0, 1], got values in [{lo:.6g}, {hi:.6g}]")
+    if field == "depth" and lo < 0:
+        raise PredictionError(f"{where} must be >= 0, got a minimum of {lo:.6g}")
+    return arr.astype(np.float32, copy=False)
+
+
+def check_prediction(model_name: str, tuple_id: str, pred, size: tuple[int, int]) -> Prediction:
+    """Validate a model's output for one tuple; returns it with float32 arrays."""
+    if not isinstance(pred, Prediction):
+        raise PredictionError(
+            f"model {model_name!r}, tuple {tuple_id}: predict() must return a hazebench.models.Prediction, "
+            f"got {type(pred).__name__}"
+        )
+    h, w = size
+    out = dataclasses.replace(pred)
+    if pred.dehazed is not None:
+        out.dehazed = _check_array(model_name, tuple_id, "dehazed", pred.dehazed, (h, w, 3))
+    if pred.transmission is not None:
+        out.transmission = _check_array(model_name, tuple_id, "transmission", pred.transmission, (h, w))
+    if pred.depth is not None:
+        out.depth = _check_array(model_name, tuple_id, "depth", pred.depth, (h, w))
+    if pred.airlight is not None:
+        a = np.asarray(pred.airlight, dtype=np.float64)
+        if a.shape not in ((), (3,)) or not np.all(np.isfinite(a)) or a.min() < 0 or a.max() > 1:
+            raise PredictionError(
+                f"model {model_name!r}, tuple {tuple_id}: airlight must be a scalar or RGB triple in [0, 1], "
+                f"got {pred.airlight!r}"
+            )
+        out.airlight = np.broadcast_to(a, (3,)).astype(np.float64)
+    if not (pred.dehazed is not None or pred.transmission is not None or pred.depth is not None
+            or pred.airlight is not None):
+        raise PredictionError(f"model {model_name!r}, tuple {tuple_id}: the prediction is empty")
+    return out
+
+
+# -- scoring one tuple ---------------------------------------------------------------------------
+
+
+def _resize(arr: np.ndarray, size: tuple[int, int], method: str) -> np.ndarray:
+    if arr.shape[:2] == tuple(size):
+        return arr
+    return cv2.resize(arr, (size[1], size[0]), interpolation=INTERPOLATION[method])
+
+
+def score_tuple(sample, pred: Prediction, scoring: dict[str, Any]) -> dict[str, float]:
+    """Every metric for one tuple (NaN for outputs not predicted)."""
+    row = {m: math.nan for m in METRICS}
+    row["depth_scaling"] = None
+    row["depth_scale_factor"] = math.nan
+    row["depth_n_valid"] = 0
+    img_size = tuple(scoring["image_score_size"])
+    flavour = scoring["ssim_flavour"]
+    if pred.dehazed is not None:
+        clear = np.clip(_resize(sample.clear, img_size, scoring["image_resize"]), 0, 1)
+        dehazed = np.clip(_resize(pred.dehazed, img_size, scoring["image_resize"]), 0, 1)
+        row["ssim_dehazed"] = ssim(dehazed, clear, data_range=1.0, flavour=flavour)
+        row["psnr_dehazed"] = psnr(dehazed, clear, data_range=1.0)
+    if pred.transmission is not None:
+        t_true = np.clip(_resize(sample.transmission, img_size, scoring["map_resize"]), 0, 1)
+        t_pred = np.clip(_resize(pred.transmission, img_size, scoring["map_resize"]), 0, 1)
+        row["ssim_transmission"] = ssim(t_pred, t_true, data_range=1.0, flavour=flavour)
+    if pred.airlight is not None:
+        row["airlight_abs_error"] = float(np.mean(np.abs(pred.airlight - sample.airlight.astype(np.float64))))
+    if pred.depth is not None:
+        gt = sample.depth
+        dsize = gt.shape if scoring["depth_score_size"] is None else tuple(scoring["depth_score_size"])
+        if gt.shape != dsize:
+            gt = _resize(gt, dsize, scoring["map_resize"])
+        depth = np.maximum(_resize(pred.depth, dsize, scoring["map_resize"]), 0)
+        lo, hi = scoring["depth_range"]
+        if pred.depth_scale_free:
+            factor = median_scale_factor(depth, gt, min_depth=lo, max_depth=hi)
+            depth = depth * np.float32(factor)
+            row["depth_scaling"], row["depth_scale_factor"] = "median", factor
+        else:
+            row["depth_scaling"] = "none"
+        m = depth_metrics(depth, gt, min_depth=lo, max_depth=hi)
+        for k in DEPTH_METRICS:
+            row[f"depth_{k}"] = getattr(m, k)
+        row["depth_n_valid"] = m.n_valid
+    return row
+
+
+# -- provenance ----------------------------------------------------------------------------------
+
+
+def _git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if out.returncode != 0:
+        return None
+    dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, timeout=5).stdout.strip()
+    return out.stdout.strip() + ("-dirty" if dirty else "")
+
+
+def machine_description() -> dict[str, Any]:
+    import sys
+
+    import h5py
+
+    info = {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "h5py": h5py.__version__,
+    }
+    if "torch" in sys.modules:
+        torch = sys.modules["torch"]
+        info["torch"] = torch.__version__
+        info["cuda"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return info
+
+
+def _weights_entry(weights: str | None) -> dict[str, Any]:
+    if weights is None:
+        return {"path": None, "sha256": None}
+    p = Path(weights)
+    if not p.exists():
+        raise ModelError(f"weights file not found: {p}")
+    return {"path": str(p.resolve()), "sha256": _io.sha256_file(p) if p.is_file() else None}
+
+
+# -- the run -------------------------------------------------------------------------------------
+
+
+def aggregate(tuples) -> dict[str, dict[str, float]]:
+    """Mean and 95 % bootstrap interval of every metric over the tuples that have it."""
+    out = {}
+    for m in METRICS:
+        values = tuples[m].to_numpy(dtype=np.float64)
+        values = values[np.isfinite(values)] if m != "psnr_dehazed" else values[~np.isnan(values)]
+        if m == "psnr_dehazed" and np.isinf(values).any():
+            values = values[np.isfinite(values)]  # identical images: PSNR is infinite, left out of the mean
+        mean, lo, hi = bootstrap_ci(values)
+        out[m] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": int(values.size)}
+    return out
+
+
+def evaluate(
+    model_spec: str,
+    data: str | os.PathLike | HazyDataset,
+    *,
+    split: str = "test",
+    weights: str | None = None,
+    limit: int | None = None,
+    out: str | os.PathLike | None = None,
+    model=None,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> EvaluationResult:
+    """Score a model on a split of a generated dataset; writes ``tuples.parquet`` and ``run.json``.
+
+    Parameters
+    ----------
+    model_spec : str
+        As :func:`hazebench.models.load_model` (ignored for building when ``model`` is given,
+        but recorded).
+    data : path or HazyDataset
+        The dataset folder.
+    split, weights, limit
+        Which split, the weights file for the model, and at most how many tuples (in
+        manifest order).
+    out : path, optional
+        Results folder [default: ``results/<model>_<protocol>_<split>``].
+    model : object, optional
+        An already built model.
+
+    Raises
+    ------
+    PredictionError
+        A prediction of the wrong shape, dtype or range, or with non-finite values, naming the
+        model and the tuple.
+    """
+    import pandas as pd
+
+    ds = data if isinstance(data, HazyDataset) else open_dataset(data)
+    weights_info = _weights_entry(weights)
+    if model is None:
+        model = load_model(model_spec, weights=weights)
+    name = str(model.name)
+    scoring = ds.protocol["scoring"]
+    native = ds.split(split)
+    n = len(native) if limit is None else min(limit, len(native))
+    if n == 0:
+        raise ModelError(f"split {split!r} of {ds.path} has no tuples")
+    in_size = tuple(scoring["input_size"])
+
+    def load(i):
+        sample = native[i]
+        hazy_in = np.clip(_resize(sample.hazy, in_size, scoring["image_resize"]), 0, 1)
+        return sample, hazy_in
+
+    def score(sample, pred):
+        row = {"tuple_id": sample.tuple_id, "split": split, "frame": sample.frame, "draw": sample.draw,
+               "airlight": float(np.mean(sample.airlight.astype(np.float64))), "beta": sample.beta}
+        try:
+            row.update(score_tuple(sample, pred, scoring))
+        except ValueError as exc:
+            raise PredictionError(f"model {name!r}, tuple {sample.tuple_id}: cannot be scored: {exc}") from exc
+        return row
+
+    # Sequential on purpose: OpenCV already spreads each filter over the cores, and a reader
+    # or scorer thread beside the model slowed the model more than it saved (measured on
+    # 2 cores), and would make its timing depend on the harness.
+    rows: list[dict[str, Any]] = []
+    model_seconds = 0.0
+    t_start = time.perf_counter()
+    if on_progress:
+        on_progress(0, n)
+    for i in range(n):
+        sample, hazy_in = load(i)
+        t0 = time.perf_counter()
+        raw = model.predict(hazy_in)
+        model_seconds += time.perf_counter() - t0
+        pred = check_prediction(name, sample.tuple_id, raw, in_size)
+        rows.append(score(sample, pred))
+        if on_progress:
+            on_progress(i + 1, n)
+    total_seconds = time.perf_counter() - t_start
+    tuples = pd.DataFrame(rows)
+    tuples.insert(0, "model", name)
+
+    protocol = ds.protocol
+    out = Path(out) if out is not None else Path("results") / f"{name}_{protocol['name']}_{split}"
+    out.mkdir(parents=True, exist_ok=True)
+    with _io.atomic_path(out / "tuples.parquet") as tmp:
+        tuples.to_parquet(tmp, index=False)
+    scaling = sorted({s for s in tuples["depth_scaling"].dropna()})
+    record = {
+        "hazebench_results": 1,
+        "model": {"name": name, "spec": model_spec, "outputs": [f for f in ("dehazed", "transmission", "airlight", "depth")
+                                                                 if tuples[_first_metric(f)].notna().any()],
+                  "weights": weights_info, "depth_scaling": scaling[0] if len(scaling) == 1 else (scaling or None)},
+        "protocol": protocol,
+        "dataset": {"path": str(ds.path.resolve()), "fingerprint": ds.fingerprint, "format": ds.format,
+                    "split": split, "tuples_in_split": len(native), "tuples_scored": n},
+        "aggregates": aggregate(tuples),
+        "seconds_per_image": model_seconds / n,
+        "harness_seconds_per_image": (total_seconds - model_seconds) / n,
+        "hazebench_version": __version__,
+        "git_commit": _git_commit(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine_description(),
+        "tuples_sha256": _io.sha256_file(out / "tuples.parquet"),
+    }
+    _io.atomic_write_json(out / "run.json", record)
+    return EvaluationResult(out, tuples, record)
+
+
+def _first_metric(output: str) -> str:
+    return {"dehazed": "ssim_dehazed", "transmission": "ssim_transmission", "airlight": "airlight_abs_error",
+            "depth": "depth_rmse"}[output]
+
+
+def load_results(path: str | os.PathLike):
+    """(tuples DataFrame, run record) of a results folder written by :func:`evaluate`."""
+    import pandas as pd
+
+    path = Path(path)
+    run = path / "run.json"
+    if not run.exists():
+        raise ModelError(f"{path} is not a results folder (no run.json)")
+    record = json.loads(run.read_text())
+    tuples_path = path / "tuples.parquet"
+    if not tuples_path.exists() or _io.sha256_file(tuples_path) != record["tuples_sha256"]:
+        raise ModelError(f"{tuples_path} is missing or does not match run.json")
+    return pd.read_parquet(tuples_path), record
+
+
+def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> list[dict[str, Any]]:
+    """Paired comparison of two runs on the same tuples: per metric, the mean of (A - B) over
+    the tuples both scored, with a 95 % bootstrap interval."""
+    (ta, ra), (tb, rb) = load_results(results_a), load_results(results_b)
+    if ra["dataset"]["fingerprint"] != rb["dataset"]["fingerprint"]:
+        raise ModelError("the two runs were scored on different datasets (fingerprints differ): nothing to pair")
+    joined = ta.merge(tb, on="tuple_id", suffixes=("_a", "_b"))
+    if joined.empty:
+        raise ModelError("the two runs share no tuple")
+    rows = []
+    for m in METRICS:
+        diff = (joined[f"{m}_a"] - joined[f"{m}_b"]).to_numpy(dtype=np.float64)
+        diff = diff[np.isfinite(diff)]
+        if diff.size == 0:
+            continue
+        mean, lo, hi = bootstrap_ci(diff, resamples=resamples)
+        better = "lower" if m in LOWER_IS_BETTER else "higher"
+        rows.append({"metric": m, "mean_a_minus_b": mean, "ci_low": lo, "ci_high": hi, "n": int(diff.size),
+                     "better": better, "model_a": ra["model"]["name"], "model_b": rb["model"]["name"]})
+    return rows

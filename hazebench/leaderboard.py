@@ -1,0 +1,193 @@
+"""Leaderboards: one CSV and one parquet per protocol, one row per measured configuration.
+
+A row is keyed by (model, weights checksum, protocol, protocol version, dataset fingerprint,
+split): a rerun replaces its own row. Updates take a lock file and replace both files
+atomically, so two evaluations finishing at once lose nothing.
+
+The paper's published numbers stand in the ``lee2020`` leaderboard as rows with
+``source = "reported"`` and the table they come from, never mixed up with rows measured here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import math
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from hazebench import _io
+from hazebench.harness import LOWER_IS_BETTER, METRICS
+
+__all__ = ["leaderboard_row", "update_leaderboard", "read_leaderboard", "reported_rows", "KEY", "default_path"]
+
+KEY = ("source", "model", "weights_sha256", "protocol", "protocol_version", "dataset_fingerprint", "split")
+
+_PAPER = "Lee, Lee, Oh, Kweon, ICRA 2020"
+# (model, reference, metrics). REFERENCE.md section 2; hazed NYU-Depth V2 test set.
+_REPORTED: list[tuple[str, str, dict[str, float]]] = [
+    ("dcp", f"{_PAPER}, Table IV (He et al. 2009)", {"ssim_dehazed": 0.8642, "ssim_transmission": 0.8739}),
+    ("ren2016", f"{_PAPER}, Table IV (Ren et al. 2016, MSCNN)", {"ssim_dehazed": 0.8203}),
+    ("aodnet", f"{_PAPER}, Table IV (Li et al. 2017, AOD-Net)", {"ssim_dehazed": 0.8842}),
+    ("dcpdn", f"{_PAPER}, Table IV (Zhang and Patel 2018, DCPDN)", {"ssim_dehazed": 0.9560, "ssim_transmission": 0.9776}),
+    ("joint", f"{_PAPER}, Tables III-V (the paper's network)",
+     {"ssim_dehazed": 0.9547, "ssim_transmission": 0.9801, "depth_rmse": 0.622, "depth_rel": 0.219,
+      "depth_delta1": 0.635, "depth_delta2": 0.898, "depth_delta3": 0.981}),
+    ("joint-baseline", f"{_PAPER}, Table III (baseline: no depth decoder, no consistency loss)",
+     {"ssim_dehazed": 0.8827, "ssim_transmission": 0.8203}),
+    ("joint-no-consistency", f"{_PAPER}, Table III (with decoder D, no consistency loss)",
+     {"ssim_dehazed": 0.9410, "ssim_transmission": 0.9403, "depth_rmse": 0.653}),
+    ("rgbdepth", f"{_PAPER}, Table V (Ma and Karaman 2018, RGB only, trained on hazy images)",
+     {"depth_rmse": 0.811, "depth_rel": 0.250, "depth_delta1": 0.495, "depth_delta2": 0.820, "depth_delta3": 0.963}),
+]
+
+COLUMNS = [
+    *KEY[:2], "reference", "weights", *KEY[2:], "n_tuples",
+    *[c for m in METRICS for c in (m, f"{m}_ci_low", f"{m}_ci_high")],
+    "depth_scaling", "seconds_per_image", "hazebench_version", "git_commit", "date", "machine",
+]
+
+
+def default_path(protocol: str) -> Path:
+    """``leaderboards/<protocol>.csv`` in the current folder."""
+    return Path("leaderboards") / f"{protocol}.csv"
+
+
+def reported_rows(protocol: str = "lee2020", version: int = 1) -> list[dict[str, Any]]:
+    """The paper's published numbers as leaderboard rows (only for the lee2020 protocol)."""
+    if protocol != "lee2020":
+        return []
+    rows = []
+    for model, reference, metrics in _REPORTED:
+        row = {c: None for c in COLUMNS}
+        row.update(source="reported", model=model, reference=reference, weights=None, weights_sha256="",
+                   protocol=protocol, protocol_version=version, dataset_fingerprint="", split="test",
+                   n_tuples=400)
+        for m in METRICS:
+            row[m] = metrics.get(m, math.nan)
+            row[f"{m}_ci_low"] = row[f"{m}_ci_high"] = math.nan
+        rows.append(row)
+    return rows
+
+
+def leaderboard_row(record: dict[str, Any]) -> dict[str, Any]:
+    """The leaderboard row of an evaluation's run record (harness ``run.json``)."""
+    agg = record["aggregates"]
+    m = record["machine"]
+    row = {
+        "source": "measured",
+        "model": record["model"]["name"],
+        "reference": f"hazebench {record['hazebench_version']}",
+        "weights": record["model"]["weights"]["path"],
+        "weights_sha256": record["model"]["weights"]["sha256"] or "",
+        "protocol": record["protocol"]["name"],
+        "protocol_version": record["protocol"]["version"],
+        "dataset_fingerprint": record["dataset"]["fingerprint"],
+        "split": record["dataset"]["split"],
+        "n_tuples": record["dataset"]["tuples_scored"],
+        "depth_scaling": record["model"]["depth_scaling"] if isinstance(record["model"]["depth_scaling"], str) else None,
+        "seconds_per_image": record["seconds_per_image"],
+        "hazebench_version": record["hazebench_version"],
+        "git_commit": record["git_commit"],
+        "date": record["date"],
+        "machine": f"{m['processor']}, {m['cpu_count']} cores, {m['platform']}",
+    }
+    for name in METRICS:
+        a = agg[name]
+        row[name], row[f"{name}_ci_low"], row[f"{name}_ci_high"] = a["mean"], a["ci_low"], a["ci_high"]
+    return row
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def read_leaderboard(path: str | os.PathLike):
+    """The leaderboard CSV as a DataFrame (the parquet twin holds the same rows)."""
+    import pandas as pd
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no leaderboard at {path}")
+    df = pd.read_csv(path, keep_default_na=True)
+    missing = [c for c in KEY if c not in df.columns]
+    if missing:
+        raise ValueError(f"{path} is not a hazebench leaderboard (no column(s) {', '.join(missing)})")
+    return df
+
+
+def update_leaderboard(path: str | os.PathLike, row: dict[str, Any]) -> Path:
+    """Insert ``row`` into the leaderboard at ``path`` (``.csv``; a ``.parquet`` beside it),
+    replacing the row with the same key; the paper's rows are added to a new lee2020 board."""
+    import pandas as pd
+
+    path = Path(path)
+    if path.suffix != ".csv":
+        raise ValueError(f"leaderboard path must end in .csv (a .parquet is written beside it), got {path}")
+    with _locked(path):
+        if path.exists():
+            df = read_leaderboard(path)
+        else:
+            df = pd.DataFrame(reported_rows(row["protocol"], row["protocol_version"]), columns=COLUMNS)
+        df = df.reindex(columns=list(dict.fromkeys(COLUMNS + list(df.columns))))
+        new = pd.DataFrame([row]).reindex(columns=df.columns)
+        key_cols = list(KEY)
+        if len(df):
+            same = (df[key_cols].astype(str) == new[key_cols].astype(str).iloc[0]).all(axis=1)
+            df = df[~same]
+        df = pd.concat([df, new], ignore_index=True) if len(df) else new
+        df = df.sort_values(["source", "model", "date"], na_position="first", kind="stable").reset_index(drop=True)
+        with _io.atomic_path(path) as tmp:
+            df.to_csv(tmp, index=False)
+        with _io.atomic_path(path.with_suffix(".parquet")) as tmp:
+            df.to_parquet(tmp, index=False)
+    return path
+
+
+def format_table(df, *, sort: str | None = None, markdown: bool = False, metrics: list[str] | None = None) -> str:
+    """A readable table of a leaderboard: model, source, n and the main metrics."""
+    metrics = metrics or ["ssim_dehazed", "psnr_dehazed", "ssim_transmission", "airlight_abs_error",
+                          "depth_rmse", "depth_rel", "depth_delta1"]
+    if sort is not None:
+        if sort not in METRICS:
+            raise ValueError(f"unknown metric {sort!r} to sort by; valid: {', '.join(METRICS)}")
+        df = df.sort_values(sort, ascending=sort in LOWER_IS_BETTER, na_position="last")
+    headers = ["model", "source", "split", "n", *metrics, "depth scaling"]
+    lines = []
+    for _, r in df.iterrows():
+        cells = [str(r["model"]), str(r["source"]), str(r["split"]), _fmt_int(r["n_tuples"])]
+        for m in metrics:
+            v = r.get(m)
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                cells.append("")
+                continue
+            lo, hi = r.get(f"{m}_ci_low"), r.get(f"{m}_ci_high")
+            ci = "" if lo is None or (isinstance(lo, float) and math.isnan(lo)) else f" [{lo:.4f}, {hi:.4f}]"
+            cells.append(f"{v:.4f}{ci}")
+        scaling = r.get("depth_scaling")
+        cells.append("" if scaling is None or (isinstance(scaling, float) and math.isnan(scaling)) else str(scaling))
+        lines.append(cells)
+    if markdown:
+        out = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+        out += ["| " + " | ".join(c for c in cells) + " |" for cells in lines]
+        return "\n".join(out)
+    widths = [max(len(h), *(len(c[i]) for c in lines)) if lines else len(h) for i, h in enumerate(headers)]
+    out = ["  ".join(h.ljust(w) for h, w in zip(headers, widths))]
+    out += ["  ".join(c.ljust(w) for c, w in zip(cells, widths)) for cells in lines]
+    return "\n".join(out)
+
+
+def _fmt_int(v) -> str:
+    try:
+        return str(int(v))
+    except (TypeError, ValueError):
+        return ""

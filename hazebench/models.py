@@ -1,0 +1,198 @@
+"""The model interface and the registry every model, ours or a stranger's, goes through.
+
+A model is any object with a ``name`` and a ``predict(hazy) -> Prediction`` method (subclass
+:class:`Model` for the defaults, or don't). It receives an H x W x 3 float32 RGB image in
+[0, 1] at the protocol's input size and returns a :class:`Prediction` whose fields are all
+optional. ``predict_batch`` may be defined for models that batch.
+
+Models are found through the entry-point group ``hazebench.models`` (hazebench's own
+baselines are registered the same way), or named directly as ``package.module:attr`` or
+``path/to/file.py:attr``, where ``attr`` is a class, a factory function or an instance.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import importlib
+import importlib.metadata
+import importlib.util
+import inspect
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "Prediction",
+    "Model",
+    "ModelError",
+    "ENTRY_POINT_GROUP",
+    "registered_models",
+    "load_model",
+    "model_outputs",
+]
+
+ENTRY_POINT_GROUP = "hazebench.models"
+OUTPUTS = ("dehazed", "transmission", "airlight", "depth")
+
+
+class ModelError(ValueError):
+    """A model that cannot be found, built, or whose prediction is unusable."""
+
+
+@dataclasses.dataclass
+class Prediction:
+    """What a model predicts for one hazy image; every field is optional.
+
+    Attributes
+    ----------
+    dehazed : (H, W, 3) float array in [0, 1], optional
+    transmission : (H, W) float array in [0, 1], optional
+    airlight : float or (3,) float array in [0, 1], optional
+    depth : (H, W) float array, optional
+        Metres, or known only up to scale when ``depth_scale_free`` is true (the harness then
+        median-scales it to the ground truth before scoring, and says so).
+    depth_scale_free : bool
+    """
+
+    dehazed: np.ndarray | None = None
+    transmission: np.ndarray | None = None
+    airlight: float | np.ndarray | None = None
+    depth: np.ndarray | None = None
+    depth_scale_free: bool = False
+
+
+class Model:
+    """Convenience base class. Subclasses set ``name`` and ``outputs`` and define ``predict``.
+
+    ``outputs`` lists what the model predicts (a subset of dehazed, transmission, airlight,
+    depth) for ``hazebench models list``; ``depth_scale_free`` says its depth is up to scale.
+    """
+
+    name: str = ""
+    outputs: tuple[str, ...] = ()
+    depth_scale_free: bool = False
+
+    def predict(self, hazy: np.ndarray) -> Prediction:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def predict_batch(self, hazy: Sequence[np.ndarray]) -> list[Prediction]:
+        return [self.predict(h) for h in hazy]
+
+
+def model_outputs(model) -> tuple[str, ...] | None:
+    """What a model says it predicts, or None if it does not say."""
+    outputs = getattr(model, "outputs", None)
+    return tuple(outputs) if outputs else None
+
+
+def registered_models() -> dict[str, importlib.metadata.EntryPoint]:
+    """Name -> entry point of every model in the ``hazebench.models`` group."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _import_target(spec: str):
+    module_part, _, attr = spec.rpartition(":")
+    if not module_part or not attr:
+        raise ModelError(f"model target {spec!r} must be NAME, package.module:attr or path/to/file.py:attr")
+    if module_part.endswith(".py") or "/" in module_part or "\\" in module_part:
+        path = Path(module_part)
+        if not path.is_file():
+            raise ModelError(f"model file not found: {path}")
+        mod_name = f"hazebench_user_model_{abs(hash(str(path.resolve())))}"
+        loader_spec = importlib.util.spec_from_file_location(mod_name, path)
+        module = importlib.util.module_from_spec(loader_spec)
+        sys.modules[mod_name] = module
+        try:
+            loader_spec.loader.exec_module(module)
+        except Exception as exc:
+            del sys.modules[mod_name]
+            raise ModelError(f"{path} failed to import: {type(exc).__name__}: {exc}") from exc
+    else:
+        try:
+            module = importlib.import_module(module_part)
+        except ImportError as exc:
+            raise ModelError(f"cannot import module {module_part!r} for model {spec!r}: {exc}") from exc
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise ModelError(f"{module_part} has no attribute {attr!r}") from None
+
+
+def _instantiate(target, spec: str, weights: str | None):
+    if inspect.isclass(target) or (callable(target) and not hasattr(target, "predict")):
+        try:
+            params = inspect.signature(target).parameters
+        except (TypeError, ValueError):
+            params = {}
+        if weights is not None:
+            if "weights" not in params:
+                raise ModelError(f"model {spec!r} takes no weights (its constructor has no 'weights' argument)")
+            model = target(weights=weights)
+        else:
+            model = target()
+    else:
+        model = target
+        if weights is not None:
+            if not hasattr(model, "load_weights"):
+                raise ModelError(f"model {spec!r} is an instance without load_weights(): cannot use --weights")
+            model.load_weights(weights)
+    if not callable(getattr(model, "predict", None)):
+        raise ModelError(f"{spec!r} gave {type(model).__name__}, which has no predict(hazy) method")
+    if not getattr(model, "name", None):
+        raise ModelError(f"model {spec!r} has no name")
+    return model
+
+
+def load_model(spec: str, *, weights: str | None = None):
+    """Build the model named by ``spec``.
+
+    Parameters
+    ----------
+    spec : str
+        A registered name (``hazebench models list``), ``package.module:attr`` or
+        ``path/to/file.py:attr``; ``attr`` a class, a factory or an instance.
+    weights : str, optional
+        Passed to the class or factory as ``weights=``, or to an instance's ``load_weights``.
+
+    Raises
+    ------
+    ModelError
+        Unknown names (listing the registered ones and suggesting the closest), targets that
+        do not import, or objects that are not models.
+    """
+    if ":" not in spec:
+        registry = registered_models()
+        if spec not in registry:
+            close = difflib.get_close_matches(spec, list(registry), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ModelError(
+                f"unknown model {spec!r}{hint} Registered models: {', '.join(sorted(registry)) or 'none'} "
+                "(or name one as package.module:attr or path/to/file.py:attr)"
+            )
+        try:
+            target = registry[spec].load()
+        except Exception as exc:
+            raise ModelError(f"registered model {spec!r} ({registry[spec].value}) failed to load: {exc}") from exc
+    else:
+        target = _import_target(spec)
+    return _instantiate(target, spec, weights)
+
+
+def describe_registered() -> list[dict[str, Any]]:
+    """Name, target and declared outputs of every registered model (loads their classes)."""
+    rows = []
+    for name, ep in sorted(registered_models().items()):
+        try:
+            target = ep.load()
+            outputs = model_outputs(target)
+            scale_free = bool(getattr(target, "depth_scale_free", False))
+            error = None
+        except Exception as exc:  # a broken plug-in must not hide the others
+            outputs, scale_free, error = None, False, f"{type(exc).__name__}: {exc}"
+        rows.append({"name": name, "target": ep.value, "outputs": outputs, "depth_scale_free": scale_free,
+                     "error": error})
+    return rows
