@@ -273,7 +273,9 @@ def _summary_table(record) -> str:
 @click.option("--leaderboard", type=click.Path(dir_okay=False, path_type=str),
               help="Leaderboard CSV to update [default: leaderboards/PROTOCOL.csv].")
 @click.option("--no-leaderboard", is_flag=True, help="Do not touch any leaderboard.")
-def evaluate(model_spec, data, split, weights, limit, out, leaderboard, no_leaderboard) -> None:
+@click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Images per predict_batch call, for models that define it.")
+def evaluate(model_spec, data, split, weights, limit, out, leaderboard, no_leaderboard, batch_size) -> None:
     """Score a model on a generated dataset with hazebench's exact metrics.
 
     \b
@@ -287,7 +289,7 @@ def evaluate(model_spec, data, split, weights, limit, out, leaderboard, no_leade
     bar = Progress(f"evaluate {model_spec}", "tuples")
     try:
         result = run_evaluate(model_spec, data, split=split, weights=weights, limit=limit, out=out,
-                              on_progress=bar.update)
+                              batch_size=batch_size, on_progress=bar.update)
     except KeyboardInterrupt:
         bar.close()
         click.echo("hazebench: interrupted; nothing was written", err=True)
@@ -324,6 +326,21 @@ def leaderboard_show(protocol, path, sort, markdown) -> None:
 
     board = Path(path) if path else default_path(protocol)
     click.echo(format_table(read_leaderboard(board), sort=sort, markdown=markdown))
+
+
+@leaderboard.command("init")
+@click.argument("protocol", default="lee2020")
+@click.option("--file", "path", type=click.Path(dir_okay=False, path_type=str),
+              help="A leaderboard CSV [default: leaderboards/PROTOCOL.csv].")
+def leaderboard_init(protocol, path) -> None:
+    """Create PROTOCOL's leaderboard with the paper's reported rows (or add missing ones)."""
+    from hazebench.leaderboard import default_path, init_leaderboard, read_leaderboard, reported_rows
+    from hazebench.protocol import load_protocol
+
+    p = load_protocol(protocol)
+    board = init_leaderboard(Path(path) if path else default_path(p.name), p.name, p.version)
+    n = len(reported_rows(p.name, p.version))
+    click.echo(f"{board}: {len(read_leaderboard(board))} rows ({n} reported by the paper for this protocol)")
 
 
 @main.command()

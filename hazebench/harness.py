@@ -260,6 +260,7 @@ def evaluate(
     limit: int | None = None,
     out: str | os.PathLike | None = None,
     model=None,
+    batch_size: int = 1,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> EvaluationResult:
     """Score a model on a split of a generated dataset; writes ``tuples.parquet`` and ``run.json``.
@@ -278,6 +279,8 @@ def evaluate(
         Results folder [default: ``results/<model>_<protocol>_<split>``].
     model : object, optional
         An already built model.
+    batch_size : int
+        Images per ``predict_batch`` call, for models that define it (default 1: ``predict``).
 
     Raises
     ------
@@ -319,17 +322,27 @@ def evaluate(
     rows: list[dict[str, Any]] = []
     model_seconds = 0.0
     t_start = time.perf_counter()
+    batched = batch_size > 1 and callable(getattr(model, "predict_batch", None))
+    step = batch_size if batched else 1
     if on_progress:
         on_progress(0, n)
-    for i in range(n):
-        sample, hazy_in = load(i)
+    for start in range(0, n, step):
+        loaded = [load(i) for i in range(start, min(start + step, n))]
         t0 = time.perf_counter()
-        raw = model.predict(hazy_in)
+        if batched:
+            raws = list(model.predict_batch([h for _, h in loaded]))
+            if len(raws) != len(loaded):
+                raise PredictionError(
+                    f"model {name!r}: predict_batch returned {len(raws)} predictions for {len(loaded)} images"
+                )
+        else:
+            raws = [model.predict(loaded[0][1])]
         model_seconds += time.perf_counter() - t0
-        pred = check_prediction(name, sample.tuple_id, raw, in_size)
-        rows.append(score(sample, pred))
+        for (sample, _), raw in zip(loaded, raws):
+            pred = check_prediction(name, sample.tuple_id, raw, in_size)
+            rows.append(score(sample, pred))
         if on_progress:
-            on_progress(i + 1, n)
+            on_progress(len(rows), n)
     total_seconds = time.perf_counter() - t_start
     tuples = pd.DataFrame(rows)
     tuples.insert(0, "model", name)

@@ -21,7 +21,8 @@ from typing import Any
 from hazebench import _io
 from hazebench.harness import LOWER_IS_BETTER, METRICS
 
-__all__ = ["leaderboard_row", "update_leaderboard", "read_leaderboard", "reported_rows", "KEY", "default_path"]
+__all__ = ["leaderboard_row", "update_leaderboard", "init_leaderboard", "read_leaderboard", "reported_rows", "KEY",
+           "default_path"]
 
 KEY = ("source", "model", "weights_sha256", "protocol", "protocol_version", "dataset_fingerprint", "split")
 
@@ -122,7 +123,14 @@ def read_leaderboard(path: str | os.PathLike):
     missing = [c for c in KEY if c not in df.columns]
     if missing:
         raise ValueError(f"{path} is not a hazebench leaderboard (no column(s) {', '.join(missing)})")
+    for c in ("weights_sha256", "dataset_fingerprint"):  # empty strings come back from CSV as NaN
+        df[c] = df[c].astype(object).where(df[c].notna(), "")
     return df
+
+
+def _keys(df) -> list[tuple[str, ...]]:
+    return [tuple("" if v is None or (isinstance(v, float) and math.isnan(v)) else str(v) for v in row)
+            for row in df[list(KEY)].itertuples(index=False, name=None)]
 
 
 def update_leaderboard(path: str | os.PathLike, row: dict[str, Any]) -> Path:
@@ -140,11 +148,30 @@ def update_leaderboard(path: str | os.PathLike, row: dict[str, Any]) -> Path:
             df = pd.DataFrame(reported_rows(row["protocol"], row["protocol_version"]), columns=COLUMNS)
         df = df.reindex(columns=list(dict.fromkeys(COLUMNS + list(df.columns))))
         new = pd.DataFrame([row]).reindex(columns=df.columns)
-        key_cols = list(KEY)
         if len(df):
-            same = (df[key_cols].astype(str) == new[key_cols].astype(str).iloc[0]).all(axis=1)
-            df = df[~same]
+            new_key = _keys(new)[0]
+            df = df[[k != new_key for k in _keys(df)]]
         df = pd.concat([df, new], ignore_index=True) if len(df) else new
+        df = df.sort_values(["source", "model", "date"], na_position="first", kind="stable").reset_index(drop=True)
+        with _io.atomic_path(path) as tmp:
+            df.to_csv(tmp, index=False)
+        with _io.atomic_path(path.with_suffix(".parquet")) as tmp:
+            df.to_parquet(tmp, index=False)
+    return path
+
+
+def init_leaderboard(path: str | os.PathLike, protocol: str, version: int) -> Path:
+    """Create the leaderboard at ``path`` with the paper's reported rows, or add any of them
+    that are missing; measured rows are kept."""
+    import pandas as pd
+
+    path = Path(path)
+    with _locked(path):
+        df = read_leaderboard(path) if path.exists() else pd.DataFrame(columns=COLUMNS)
+        have = set(_keys(df)) if len(df) else set()
+        add = [r for r in reported_rows(protocol, version) if _keys(pd.DataFrame([r]))[0] not in have]
+        if add:
+            df = pd.concat([df, pd.DataFrame(add, columns=COLUMNS)], ignore_index=True) if len(df) else pd.DataFrame(add, columns=COLUMNS)
         df = df.sort_values(["source", "model", "date"], na_position="first", kind="stable").reset_index(drop=True)
         with _io.atomic_path(path) as tmp:
             df.to_csv(tmp, index=False)

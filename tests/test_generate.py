@@ -29,7 +29,7 @@ def small_rooms_protocol(tmp_path: Path, *, train=6, test=4, draws=2, size=(96, 
     text = builtin_protocols()["rooms"].read_text()
     text = (
         text.replace('name = "rooms"', f'name = "{name}"')
-        .replace("size = [480, 640]", f"size = [{size[0]}, {size[1]}]")
+        .replace("[rooms]\nseed = 1\nsize = [480, 640]", f"[rooms]\nseed = 1\nsize = [{size[0]}, {size[1]}]")
         .replace("draws_per_frame = 2", f"draws_per_frame = {draws}")
         .replace("count = 160\nframes = { start = 0, stop = 160 }", f"count = {train}\nframes = {{ start = 0, stop = {train} }}")
         .replace("count = 40\nframes = { start = 160, stop = 200 }",

@@ -1,0 +1,157 @@
+"""The classical baselines: dark channel prior, colour attenuation prior, guided filter."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from hazebench import physics
+from hazebench.baselines.cap import ColourAttenuationPrior, colour_attenuation_prior
+from hazebench.baselines.dcp import DarkChannelPrior, dark_channel, dark_channel_prior
+from hazebench.baselines.guided_filter import box_mean, guided_filter
+from hazebench.baselines.identity import Hazy
+from hazebench.metrics import ssim
+from tests.support import SHARED_DATA, load_nyu_frame, require_shared
+
+
+def _pattern():
+    """A fixed smooth colour pattern (no randomness) for pinned outputs."""
+    yy, xx = np.mgrid[0:40, 0:48]
+    return np.stack([0.5 + 0.4 * np.sin(xx / 5.0), 0.6 + 0.3 * np.cos(yy / 7.0), 0.55 + 0.2 * np.sin((xx + yy) / 9.0)],
+                    axis=-1).astype(np.float32)
+
+
+# -- building blocks against independent implementations ----------------------------------------
+
+
+def test_dark_channel_matches_scipy_minimum_filter():
+    img = np.random.default_rng(0).random((37, 53, 3)).astype(np.float32)
+    ref = ndimage.minimum_filter(img.min(axis=2), size=15, mode="nearest")
+    np.testing.assert_array_equal(dark_channel(img, 15), ref)
+
+
+def test_box_mean_matches_a_direct_window_mean():
+    img = np.random.default_rng(1).random((12, 15)).astype(np.float32)
+    r = 2
+    ref = np.empty_like(img)
+    for i in range(12):
+        for j in range(15):
+            ref[i, j] = img[max(0, i - r) : i + r + 1, max(0, j - r) : j + r + 1].mean()
+    np.testing.assert_allclose(box_mean(img, r), ref, atol=1e-6)
+
+
+def test_guided_filter_properties():
+    rng = np.random.default_rng(2)
+    guide = rng.random((30, 30)).astype(np.float32)
+    # a constant input stays constant
+    np.testing.assert_allclose(guided_filter(guide, np.full((30, 30), 0.3, np.float32), radius=4, eps=1e-3), 0.3, atol=1e-5)
+    # with a tiny eps, filtering the guide by itself returns the guide (a ~ 1, b ~ 0)
+    np.testing.assert_allclose(guided_filter(guide, guide, radius=4, eps=1e-8), guide, atol=1e-3)
+    # a large eps turns it into a box mean of the box mean
+    smooth = guided_filter(guide, guide, radius=4, eps=1e6)
+    np.testing.assert_allclose(smooth, box_mean(box_mean(guide, 4), 4), atol=1e-4)
+
+
+# -- DCP -------------------------------------------------------------------------------------
+
+
+def test_dcp_leaves_a_haze_free_image_nearly_unchanged():
+    """An image that satisfies the prior exactly (one channel zero at every pixel): dark channel
+    0, so t = 1 and the image comes back."""
+    rng = np.random.default_rng(3)
+    img = rng.random((120, 160, 3)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), 3)
+    zero = rng.integers(0, 3, (120 // 8, 160 // 8)).repeat(8, 0).repeat(8, 1)
+    for c in range(3):
+        img[..., c][zero == c] = 0
+    r = dark_channel_prior(img)
+    assert r.dark_channel.max() == 0
+    assert r.transmission.min() > 0.99
+    assert ssim(r.dehazed, img, data_range=1.0) > 0.99
+
+
+@pytest.mark.parametrize("index", [1, 4, 70, 73])
+def test_dcp_recovers_known_haze(index):
+    """Haze synthesized from a real NYU frame's depth: DCP's transmission correlates with the
+    true one, its airlight is close, and its scale-free depth correlates with the true depth."""
+    require_shared()
+    rgb, depth = load_nyu_frame(index)
+    hazy, t_true = physics.synthesize_haze(rgb / 255.0, depth, airlight=0.8, beta=1.2)
+    r = dark_channel_prior(hazy)
+    assert np.corrcoef(r.transmission.ravel(), t_true.ravel())[0, 1] > 0.4
+    assert np.abs(r.airlight - 0.8).max() < 0.15
+    assert np.corrcoef(r.depth.ravel(), depth.ravel())[0, 1] > 0.4
+
+
+def test_dcp_pinned_outputs():
+    """A fixed input gives fixed outputs (computed with this implementation, to catch changes)."""
+    r = dark_channel_prior(_pattern(), radius=8)
+    np.testing.assert_allclose(r.airlight, [0.8998294, 0.896944, 0.7182942], atol=1e-6)
+    assert r.transmission.mean() == pytest.approx(0.74449, abs=1e-5)
+    assert r.transmission[7, 11] == pytest.approx(0.6446828, abs=1e-5)
+    assert r.dehazed.mean() == pytest.approx(0.4854612, abs=1e-5)
+    assert r.depth.mean() == pytest.approx(0.3053211, abs=1e-5)
+
+
+# -- CAP -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("index", [1, 4, 70, 73])
+def test_cap_recovers_known_haze(index):
+    require_shared()
+    rgb, depth = load_nyu_frame(index)
+    hazy, t_true = physics.synthesize_haze(rgb / 255.0, depth, airlight=0.8, beta=1.2)
+    r = colour_attenuation_prior(hazy)
+    assert np.corrcoef(r.transmission.ravel(), t_true.ravel())[0, 1] > 0.4
+    assert np.abs(r.airlight - 0.8).max() < 0.15
+    assert ssim(r.dehazed, (rgb / 255.0).astype(np.float32), data_range=1.0) > ssim(hazy, (rgb / 255.0).astype(np.float32), data_range=1.0)
+
+
+def test_cap_uses_the_published_coefficients():
+    """d = 0.121779 + 0.959710 v - 0.780245 s before filtering: a flat grey image has s = 0."""
+    img = np.full((40, 40, 3), 0.5, np.float32)
+    r = colour_attenuation_prior(img, radius=4)
+    np.testing.assert_allclose(r.depth, 0.121779 + 0.959710 * 0.5, atol=1e-5)
+
+
+def test_cap_pinned_outputs():
+    r = colour_attenuation_prior(_pattern(), radius=8)
+    np.testing.assert_allclose(r.airlight, [0.8941799, 0.896944, 0.7052744], atol=1e-6)
+    assert r.transmission.mean() == pytest.approx(0.8278084, abs=1e-5)
+    assert r.transmission[7, 11] == pytest.approx(0.6994517, abs=1e-5)
+    assert r.dehazed.mean() == pytest.approx(0.5094426, abs=1e-5)
+    assert r.depth.mean() == pytest.approx(0.2001657, abs=1e-5)
+
+
+# -- every baseline on real hazy photographs ---------------------------------------------------
+
+
+def _real_photos():
+    folder = SHARED_DATA / "real_hazy"
+    return sorted(p for p in folder.glob("*") if p.suffix.lower() in (".png", ".jpg", ".bmp")) if folder.is_dir() else []
+
+
+@pytest.mark.parametrize("model", [Hazy(), DarkChannelPrior(), ColourAttenuationPrior()], ids=lambda m: m.name)
+def test_baselines_on_real_hazy_photographs(model):
+    require_shared()
+    photos = _real_photos()
+    assert len(photos) >= 10
+    for path in photos:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)  # drops the alpha of RGBA files
+        hazy = cv2.resize(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), (320, 240), interpolation=cv2.INTER_AREA)
+        hazy = hazy.astype(np.float32) / 255
+        p = model.predict(hazy)
+        assert p.dehazed.shape == hazy.shape and np.isfinite(p.dehazed).all(), path.name
+        assert 0 <= p.dehazed.min() and p.dehazed.max() <= 1, path.name
+        if p.transmission is not None:
+            assert np.isfinite(p.transmission).all() and 0 <= p.transmission.min() and p.transmission.max() <= 1
+            assert np.isfinite(p.depth).all() and p.depth.min() >= 0 and p.depth_scale_free
+            assert 0 <= np.min(p.airlight) and np.max(p.airlight) <= 1
+
+
+def test_baseline_models_declare_what_they_predict():
+    assert Hazy.outputs == ("dehazed",)
+    assert DarkChannelPrior.outputs == ("dehazed", "transmission", "airlight", "depth")
+    assert DarkChannelPrior.depth_scale_free and ColourAttenuationPrior.depth_scale_free

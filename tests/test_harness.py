@@ -1,0 +1,374 @@
+"""The model interface, the registry, the harness, leaderboards and paired comparison."""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from hazebench import open_dataset
+from hazebench.cli import main
+from hazebench.generate import generate
+from hazebench.harness import PredictionError, bootstrap_ci, compare, evaluate, load_results
+from hazebench.leaderboard import KEY, leaderboard_row, read_leaderboard, reported_rows, update_leaderboard
+from hazebench.metrics import depth_metrics, psnr, ssim
+from hazebench.models import ModelError, Prediction, load_model, registered_models
+from hazebench.protocol import load_protocol
+from hazebench.sources import RoomsSource
+from tests.test_generate import small_rooms_protocol
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """A small rooms dataset: 4 test frames x 2 draws at 96 x 128, scored at the protocol's
+    sizes (input 512 x 512, depth 480 x 640)."""
+    tmp = tmp_path_factory.mktemp("harness")
+    proto = load_protocol(small_rooms_protocol(tmp, train=2, test=4))
+    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp / "data", frames_per_shard=2)
+    return tmp / "data"
+
+
+class ConstantDepth:
+    name = "constant-depth"
+
+    def __init__(self, value=3.0, scale_free=False):
+        self.value, self.scale_free = value, scale_free
+
+    def predict(self, hazy):
+        return Prediction(depth=np.full(hazy.shape[:2], self.value, np.float32), depth_scale_free=self.scale_free)
+
+
+class Broken:
+    """Returns one configurable kind of bad prediction for tuple index >= 1."""
+
+    name = "broken"
+
+    def __init__(self, kind):
+        self.kind, self.calls = kind, 0
+
+    def predict(self, hazy):
+        self.calls += 1
+        if self.calls == 1:
+            return Prediction(dehazed=hazy)
+        if self.kind == "shape":
+            return Prediction(dehazed=hazy[:-1])
+        if self.kind == "nan":
+            out = hazy.copy()
+            out[5, 5, 1] = np.nan
+            return Prediction(dehazed=out)
+        if self.kind == "range":
+            return Prediction(transmission=np.full(hazy.shape[:2], 1.5, np.float32))
+        if self.kind == "dtype":
+            return Prediction(dehazed=(hazy * 255).astype(np.uint8))
+        if self.kind == "type":
+            return {"dehazed": hazy}
+        return Prediction()
+
+
+# -- the numbers -----------------------------------------------------------------------------
+
+
+def test_hazy_baseline_scores_match_independent_computation(data, tmp_path):
+    """The identity model's SSIM and PSNR equal the metric applied by hand to the hazy and
+    clear images at the protocol's sizes (bilinear resize to 512 x 512 for both)."""
+    result = evaluate("hazy", data, out=tmp_path / "hazy")
+    ds = open_dataset(data)
+    view = ds["test"]
+    assert len(result.tuples) == len(view) == 8
+    for i, row in result.tuples.iterrows():
+        s = view[i]
+        hazy = np.clip(cv2.resize(s.hazy, (512, 512), interpolation=cv2.INTER_LINEAR), 0, 1)
+        clear = np.clip(cv2.resize(s.clear, (512, 512), interpolation=cv2.INTER_LINEAR), 0, 1)
+        assert row.tuple_id == s.tuple_id
+        assert row.ssim_dehazed == pytest.approx(ssim(hazy, clear, data_range=1.0), abs=1e-12)
+        assert row.psnr_dehazed == pytest.approx(psnr(hazy, clear, data_range=1.0), abs=1e-9)
+        assert row.beta == s.beta and row.airlight == pytest.approx(float(s.airlight[0]), abs=1e-7)
+    # what it does not predict is empty, never zero
+    assert result.tuples.ssim_transmission.isna().all() and result.tuples.depth_rmse.isna().all()
+    agg = result.record["aggregates"]
+    assert agg["ssim_dehazed"]["mean"] == pytest.approx(result.tuples.ssim_dehazed.mean(), abs=1e-12)
+    assert agg["depth_rmse"]["n"] == 0 and math.isnan(agg["depth_rmse"]["mean"])
+
+
+def test_metric_depth_is_scored_at_640x480_against_the_ground_truth(data, tmp_path):
+    result = evaluate("x", data, model=ConstantDepth(3.0), out=tmp_path / "c")
+    s = open_dataset(data)["test"][0]
+    gt = cv2.resize(s.depth, (640, 480), interpolation=cv2.INTER_LINEAR)  # stored at 96 x 128 here
+    ref = depth_metrics(np.full((480, 640), 3.0, np.float32), gt)
+    row = result.tuples.iloc[0]
+    assert row.depth_rmse == pytest.approx(ref.rmse, rel=1e-9) and row.depth_delta1 == pytest.approx(ref.delta1)
+    assert row.depth_scaling == "none" and result.record["model"]["depth_scaling"] == "none"
+
+
+def test_scale_free_depth_is_median_scaled_and_says_so(data, tmp_path):
+    result = evaluate("x", data, model=ConstantDepth(0.01, scale_free=True), out=tmp_path / "s")
+    row = result.tuples.iloc[0]
+    s = open_dataset(data)["test"][0]
+    gt = cv2.resize(s.depth, (640, 480), interpolation=cv2.INTER_LINEAR)
+    assert row.depth_scaling == "median"
+    assert row.depth_scale_factor == pytest.approx(np.median(gt) / 0.01, rel=1e-6)
+    ref = depth_metrics(np.full((480, 640), np.median(gt), np.float32), gt)
+    assert row.depth_rmse == pytest.approx(ref.rmse, rel=1e-5)
+
+
+def test_dcp_predicts_everything(data, tmp_path):
+    result = evaluate("dcp", data, out=tmp_path / "dcp")
+    t = result.tuples
+    for column in ("ssim_dehazed", "psnr_dehazed", "ssim_transmission", "airlight_abs_error", "depth_rmse", "depth_delta3"):
+        assert t[column].notna().all(), column
+    assert (t.depth_scaling == "median").all()
+    assert set(result.record["model"]["outputs"]) == {"dehazed", "transmission", "airlight", "depth"}
+
+
+def test_run_record_says_what_was_measured(data, tmp_path):
+    result = evaluate("hazy", data, out=tmp_path / "r", limit=3)
+    rec = json.loads((tmp_path / "r" / "run.json").read_text())
+    ds = open_dataset(data)
+    assert rec["dataset"]["fingerprint"] == ds.fingerprint and rec["dataset"]["tuples_scored"] == 3
+    assert rec["protocol"]["name"] == "small" and rec["model"]["name"] == "hazy"
+    assert rec["model"]["weights"] == {"path": None, "sha256": None}
+    for key in ("hazebench_version", "git_commit", "date", "machine", "seconds_per_image"):
+        assert key in rec
+    assert rec["machine"]["cpu_count"] >= 1
+    tuples, record = load_results(tmp_path / "r")
+    assert len(tuples) == 3 and record == rec
+    assert {"tuple_id", "frame", "draw", "airlight", "beta", "model"} <= set(tuples.columns)
+    assert result.out == tmp_path / "r"
+
+
+def test_predict_batch_is_used_when_asked(data, tmp_path):
+    class Batcher:
+        name = "batcher"
+        sizes: list[int] = []
+
+        def predict(self, hazy):  # pragma: no cover - must not be called
+            raise AssertionError("predict_batch expected")
+
+        def predict_batch(self, images):
+            self.sizes.append(len(images))
+            return [Prediction(dehazed=h) for h in images]
+
+    b = Batcher()
+    result = evaluate("b", data, model=b, batch_size=3, out=tmp_path / "b")
+    assert b.sizes == [3, 3, 2] and len(result.tuples) == 8
+
+
+@pytest.mark.parametrize(
+    "kind,match",
+    [
+        ("shape", r"model 'broken', tuple 00002_1: dehazed must have shape \(512, 512, 3\), got \(511, 512, 3\)"),
+        ("nan", r"model 'broken', tuple 00002_1: dehazed has 1 non-finite value"),
+        ("range", r"tuple 00002_1: transmission must lie in \[0, 1\], got values in \[1.5, 1.5\]"),
+        ("dtype", r"tuple 00002_1: dehazed must be floating point, got dtype uint8"),
+        ("type", r"tuple 00002_1: predict\(\) must return a hazebench.models.Prediction, got dict"),
+        ("empty", r"tuple 00002_1: the prediction is empty"),
+    ],
+)
+def test_bad_predictions_name_the_model_and_tuple(data, tmp_path, kind, match):
+    with pytest.raises(PredictionError, match=match):
+        evaluate("x", data, model=Broken(kind), out=tmp_path / kind)
+    assert not (tmp_path / kind / "run.json").exists()
+
+
+# -- bootstrap and paired comparison -------------------------------------------------------------
+
+
+def test_bootstrap_ci():
+    values = np.random.default_rng(0).normal(0.8, 0.05, 400)
+    mean, lo, hi = bootstrap_ci(values)
+    assert mean == pytest.approx(values.mean()) and lo < mean < hi
+    # the interval of a mean of 400 draws with sd 0.05 is about +-1.96 * 0.05 / 20
+    assert hi - lo == pytest.approx(2 * 1.96 * 0.05 / 20, rel=0.2)
+    assert bootstrap_ci(values) == (mean, lo, hi), "deterministic"
+    assert bootstrap_ci(np.array([0.5])) == (0.5, 0.5, 0.5)
+    assert all(math.isnan(v) for v in bootstrap_ci(np.array([])))
+
+
+def test_compare_is_paired(data, tmp_path):
+    evaluate("hazy", data, out=tmp_path / "a")
+    evaluate("dcp", data, out=tmp_path / "b")
+    rows = {r["metric"]: r for r in compare(tmp_path / "a", tmp_path / "b")}
+    ta, tb = load_results(tmp_path / "a")[0], load_results(tmp_path / "b")[0]
+    diff = (ta.ssim_dehazed - tb.ssim_dehazed).mean()
+    assert rows["ssim_dehazed"]["mean_a_minus_b"] == pytest.approx(diff, abs=1e-12)
+    assert rows["ssim_dehazed"]["n"] == 8 and "depth_rmse" not in rows  # hazy has no depth
+    result = CliRunner().invoke(main, ["compare", str(tmp_path / "a"), str(tmp_path / "b")])
+    assert result.exit_code == 0, result.output
+    assert re.search(r"ssim_dehazed\s+-?\d\.\d{4}\s+\[", result.output)
+
+
+def test_compare_refuses_different_datasets(data, tmp_path):
+    evaluate("hazy", data, out=tmp_path / "a")
+    evaluate("hazy", data, out=tmp_path / "b")
+    rec = json.loads((tmp_path / "b" / "run.json").read_text())
+    rec["dataset"]["fingerprint"] = "other"
+    (tmp_path / "b" / "run.json").write_text(json.dumps(rec))
+    with pytest.raises(ModelError, match=r"different datasets"):
+        compare(tmp_path / "a", tmp_path / "b")
+
+
+# -- the registry and model specs ----------------------------------------------------------------
+
+
+def test_registry_holds_the_baselines():
+    assert {"hazy", "dcp", "cap"} <= set(registered_models())
+    assert load_model("dcp").name == "dcp"
+
+
+def test_unknown_model_lists_and_suggests():
+    with pytest.raises(ModelError, match=r"unknown model 'dpc'; did you mean 'dcp'\? Registered models: .*cap, dcp, hazy"):
+        load_model("dpc")
+
+
+def test_module_attr_and_file_specs(tmp_path):
+    assert load_model("hazebench.baselines.identity:Hazy").name == "hazy"
+    f = tmp_path / "mine.py"
+    f.write_text(
+        "from hazebench.models import Prediction\n"
+        "class M:\n    name = 'm'\n    def __init__(self, weights=None):\n        self.weights = weights\n"
+        "    def predict(self, hazy):\n        return Prediction(dehazed=hazy)\n"
+        "def make():\n    return M()\n"
+        "instance = M()\n"
+        "not_a_model = 3\n"
+    )
+    assert load_model(f"{f}:M").name == "m"
+    assert load_model(f"{f}:make").name == "m"
+    assert load_model(f"{f}:instance").name == "m"
+    assert load_model(f"{f}:M", weights="w.pt").weights == "w.pt"
+    with pytest.raises(ModelError, match=r"has no predict\(hazy\) method"):
+        load_model(f"{f}:not_a_model")
+    with pytest.raises(ModelError, match=r"is an instance without load_weights\(\)"):
+        load_model(f"{f}:instance", weights="w.pt")
+    with pytest.raises(ModelError, match=r"has no attribute 'nope'"):
+        load_model(f"{f}:nope")
+    with pytest.raises(ModelError, match=r"model file not found"):
+        load_model(f"{tmp_path / 'none.py'}:M")
+    with pytest.raises(ModelError, match=r"takes no weights"):
+        load_model("hazebench.baselines.identity:Hazy", weights="w.pt")
+
+
+def test_a_third_party_entry_point_is_registered(tmp_path, monkeypatch):
+    """A package that declares a model in the hazebench.models group shows up by name."""
+    site = tmp_path / "site"
+    dist = site / "thirdparty_model-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: thirdparty-model\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[hazebench.models]\nthirdparty = thirdparty_model:Model\n")
+    (site / "thirdparty_model.py").write_text(
+        "from hazebench.models import Prediction\n"
+        "class Model:\n    name = 'thirdparty'\n    outputs = ('dehazed',)\n"
+        "    def predict(self, hazy):\n        return Prediction(dehazed=hazy)\n"
+    )
+    monkeypatch.syspath_prepend(str(site))
+    assert "thirdparty" in registered_models()
+    assert load_model("thirdparty").name == "thirdparty"
+    result = CliRunner().invoke(main, ["models", "list"])
+    assert re.search(r"thirdparty\s+dehazed", result.output)
+
+
+def test_readme_example_model_is_scored(data, tmp_path):
+    """The ten-line example in the README, run as a stranger would: file.py:attr."""
+    text = README.read_text()
+    code = re.search(r"```python\n(# my_model\.py\n.*?)```", text, re.S).group(1)
+    assert len(code.strip().splitlines()) <= 12
+    command = re.search(r"hazebench evaluate --model my_model\.py:(\w+) --data demo", text).group(1)
+    (tmp_path / "my_model.py").write_text(code)
+    result = CliRunner().invoke(main, ["evaluate", "--model", f"{tmp_path / 'my_model.py'}:{command}", "--data", str(data),
+                                       "--out", str(tmp_path / "res"), "--leaderboard", str(tmp_path / "lb.csv")])
+    assert result.exit_code == 0, result.output
+    assert "ssim_dehazed" in result.output
+    board = read_leaderboard(tmp_path / "lb.csv")
+    assert list(board[board.source == "measured"].model) == ["stretch"]
+
+
+# -- leaderboards --------------------------------------------------------------------------------
+
+
+def test_leaderboard_rerun_replaces_its_row(data, tmp_path):
+    board = tmp_path / "lb.csv"
+    rec = evaluate("hazy", data, out=tmp_path / "a").record
+    update_leaderboard(board, leaderboard_row(rec))
+    update_leaderboard(board, leaderboard_row(rec))
+    update_leaderboard(board, leaderboard_row(evaluate("cap", data, out=tmp_path / "b").record))
+    df = read_leaderboard(board)
+    assert sorted(df.model) == ["cap", "hazy"]
+    pq = pd.read_parquet(board.with_suffix(".parquet"))
+    assert sorted(pq.model) == ["cap", "hazy"]
+    row = df[df.model == "hazy"].iloc[0]
+    assert row.protocol == "small" and row.dataset_fingerprint == rec["dataset"]["fingerprint"]
+    assert row.ssim_dehazed == pytest.approx(rec["aggregates"]["ssim_dehazed"]["mean"])
+    assert row.ssim_dehazed_ci_low <= row.ssim_dehazed <= row.ssim_dehazed_ci_high
+    assert math.isnan(row.depth_rmse)
+
+
+def _update_many(args):
+    board, record, start = args
+    for k in range(start, start + 10):
+        row = leaderboard_row(record)
+        row["model"] = f"m{k:02d}"
+        update_leaderboard(Path(board), row)
+
+
+def test_concurrent_updates_lose_nothing(data, tmp_path):
+    rec = evaluate("hazy", data, out=tmp_path / "a", limit=2).record
+    board = tmp_path / "lb.csv"
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(2) as pool:
+        pool.map(_update_many, [(str(board), rec, 0), (str(board), rec, 10)])
+    df = read_leaderboard(board)
+    assert sorted(df.model) == [f"m{k:02d}" for k in range(20)]
+    assert not list(tmp_path.glob(".*tmp-*"))
+
+
+def test_paper_rows_are_marked_reported():
+    rows = reported_rows("lee2020")
+    joint = next(r for r in rows if r["model"] == "joint")
+    assert joint["source"] == "reported" and "Table" in joint["reference"]
+    assert joint["ssim_dehazed"] == 0.9547 and joint["ssim_transmission"] == 0.9801 and joint["depth_rmse"] == 0.622
+    dcp = next(r for r in rows if r["model"] == "dcp")
+    assert dcp["ssim_dehazed"] == 0.8642 and math.isnan(dcp["depth_rmse"])
+    assert reported_rows("rooms") == []
+    assert set(KEY) <= set(rows[0])
+
+
+def test_repository_leaderboards_hold_reported_and_measured_rows():
+    """leaderboards/ in the repository: the paper's rows for lee2020, measured rows for rooms."""
+    root = Path(__file__).resolve().parents[1] / "leaderboards"
+    lee = read_leaderboard(root / "lee2020.csv")
+    assert {"joint", "dcp", "aodnet", "rgbdepth"} <= set(lee[lee.source == "reported"].model)
+    rooms = read_leaderboard(root / "rooms.csv")
+    assert {"hazy", "dcp", "cap"} <= set(rooms[rooms.source == "measured"].model)
+    assert (root / "lee2020.parquet").exists() and (root / "rooms.parquet").exists()
+
+
+def test_cli_evaluate_writes_table_results_and_leaderboard(data, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(main, ["evaluate", "--model", "dcp", "--data", str(data)])
+    assert result.exit_code == 0, result.output
+    assert re.search(r"ssim_dehazed\s+0\.\d{4}\s+\[0\.\d{4}, 0\.\d{4}\]\s+8", result.output)
+    assert "depth scaling: median" in result.output
+    assert (tmp_path / "results" / "dcp_small_test" / "tuples.parquet").exists()
+    assert (tmp_path / "leaderboards" / "small.csv").exists() and (tmp_path / "leaderboards" / "small.parquet").exists()
+    shown = CliRunner().invoke(main, ["leaderboard", "show", "small", "--sort", "ssim_dehazed", "--markdown"])
+    assert shown.exit_code == 0 and shown.output.startswith("| model | source |") and "| dcp | measured |" in shown.output
+
+
+def test_cli_evaluate_bad_model_fails_with_one_line(data, tmp_path):
+    f = tmp_path / "bad.py"
+    f.write_text("import numpy as np\nfrom hazebench.models import Prediction\n"
+                 "class Bad:\n    name = 'bad'\n    def predict(self, hazy):\n"
+                 "        return Prediction(dehazed=np.full(hazy.shape, np.nan, np.float32))\n")
+    result = CliRunner().invoke(main, ["evaluate", "--model", f"{f}:Bad", "--data", str(data), "--no-leaderboard",
+                                       "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2
+    assert "hazebench: error: model 'bad', tuple 00002_0: dehazed has 786432 non-finite value(s)" in result.output
