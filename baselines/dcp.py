@@ -38,8 +38,9 @@ class DCPResult:
 
 def dark_channel(img: np.ndarray, patch: int = 15) -> np.ndarray:
     """min over a ``patch`` x ``patch`` square of the min over channels; (H, W) float32."""
-    # np.minimum of the three planes is ~25x faster than img.min(axis=2) (REFERENCE.md section 7)
-    m = np.minimum(np.minimum(img[..., 0], img[..., 1]), img[..., 2])
+    # the minimum of the three planes is ~25x faster than img.min(axis=2) (REFERENCE.md section 7)
+    r, g, b = cv2.split(img)
+    m = cv2.min(cv2.min(r, g), b)
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (patch, patch))
     return cv2.erode(m, kernel, borderType=cv2.BORDER_REPLICATE)
 
@@ -69,12 +70,16 @@ def dark_channel_prior(
     img = np.ascontiguousarray(hazy, dtype=np.float32)
     dark = dark_channel(img, patch)
     a = brightest_airlight(img, dark, top)
-    a_safe = np.maximum(a, np.float32(1e-3))
-    t_raw = 1.0 - np.float32(omega) * dark_channel(img / a_safe, patch)
+    inv_a = [float(1.0 / max(float(v), 1e-3)) for v in a]
+    normalised = cv2.multiply(img, (*inv_a, 0.0))  # per-channel scalar
+    t_raw = 1.0 - np.float32(omega) * dark_channel(normalised, patch)
     grey = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     t = np.clip(guided_filter(grey, t_raw, radius=radius, eps=eps), 0.0, 1.0)
     t_bounded = np.maximum(t, np.float32(t0))
-    dehazed = np.clip((img - a) / t_bounded[..., None] + a, 0.0, 1.0)
+    inv_t = np.float32(1.0) / t_bounded
+    a4 = (float(a[0]), float(a[1]), float(a[2]), 0.0)  # cv2 scalars need all channels spelled out
+    dehazed = cv2.add(cv2.multiply(cv2.subtract(img, a4), cv2.merge([inv_t, inv_t, inv_t])), a4)
+    np.clip(dehazed, 0.0, 1.0, out=dehazed)
     depth = -np.log(t_bounded)
     return DCPResult(dehazed, t, a, depth, dark)
 
