@@ -471,8 +471,9 @@ def generate(
     pending = []
     for split, k, frames in shards:
         rec_path = out / f"{shard_stem(split, k)}.json"
-        if rec_path.exists():
-            records[(split, k)] = json.loads(rec_path.read_text())
+        rec = _intact_record(out, rec_path) if rec_path.exists() else None
+        if rec is not None:
+            records[(split, k)] = rec
         else:
             pending.append(_ShardTask(split, k, frames, str(out), fmt, skip_bad, protocol, source))
     done_tuples = sum(len(fr) for (s, k, fr) in shards if (s, k) in records) * draws
@@ -497,6 +498,20 @@ def generate(
         raise
 
     return _finish(out, protocol, source, plan, shards, records, t0)
+
+
+def _intact_record(out: Path, rec_path: Path) -> dict | None:
+    """A complete shard's record, if its files still match it; otherwise the record is
+    removed (with any of its files) so that the shard is made again."""
+    try:
+        rec = json.loads(rec_path.read_text())
+        intact = all((out / rel).exists() and _file_entry(out / rel) == entry for rel, entry in rec["files"].items())
+    except (OSError, ValueError, KeyError, TypeError):
+        rec, intact = None, False
+    if intact:
+        return rec
+    rec_path.unlink()
+    return None
 
 
 def _run_parallel(pending: list[_ShardTask], workers: int, records: dict, advance) -> None:

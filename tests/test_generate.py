@@ -200,6 +200,18 @@ def test_interrupted_run_resumes_to_identical_output(tmp_path):
     assert again.already_complete
 
 
+def test_resume_remakes_a_shard_whose_file_was_damaged(tmp_path):
+    reference, _ = rooms_run(tmp_path, "reference")
+    with pytest.raises(KeyboardInterrupt):
+        rooms_run(tmp_path, "cut", on_progress=lambda d, t: (_ for _ in ()).throw(KeyboardInterrupt) if d >= 10 else None)
+    shard = tmp_path / "cut" / "train" / "shard-0000.h5"
+    data = bytearray(shard.read_bytes())
+    data[-100] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    rooms_run(tmp_path, "cut", resume=True)
+    assert data_files(tmp_path / "cut") == data_files(reference.out)
+
+
 @pytest.mark.slow
 def test_ctrl_c_on_the_cli_then_resume(tmp_path):
     """A real SIGINT to `hazebench generate` with two workers: exit 130, the message, then
