@@ -22,9 +22,8 @@ import dataclasses
 import cv2
 import numpy as np
 
-from hazebench.baselines.dcp import brightest_airlight
+from hazebench.baselines.dcp import PriorModel, brightest_airlight
 from hazebench.baselines.guided_filter import guided_filter
-from hazebench.models import Model, Prediction
 
 THETA = (0.121779, 0.959710, -0.780245)
 
@@ -57,18 +56,8 @@ def colour_attenuation_prior(
     return CAPResult(dehazed, t, a, d_ref)
 
 
-class ColourAttenuationPrior(Model):
+class ColourAttenuationPrior(PriorModel):
     """Zhu et al.'s colour attenuation prior; all four outputs, depth up to scale."""
 
     name = "cap"
-    outputs = ("dehazed", "transmission", "airlight", "depth")
-    depth_scale_free = True
-
-    def __init__(self, **params):
-        self.params = params
-        colour_attenuation_prior(np.full((16, 16, 3), 0.5, np.float32), **params)
-
-    def predict(self, hazy: np.ndarray) -> Prediction:
-        r = colour_attenuation_prior(hazy, **self.params)
-        return Prediction(dehazed=r.dehazed, transmission=r.transmission, airlight=r.airlight, depth=r.depth,
-                          depth_scale_free=True)
+    method = staticmethod(colour_attenuation_prior)

@@ -84,18 +84,29 @@ def dark_channel_prior(
     return DCPResult(dehazed, t, a, depth, dark)
 
 
-class DarkChannelPrior(Model):
-    """He et al.'s dark channel prior; predicts all four outputs, depth up to scale."""
+class PriorModel(Model):
+    """A classical prior as a model: ``method(hazy, **params)`` returns dehazed, transmission,
+    airlight and scale-free depth."""
 
-    name = "dcp"
     outputs = ("dehazed", "transmission", "airlight", "depth")
     depth_scale_free = True
 
+    @staticmethod
+    def method(hazy: np.ndarray, **params):  # pragma: no cover - set by subclasses
+        raise NotImplementedError
+
     def __init__(self, **params):
         self.params = params
-        dark_channel_prior(np.full((16, 16, 3), 0.5, np.float32), **params)  # reject bad params now
+        self.method(np.full((16, 16, 3), 0.5, np.float32), **params)  # reject bad parameters now
 
     def predict(self, hazy: np.ndarray) -> Prediction:
-        r = dark_channel_prior(hazy, **self.params)
+        r = self.method(hazy, **self.params)
         return Prediction(dehazed=r.dehazed, transmission=r.transmission, airlight=r.airlight, depth=r.depth,
                           depth_scale_free=True)
+
+
+class DarkChannelPrior(PriorModel):
+    """He et al.'s dark channel prior; predicts all four outputs, depth up to scale."""
+
+    name = "dcp"
+    method = staticmethod(dark_channel_prior)

@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import statistics
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+
+from _timing import median_ms
 
 from hazebench import physics
 from hazebench.baselines.dcp import dark_channel_prior
@@ -31,14 +31,6 @@ from hazebench.sources import RoomsSource
 from hazebench.sources.rooms import render_room
 
 
-def median_ms(fn, repeat: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def adrishyam_dcp(img):

@@ -15,23 +15,15 @@ machine; the ratios are the claim.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 from skimage.metrics import structural_similarity
 
+from _timing import median_ms
+
 from hazebench.metrics import depth_metrics, ssim
 
 
-def median_ms(fn, repeat: int) -> float:
-    fn()  # warm-up: first-touch page faults, OpenCV thread pool
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
 
 
 def skimage_wang(x, y):

@@ -37,7 +37,7 @@ from isal import isal_zlib
 
 from hazebench import __version__, _io, physics
 from hazebench.protocol import Protocol
-from hazebench.sources.base import Frame, Source, SourceError
+from hazebench.sources.base import Frame, Source
 
 __all__ = [
     "generate",

@@ -152,12 +152,17 @@ def update_leaderboard(path: str | os.PathLike, row: dict[str, Any]) -> Path:
             new_key = _keys(new)[0]
             df = df[[k != new_key for k in _keys(df)]]
         df = pd.concat([df, new], ignore_index=True) if len(df) else new
-        df = df.sort_values(["source", "model", "date"], na_position="first", kind="stable").reset_index(drop=True)
-        with _io.atomic_path(path) as tmp:
-            df.to_csv(tmp, index=False)
-        with _io.atomic_path(path.with_suffix(".parquet")) as tmp:
-            df.to_parquet(tmp, index=False)
+        _write(df, path)
     return path
+
+
+def _write(df, path: Path) -> None:
+    """Both files, each replaced atomically (callers hold the lock)."""
+    df = df.sort_values(["source", "model", "date"], na_position="first", kind="stable").reset_index(drop=True)
+    with _io.atomic_path(path) as tmp:
+        df.to_csv(tmp, index=False)
+    with _io.atomic_path(path.with_suffix(".parquet")) as tmp:
+        df.to_parquet(tmp, index=False)
 
 
 def init_leaderboard(path: str | os.PathLike, protocol: str, version: int) -> Path:
@@ -171,12 +176,9 @@ def init_leaderboard(path: str | os.PathLike, protocol: str, version: int) -> Pa
         have = set(_keys(df)) if len(df) else set()
         add = [r for r in reported_rows(protocol, version) if _keys(pd.DataFrame([r]))[0] not in have]
         if add:
-            df = pd.concat([df, pd.DataFrame(add, columns=COLUMNS)], ignore_index=True) if len(df) else pd.DataFrame(add, columns=COLUMNS)
-        df = df.sort_values(["source", "model", "date"], na_position="first", kind="stable").reset_index(drop=True)
-        with _io.atomic_path(path) as tmp:
-            df.to_csv(tmp, index=False)
-        with _io.atomic_path(path.with_suffix(".parquet")) as tmp:
-            df.to_parquet(tmp, index=False)
+            add_df = pd.DataFrame(add, columns=COLUMNS)
+            df = pd.concat([df, add_df], ignore_index=True) if len(df) else add_df
+        _write(df, path)
     return path
 
 
