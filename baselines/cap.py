@@ -5,7 +5,9 @@ published coefficients, ``d = 0.121779 + 0.959710 v - 0.780245 s`` (the paper's 
 fitted on 500 training images; its noise term is left out). Then, as the paper:
 
 - a 15 x 15 minimum filter on ``d`` against white objects, then guided-filter refinement
-  (grey guide, radius 60, eps 1e-3 here; Zhu's code refines with a guided filter too);
+  (grey guide). The paper gives no radius or eps; radius 60 is DCP's (a window wider than
+  the 15-pixel min filter, so its blocks vanish), and eps 1e-3 rather than DCP's 1e-4 since
+  ``d`` varies over a wider range than a transmission map and needs less edge fidelity;
 - ``t = exp(-beta d)`` with beta = 1;
 - airlight: among the 0.1 % farthest pixels (largest ``d``), the input pixel of highest
   intensity;

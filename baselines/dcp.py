@@ -8,7 +8,8 @@ Parameter choices, where public implementations differ (REFERENCE.md section 6):
   intensity (mean of R, G, B), as the paper describes. Some code averages those pixels or
   takes a per-channel maximum instead, which gives a greyer, brighter airlight.
 - transmission: ``t = 1 - omega * dark_channel(I / A)`` with omega = 0.95 (the paper's value,
-  keeping a little haze for depth perception).
+  keeping a little haze for depth perception); each channel of A is floored at 1e-3 for the
+  division, so a black airlight channel cannot divide by zero.
 - refinement: the guided filter (He et al. 2013, which replaced the paper's soft matting),
   grey guide (ITU-R 601 luma), radius 60, eps 1e-4, the settings of the widely used code;
   the result is clipped to [0, 1].

@@ -5,7 +5,9 @@
 
 1. DCP on 640 x 480 frames (the built-in rooms, hazed): hazebench's ``dark_channel_prior``
    against adrishyam's in-memory functions (dark channel, airlight, transmission, its guided
-   filter, recovery) with the same parameters, in the same run; both in float32.
+   filter, recovery) with the same parameters (15 x 15 patch, omega 0.95, top 0.1 %, t0 0.1,
+   eps 1e-4, and a 121-pixel guided-filter window: adrishyam's ``radius`` is the window size,
+   ours the half-width 60), in the same run; both in float32.
 2. ``hazebench evaluate --model dcp`` on a freshly generated ``rooms`` test split: tuples per
    second, the model's own time per image, and what the harness adds on top (reading,
    resizing, checking, scoring) as a percentage of the model's time.
@@ -39,7 +41,7 @@ def adrishyam_dcp(img):
     dark = a.get_dark_channel(img, 15)
     airlight = a.estimate_atmospheric_light(img, dark, 0.001)
     t = a.estimate_transmission(img, airlight, dark, 0.95)
-    t = a.guided_filter_simple(img, t, radius=60, eps=1e-4)
+    t = a.guided_filter_simple(img, t, radius=121, eps=1e-4)  # its "radius" is the window size
     return a.dehaze(img, t, airlight, 0.1)
 
 

@@ -5,7 +5,8 @@
 1. Writes a `nyu_depth_v2_labeled.mat`-layout file (HDF5 with MATLAB's user block and
    transposed axes, contiguous like the real one) of 1449 synthetic frames (rendered rooms,
    so no download is needed), and reads it once so it sits in the page cache.
-2. Runs the whole lee2020 protocol (1100 frames x 4 draws = 4,400 tuples) with hazebench.
+2. Runs the whole lee2020 protocol (1100 frames x 4 draws = 4,400 tuples) with hazebench, and
+   the first `--baseline-frames` train frames with one worker (the per-core comparison).
 3. Runs the obvious alternative on the first `--baseline-frames` frames of the same protocol:
    for each frame read it with h5py, normalise the depth, exponentiate, and write every hazy
    image, the clear image and the depth as PNG files (one process, numpy, cv2.imwrite).
@@ -100,6 +101,10 @@ def main() -> None:
         ours_rate = summary.tuples / summary.seconds
 
         frames = list(protocol.splits["train"][: args.baseline_frames])
+        one_out = work / "hazebench-1-worker"
+        shutil.rmtree(one_out, ignore_errors=True)
+        one = generate(protocol, NYUSource(mat), one_out, workers=1, splits=["train"], limit=args.baseline_frames)
+        one_rate = one.tuples / one.seconds
         base_out = work / "loop-out"
         shutil.rmtree(base_out, ignore_errors=True)
         t0 = time.perf_counter()
@@ -110,10 +115,13 @@ def main() -> None:
         print(f"{'run':<44} {'tuples':>7} {'seconds':>8} {'tuples/s':>9} {'KB/tuple':>9}")
         print(f"{'hazebench generate lee2020, ' + str(args.workers) + ' workers, hdf5':<44} {summary.tuples:7d} "
               f"{summary.seconds:8.1f} {ours_rate:9.1f} {summary.bytes_written / summary.tuples / 1e3:9.1f}")
+        print(f"{'hazebench generate, 1 worker (same frames)':<44} {one.tuples:7d} {one.seconds:8.1f} {one_rate:9.1f} "
+              f"{one.bytes_written / one.tuples / 1e3:9.1f}")
         print(f"{'straightforward loop (h5py, numpy, PNG)':<44} {n:7d} {base_s:8.1f} {base_rate:9.1f} "
               f"{base_bytes / n / 1e3:9.1f}")
-        print(f"ratio: {ours_rate / base_rate:.1f}x faster; the whole protocol takes {summary.seconds:.0f} s "
-              f"(the loop would take {4400 / base_rate:.0f} s)")
+        print(f"ratio: {ours_rate / base_rate:.1f}x faster with {args.workers} workers, {one_rate / base_rate:.1f}x on "
+              f"one core; the whole protocol takes {summary.seconds:.0f} s (the loop would take "
+              f"{4400 / base_rate:.0f} s)")
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)

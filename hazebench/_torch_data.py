@@ -8,7 +8,8 @@ from torch.utils.data import Dataset
 
 class TorchSplit(Dataset):
     """Items are dicts: ``hazy``, ``clear`` (3 x H x W), ``depth``, ``transmission`` (1 x H x W),
-    ``airlight`` (3,), ``beta`` (scalar) as float32 tensors, and ``tuple_id`` (str)."""
+    ``airlight`` (3,), ``beta`` (scalar) as float32 tensors, ``tuple_id`` (str), ``frame`` and
+    ``draw`` (int)."""
 
     def __init__(self, view):
         self.view = view
@@ -20,6 +21,8 @@ class TorchSplit(Dataset):
         s = self.view[i]
         return {
             "tuple_id": s.tuple_id,
+            "frame": s.frame,
+            "draw": s.draw,
             "hazy": torch.from_numpy(s.hazy).permute(2, 0, 1).contiguous(),
             "clear": torch.from_numpy(s.clear).permute(2, 0, 1).contiguous(),
             "depth": torch.from_numpy(s.depth)[None],

@@ -320,12 +320,19 @@ def leaderboard() -> None:
               help="A leaderboard CSV [default: leaderboards/PROTOCOL.csv].")
 @click.option("--sort", metavar="METRIC", help="Sort by this metric (best first).")
 @click.option("--markdown", is_flag=True, help="As a Markdown table.")
-def leaderboard_show(protocol, path, sort, markdown) -> None:
+@click.option("--with-paper", is_flag=True,
+              help="Append the paper's reported lee2020 rows (NYU), to read other protocols' rows against.")
+def leaderboard_show(protocol, path, sort, markdown, with_paper) -> None:
     """The leaderboard of PROTOCOL (default lee2020): reported rows beside measured ones."""
-    from hazebench.leaderboard import default_path, format_table, read_leaderboard
+    import pandas as pd
+
+    from hazebench.leaderboard import default_path, format_table, read_leaderboard, reported_rows
 
     board = Path(path) if path else default_path(protocol)
-    click.echo(format_table(read_leaderboard(board), sort=sort, markdown=markdown))
+    df = read_leaderboard(board)
+    if with_paper and not (df["source"] == "reported").any():
+        df = pd.concat([df, pd.DataFrame(reported_rows("lee2020"))], ignore_index=True)
+    click.echo(format_table(df, sort=sort, markdown=markdown))
 
 
 @leaderboard.command("init")
@@ -353,7 +360,7 @@ def compare(results_a, results_b) -> None:
 
     rows = run_compare(results_a, results_b)
     a, b = rows[0]["model_a"], rows[0]["model_b"]
-    click.echo(f"A = {a} ({results_a}), B = {b} ({results_b}), {rows[0]['n']} paired tuples")
+    click.echo(f"A = {a} ({results_a}), B = {b} ({results_b}), {rows[0]['paired_tuples']} paired tuples")
     click.echo(f"{'metric':<20} {'mean A-B':>10}  {'95% CI':<23} {'verdict'}")
     for r in rows:
         if r["ci_low"] > 0 or r["ci_high"] < 0:

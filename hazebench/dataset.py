@@ -65,7 +65,9 @@ def open_dataset(path: str | os.PathLike, *, check_pixels: bool = True) -> HazyD
     path : path-like
         The folder.
     check_pixels : bool
-        Check every hazy image read against its checksum in the manifest (about 1 ms each).
+        Check every hazy image read, and every frame's clear image and depth (HDF5; the clear
+        image in PNG folders, whose depth is quantised), against the manifest's checksums
+        (about 1 ms each).
 
     Raises
     ------
@@ -184,6 +186,19 @@ class SplitView(Sequence):
     def __len__(self) -> int:
         return len(self.rows)
 
+    def _check_frame(self, r, clear: np.ndarray, depth: np.ndarray) -> None:
+        if not self.ds.check_pixels:
+            return
+        for what, arr, expected in (("clear image", clear, r.clear_sha256), ("depth", depth, r.depth_sha256)):
+            if _io.sha256_array(arr) != expected:
+                raise DatasetError(f"{self.ds.path}: {what} of frame {r.frame} does not match its checksum")
+
+    def __getstate__(self):
+        # open HDF5 files cannot be pickled (DataLoader workers started by spawn): reopen there
+        state = self.__dict__.copy()
+        state["_files"], state["_frame_cache"] = {}, (None, None)
+        return state
+
     def _h5(self, rel: str) -> h5py.File:
         if self._pid != os.getpid():  # h5py handles must not cross a fork (DataLoader workers)
             self._files, self._pid = {}, os.getpid()
@@ -196,7 +211,9 @@ class SplitView(Sequence):
             f = self._h5(r.file)
             key = (r.file, int(r.frame_row))
             if self._frame_cache[0] != key:  # the draws of a frame are consecutive: read it once
-                self._frame_cache = (key, (_read_chunk(f["clear"], r.frame_row), _read_chunk(f["depth"], r.frame_row)))
+                clear, depth = _read_chunk(f["clear"], r.frame_row), _read_chunk(f["depth"], r.frame_row)
+                self._check_frame(r, clear, depth)
+                self._frame_cache = (key, (clear, depth))
             clear, depth = self._frame_cache[1]
             return _read_chunk(f["hazy"], r.row), clear.copy(), depth.copy(), None
         base = self.ds.path / self.name
@@ -209,6 +226,8 @@ class SplitView(Sequence):
 
         hazy = cv2.cvtColor(png("hazy", f"{r.frame}_{r.draw}.png"), cv2.COLOR_BGR2RGB)
         clear = cv2.cvtColor(png("clear", f"{r.frame}.png"), cv2.COLOR_BGR2RGB)
+        if self.ds.check_pixels and _io.sha256_array(clear) != r.clear_sha256:
+            raise DatasetError(f"{self.ds.path}: clear image of frame {r.frame} does not match its checksum")
         depth = png("depth", f"{r.frame}.png").astype(np.float32) / np.float32(1000.0)
         t = png("transmission", f"{r.frame}_{r.draw}.png").astype(np.float32) / np.float32(65535.0)
         return hazy, clear, depth, t

@@ -74,8 +74,17 @@ def download(
     try:
         response = urllib.request.urlopen(request, timeout=timeout)
     except urllib.error.HTTPError as exc:
-        if exc.code == 416 and offset and expected_bytes in (None, offset):  # nothing left to send
-            response = None
+        if exc.code == 416 and offset:
+            # Range Not Satisfiable: "Content-Range: bytes */N" says the file has N bytes. Equal
+            # to what we hold, the download is complete; otherwise the partial file is not a
+            # prefix of this file: start again.
+            total = exc.headers.get("Content-Range", "").rpartition("/")[2]
+            if total.isdigit() and int(total) == offset:
+                response = None
+            else:
+                part.unlink()
+                return download(url, dest, expected_bytes=expected_bytes, expected_sha256=expected_sha256,
+                                on_progress=on_progress, timeout=timeout, chunk_size=chunk_size)
         else:
             raise DownloadError(f"{url}: HTTP {exc.code} {exc.reason}") from None
     except (urllib.error.URLError, OSError) as exc:

@@ -15,6 +15,8 @@ complete shards, and a half-written file never carries a final name.
 
 from __future__ import annotations
 
+import concurrent.futures
+import concurrent.futures.process
 import contextlib
 import dataclasses
 import datetime
@@ -218,14 +220,14 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
             frame = task.source.read(index)
             try:
                 _check_frame(frame)
-                if shape is not None and frame.depth.shape != shape:
+                if task.fmt == "png" and float(frame.depth.max()) * 1000 > 65535:
                     raise BadFrameError(
-                        f"frame {frame.index} ({frame.name}) is {frame.depth.shape[1]} x {frame.depth.shape[0]}, "
-                        f"but earlier frames of this dataset are {shape[1]} x {shape[0]}: frames must share one size"
+                        f"frame {frame.index} ({frame.name}) has depth up to {float(frame.depth.max()):.1f} m, beyond "
+                        "the 65.535 m a 16-bit millimetre PNG can hold: use --format hdf5"
                     )
             except BadFrameError as exc:
                 if not task.skip_bad:
-                    raise
+                    raise BadFrameError(f"{exc} (rerun with --resume --skip-bad to leave it out)") from None
                 record["skipped"].append({"frame": frame.index, "name": frame.name, "reason": str(exc)})
                 if progress:
                     progress(draws)
@@ -243,7 +245,10 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
                 written_png += _write_png_frame(out, task.split, frame)
             for draw in range(draws):
                 air, beta = draw_parameters(task.protocol, frame.index, draw)
-                hazy8, t = physics.quantised_haze(frame.rgb, frame.depth, airlight=air, beta=beta)
+                try:
+                    hazy8, t = physics.quantised_haze(frame.rgb, frame.depth, airlight=air, beta=beta)
+                except ValueError as exc:
+                    raise GenerateError(f"frame {frame.index} ({frame.name}), draw {draw}: {exc}") from None
                 row = {"tuple_id": f"{frame.index:05d}_{draw}", "frame": frame.index, "draw": draw,
                        "airlight": [float(a) for a in air], "beta": beta, "row": n_tuples, "frame_row": n_frames,
                        "hazy_sha256": _io.sha256_array(hazy8)}
@@ -282,12 +287,7 @@ def _file_entry(path: Path) -> dict[str, Any]:
 
 
 def _write_png_frame(out: Path, split: str, frame: Frame) -> list[Path]:
-    if float(frame.depth.max()) * 1000 > 65535:
-        raise GenerateError(
-            f"frame {frame.index} ({frame.name}) has depth up to {float(frame.depth.max()):.1f} m, beyond the "
-            "65.535 m a 16-bit millimetre PNG can hold: use --format hdf5"
-        )
-    files = []
+    files = []  # depth beyond 65.535 m was refused in _run_shard
     for sub, img in (("clear", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)),
                      ("depth", np.rint(frame.depth.astype(np.float64) * 1000).astype(np.uint16))):
         path = out / split / sub / f"{frame.index}.png"
@@ -361,7 +361,34 @@ def _shards(plan: dict[str, Any]) -> list[tuple[str, int, tuple[int, ...]]]:
     return out
 
 
+def _check_one_size(source: Source, plan: dict) -> None:
+    """All frames a dataset uses must share one size; find out before anything is written."""
+    sizes: dict[tuple[int, int], list[int]] = {}
+    for frames in plan["frames"].values():
+        for i in frames:
+            sizes.setdefault(source.frame_size(i), []).append(i)
+    if len(sizes) > 1:
+        common = max(sizes, key=lambda k: len(sizes[k]))
+        odd = sorted(i for size, idx in sizes.items() if size != common for i in idx)
+        detail = ", ".join(f"{w} x {h}: {len(idx)} frame(s)" for (h, w), idx in sizes.items())
+        raise GenerateError(
+            f"the frames to use have different sizes ({detail}); frames {odd[:10]} differ from the most common "
+            f"{common[1]} x {common[0]}: select one size (e.g. the folder source's --pattern)"
+        )
+
+
+def _plan_identity(plan: dict) -> dict:
+    """What must match for a resume: everything but where the source lies on disk and
+    ``skip_bad`` (complete shards never hold a skipped frame unless skip_bad was on, and then
+    the run could only have gone on with it on)."""
+    ident = dict(plan)
+    ident.pop("skip_bad", None)
+    ident["source"] = {k: v for k, v in plan["source"].items() if k != "path"}
+    return ident
+
+
 def _describe_plan_difference(old: dict, new: dict) -> str:
+    old, new = _plan_identity(old), _plan_identity(new)
     keys = [k for k in set(old) | set(new) if old.get(k) != new.get(k)]
     return ", ".join(sorted(keys))
 
@@ -436,12 +463,13 @@ def generate(
         plan = _plan(protocol, source, splits, fmt, limit, skip_bad, frames_per_shard)
     except ValueError as exc:  # e.g. a frame index beyond the source
         raise GenerateError(str(exc)) from None
+    _check_one_size(source, plan)
 
     out = Path(out)
     plan_path = out / PLAN_FILE
     if (out / "dataset.json").exists():
         done = json.loads((out / "dataset.json").read_text())
-        if resume and done.get("plan") == plan:
+        if resume and _plan_identity(done.get("plan", {})) == _plan_identity(plan):
             return GenerateSummary(out, sum(s["tuples"] for s in done["splits"].values()),
                                    sum(s["frames"] for s in done["splits"].values()),
                                    done.get("skipped", []), 0.0, 0, already_complete=True)
@@ -453,12 +481,14 @@ def generate(
         if not resume:
             raise GenerateError(f"{out} holds an interrupted generation: pass --resume to continue it")
         old = json.loads(plan_path.read_text())
-        if old != plan:
+        if _plan_identity(old) != _plan_identity(plan):
             raise GenerateError(
                 f"{out} holds an interrupted generation made with other arguments "
                 f"(differs in: {_describe_plan_difference(old, plan)}); resume it with the same ones"
             )
-    elif out.exists() and any(out.iterdir()):
+        if old.get("skip_bad") and not skip_bad:
+            raise GenerateError(f"{out} was being made with --skip-bad: resume it with --skip-bad")
+    elif out.exists() and any(_io.TMP_MARK not in p.name for p in out.iterdir()):
         raise GenerateError(f"{out} is not empty; choose a new or empty folder")
     out.mkdir(parents=True, exist_ok=True)
     _io.atomic_write_json(plan_path, plan)
@@ -517,32 +547,41 @@ def _intact_record(out: Path, rec_path: Path) -> dict | None:
 def _run_parallel(pending: list[_ShardTask], workers: int, records: dict, advance) -> None:
     ctx = multiprocessing.get_context("spawn")
     q = ctx.Queue()
-    pool = ctx.Pool(min(workers, len(pending)), initializer=_worker_init, initargs=(q,))
-    try:
-        results = [(t, pool.apply_async(_worker_run, (t,))) for t in pending]
-        remaining = list(results)
-        while remaining:
-            try:
-                while True:
-                    advance(q.get(timeout=0.05))
-            except queue.Empty:
-                pass
-            still = []
-            for task, res in remaining:
-                if res.ready():
-                    records[(task.split, task.shard)] = res.get()  # re-raises a worker's error
-                else:
-                    still.append((task, res))
-            remaining = still
+    executor = concurrent.futures.ProcessPoolExecutor(
+        min(workers, len(pending)), mp_context=ctx, initializer=_worker_init, initargs=(q,)
+    )
+    futures = {executor.submit(_worker_run, t): t for t in pending}
+
+    def drain() -> None:
         with contextlib.suppress(queue.Empty):
             while True:
                 advance(q.get_nowait())
-        pool.close()
+
+    try:
+        remaining = set(futures)
+        while remaining:
+            done, remaining = concurrent.futures.wait(remaining, timeout=0.05,
+                                                      return_when=concurrent.futures.FIRST_COMPLETED)
+            drain()
+            for fut in done:
+                task = futures[fut]
+                try:
+                    records[(task.split, task.shard)] = fut.result()  # re-raises a worker's error
+                except concurrent.futures.process.BrokenProcessPool:
+                    raise GenerateError(
+                        f"a worker process died while making {shard_stem(task.split, task.shard)} (killed, or out of "
+                        "memory?); complete shards are kept: run the same command with --resume"
+                    ) from None
+        drain()
     except BaseException:
-        pool.terminate()
+        for fut in futures:
+            fut.cancel()
+        # workers ignore SIGINT; stop them now rather than letting them finish their shards
+        for proc in list(getattr(executor, "_processes", {}).values()):
+            proc.terminate()
+        executor.shutdown(wait=True, cancel_futures=True)
         raise
-    finally:
-        pool.join()
+    executor.shutdown(wait=True)
 
 
 def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, records, t0) -> GenerateSummary:

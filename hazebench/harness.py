@@ -71,21 +71,49 @@ class EvaluationResult:
     record: dict[str, Any]
 
 
-def bootstrap_ci(values: np.ndarray, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
+def bootstrap_ci(values: np.ndarray, *, groups: np.ndarray | None = None, weights: np.ndarray | None = None,
+                 root: bool = False, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
                  level: float = 0.95) -> tuple[float, float, float]:
-    """Mean and percentile-bootstrap confidence interval of ``values`` (NaNs must be removed).
+    """Mean of ``values`` with a percentile-bootstrap confidence interval.
 
-    Returns ``(mean, low, high)``; for a single value the interval is that value.
+    Parameters
+    ----------
+    values : 1-D array
+        One value per tuple (NaNs must be removed first).
+    groups : 1-D array, optional
+        A cluster label per value (the source frame): the draws of one frame share its clear
+        image and depth, so whole frames are resampled, not single tuples. Default: every value
+        its own cluster.
+    weights : 1-D array, optional
+        Per-value weights (valid-pixel counts, for pixel-pooled depth); the statistic is then
+        ``sum(w v) / sum(w)``, or ``sqrt(sum(w v^2) / sum(w))`` with ``root`` (pooled RMSE).
+    resamples, seed, level
+        1000 resamples, seed 0, 95 %: the interval is reproducible.
+
+    Returns
+    -------
+    (mean, low, high); for one cluster the interval is the mean itself; NaNs for no values.
     """
     values = np.asarray(values, dtype=np.float64)
     if values.size == 0:
         return math.nan, math.nan, math.nan
-    mean = float(values.mean())
-    if values.size == 1:
+    w = np.ones_like(values) if weights is None else np.asarray(weights, dtype=np.float64)
+    v = values * values if root else values
+    labels = np.arange(values.size) if groups is None else np.unique(np.asarray(groups), return_inverse=True)[1]
+    n_groups = int(labels.max()) + 1
+    sum_wv = np.bincount(labels, weights=w * v, minlength=n_groups)
+    sum_w = np.bincount(labels, weights=w, minlength=n_groups)
+
+    def stat(num, den):
+        out = num / den
+        return np.sqrt(out) if root else out
+
+    mean = float(stat(sum_wv.sum(), sum_w.sum()))
+    if n_groups == 1:
         return mean, mean, mean
     rng = np.random.Generator(np.random.PCG64(seed))
-    idx = rng.integers(0, values.size, (resamples, values.size))
-    means = values[idx].mean(axis=1)
+    idx = rng.integers(0, n_groups, (resamples, n_groups))
+    means = stat(sum_wv[idx].sum(axis=1), sum_w[idx].sum(axis=1))
     alpha = (1 - level) / 2
     return mean, float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha))
 
@@ -193,16 +221,23 @@ def score_tuple(sample, pred: Prediction, scoring: dict[str, Any]) -> dict[str, 
 
 
 def _git_commit() -> str | None:
+    """The commit of hazebench's own checkout (an editable install), or None: a package
+    installed into some other repository's folder must not report that repository."""
     here = Path(__file__).resolve().parent
+    pyproject = here.parent / "pyproject.toml"
+    if not pyproject.exists() or 'name = "hazebench"' not in pyproject.read_text():
+        return None
     try:
-        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        out = subprocess.run(["git", "-C", str(here.parent), "rev-parse", "--show-toplevel", "HEAD"],
+                             capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.TimeoutExpired):
         return None
-    if out.returncode != 0:
+    lines = out.stdout.split()
+    if out.returncode != 0 or len(lines) != 2 or Path(lines[0]).resolve() != here.parent:
         return None
-    dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+    dirty = subprocess.run(["git", "-C", str(here.parent), "status", "--porcelain", "--untracked-files=no"],
                            capture_output=True, text=True, timeout=5).stdout.strip()
-    return out.stdout.strip() + ("-dirty" if dirty else "")
+    return lines[1] + ("-dirty" if dirty else "")
 
 
 def machine_description() -> dict[str, Any]:
@@ -238,15 +273,26 @@ def _weights_entry(weights: str | None) -> dict[str, Any]:
 # -- the run -------------------------------------------------------------------------------------
 
 
-def aggregate(tuples) -> dict[str, dict[str, float]]:
-    """Mean and 95 % bootstrap interval of every metric over the tuples that have it."""
+PSNR_CAP_DB = 100.0  # identical images have infinite PSNR; means count them as 100 dB
+
+
+def aggregate(tuples, *, depth_aggregation: str = "image-mean") -> dict[str, dict[str, float]]:
+    """Mean and 95 % bootstrap interval (frames resampled) of every metric over the tuples
+    that have it. Depth metrics follow the protocol's ``depth_aggregation``: the mean of
+    per-tuple values (``image-mean``) or pooled over all valid pixels (``pixel-pooled``)."""
     out = {}
     for m in METRICS:
         values = tuples[m].to_numpy(dtype=np.float64)
-        values = values[np.isfinite(values)] if m != "psnr_dehazed" else values[~np.isnan(values)]
-        if m == "psnr_dehazed" and np.isinf(values).any():
-            values = values[np.isfinite(values)]  # identical images: PSNR is infinite, left out of the mean
-        mean, lo, hi = bootstrap_ci(values)
+        keep = ~np.isnan(values)
+        values = values[keep]
+        if m == "psnr_dehazed":
+            values = np.minimum(values, PSNR_CAP_DB)
+        frames = tuples["frame"].to_numpy()[keep]
+        kw: dict[str, Any] = {"groups": frames}
+        if m.startswith("depth_") and depth_aggregation == "pixel-pooled":
+            kw["weights"] = tuples["depth_n_valid"].to_numpy(dtype=np.float64)[keep]
+            kw["root"] = m in ("depth_rmse", "depth_rmse_log")
+        mean, lo, hi = bootstrap_ci(values, **kw)
         out[m] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": int(values.size)}
     return out
 
@@ -301,6 +347,9 @@ def evaluate(
     if n == 0:
         raise ModelError(f"split {split!r} of {ds.path} has no tuples")
     in_size = tuple(scoring["input_size"])
+    # a model may declare once that its depth is up to scale instead of flagging every prediction
+    model_scale_free = bool(getattr(model, "depth_scale_free", False))
+    sample_index = {t: i for i, t in enumerate(native.rows.tuple_id)}
 
     def load(i):
         sample = native[i]
@@ -309,7 +358,8 @@ def evaluate(
 
     def score(sample, pred):
         row = {"tuple_id": sample.tuple_id, "split": split, "frame": sample.frame, "draw": sample.draw,
-               "airlight": float(np.mean(sample.airlight.astype(np.float64))), "beta": sample.beta}
+               "airlight": float(np.mean(sample.airlight.astype(np.float64))), "beta": sample.beta,
+               "hazy_sha256": native.rows.hazy_sha256.iat[sample_index[sample.tuple_id]]}
         try:
             row.update(score_tuple(sample, pred, scoring))
         except ValueError as exc:
@@ -340,6 +390,8 @@ def evaluate(
         model_seconds += time.perf_counter() - t0
         for (sample, _), raw in zip(loaded, raws):
             pred = check_prediction(name, sample.tuple_id, raw, in_size)
+            if model_scale_free and pred.depth is not None:
+                pred.depth_scale_free = True
             rows.append(score(sample, pred))
         if on_progress:
             on_progress(len(rows), n)
@@ -360,8 +412,9 @@ def evaluate(
                   "weights": weights_info, "depth_scaling": scaling[0] if len(scaling) == 1 else (scaling or None)},
         "protocol": protocol,
         "dataset": {"path": str(ds.path.resolve()), "fingerprint": ds.fingerprint, "format": ds.format,
-                    "split": split, "tuples_in_split": len(native), "tuples_scored": n},
-        "aggregates": aggregate(tuples),
+                    "split": split, "tuples_in_split": len(native), "tuples_scored": n,
+                    "scored_fingerprint": scored_fingerprint(native.rows.iloc[:n])},
+        "aggregates": aggregate(tuples, depth_aggregation=scoring["depth_aggregation"]),
         "seconds_per_image": model_seconds / n,
         "harness_seconds_per_image": (total_seconds - model_seconds) / n,
         "hazebench_version": __version__,
@@ -372,6 +425,14 @@ def evaluate(
     }
     _io.atomic_write_json(out / "run.json", record)
     return EvaluationResult(out, tuples, record)
+
+
+def scored_fingerprint(rows) -> str:
+    """sha256 over the scored tuples (id, haze parameters, pixel checksums): equal exactly when
+    two runs scored the same tuples of the same data, whatever else their datasets held."""
+    from hazebench.generate import dataset_fingerprint
+
+    return dataset_fingerprint(rows)
 
 
 def _first_metric(output: str) -> str:
@@ -396,21 +457,28 @@ def load_results(path: str | os.PathLike):
 
 def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> list[dict[str, Any]]:
     """Paired comparison of two runs on the same tuples: per metric, the mean of (A - B) over
-    the tuples both scored, with a 95 % bootstrap interval."""
+    the tuples both scored, with a 95 % bootstrap interval (frames resampled). Tuples pair by
+    id and must have identical hazy images."""
     (ta, ra), (tb, rb) = load_results(results_a), load_results(results_b)
-    if ra["dataset"]["fingerprint"] != rb["dataset"]["fingerprint"]:
-        raise ModelError("the two runs were scored on different datasets (fingerprints differ): nothing to pair")
     joined = ta.merge(tb, on="tuple_id", suffixes=("_a", "_b"))
     if joined.empty:
         raise ModelError("the two runs share no tuple")
+    if (joined["hazy_sha256_a"] != joined["hazy_sha256_b"]).any():
+        raise ModelError("the two runs were scored on different data: tuples with the same id have different hazy images")
+    frames = joined["frame_a"].to_numpy()
     rows = []
     for m in METRICS:
-        diff = (joined[f"{m}_a"] - joined[f"{m}_b"]).to_numpy(dtype=np.float64)
-        diff = diff[np.isfinite(diff)]
+        raw = (joined[f"{m}_a"] - joined[f"{m}_b"]).to_numpy(dtype=np.float64)
+        diff = raw[np.isfinite(raw)]
         if diff.size == 0:
             continue
-        mean, lo, hi = bootstrap_ci(diff, resamples=resamples)
+        mean, lo, hi = bootstrap_ci(diff, groups=frames[np.isfinite(raw)], resamples=resamples)
         better = "lower" if m in LOWER_IS_BETTER else "higher"
         rows.append({"metric": m, "mean_a_minus_b": mean, "ci_low": lo, "ci_high": hi, "n": int(diff.size),
-                     "better": better, "model_a": ra["model"]["name"], "model_b": rb["model"]["name"]})
+                     "better": better, "model_a": ra["model"]["name"], "model_b": rb["model"]["name"],
+                     "paired_tuples": len(joined)})
+    if not rows:
+        raise ModelError(
+            f"the two runs ({ra['model']['name']}, {rb['model']['name']}) have no metric in common to compare"
+        )
     return rows

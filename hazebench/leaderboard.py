@@ -24,7 +24,10 @@ from hazebench.harness import LOWER_IS_BETTER, METRICS
 __all__ = ["leaderboard_row", "update_leaderboard", "init_leaderboard", "read_leaderboard", "reported_rows", "KEY",
            "default_path"]
 
-KEY = ("source", "model", "weights_sha256", "protocol", "protocol_version", "dataset_fingerprint", "split")
+# dataset_fingerprint is that of the tuples scored (harness: scored_fingerprint), so a run on
+# a --limit subset, or on another generation of the data, gets a row of its own.
+KEY = ("source", "model", "model_spec", "weights_sha256", "protocol", "protocol_version", "dataset_fingerprint",
+       "split")
 
 _PAPER = "Lee, Lee, Oh, Kweon, ICRA 2020"
 # (model, reference, metrics). REFERENCE.md section 2; hazed NYU-Depth V2 test set.
@@ -45,8 +48,8 @@ _REPORTED: list[tuple[str, str, dict[str, float]]] = [
 ]
 
 COLUMNS = [
-    *KEY[:2], "reference", "weights", *KEY[2:], "n_tuples",
-    *[c for m in METRICS for c in (m, f"{m}_ci_low", f"{m}_ci_high")],
+    *KEY[:3], "reference", "weights", *KEY[3:], "n_tuples",
+    *[c for m in METRICS for c in (m, f"{m}_ci_low", f"{m}_ci_high", f"{m}_n")],
     "depth_scaling", "seconds_per_image", "hazebench_version", "git_commit", "date", "machine",
 ]
 
@@ -63,12 +66,13 @@ def reported_rows(protocol: str = "lee2020", version: int = 1) -> list[dict[str,
     rows = []
     for model, reference, metrics in _REPORTED:
         row = {c: None for c in COLUMNS}
-        row.update(source="reported", model=model, reference=reference, weights=None, weights_sha256="",
-                   protocol=protocol, protocol_version=version, dataset_fingerprint="", split="test",
-                   n_tuples=400)
+        row.update(source="reported", model=model, model_spec="", reference=reference, weights=None,
+                   weights_sha256="", protocol=protocol, protocol_version=version, dataset_fingerprint="",
+                   split="test", n_tuples=400)
         for m in METRICS:
             row[m] = metrics.get(m, math.nan)
             row[f"{m}_ci_low"] = row[f"{m}_ci_high"] = math.nan
+            row[f"{m}_n"] = 400 if m in metrics else 0
         rows.append(row)
     return rows
 
@@ -80,12 +84,13 @@ def leaderboard_row(record: dict[str, Any]) -> dict[str, Any]:
     row = {
         "source": "measured",
         "model": record["model"]["name"],
+        "model_spec": record["model"]["spec"],
         "reference": f"hazebench {record['hazebench_version']}",
         "weights": record["model"]["weights"]["path"],
         "weights_sha256": record["model"]["weights"]["sha256"] or "",
         "protocol": record["protocol"]["name"],
         "protocol_version": record["protocol"]["version"],
-        "dataset_fingerprint": record["dataset"]["fingerprint"],
+        "dataset_fingerprint": record["dataset"]["scored_fingerprint"],
         "split": record["dataset"]["split"],
         "n_tuples": record["dataset"]["tuples_scored"],
         "depth_scaling": record["model"]["depth_scaling"] if isinstance(record["model"]["depth_scaling"], str) else None,
@@ -98,6 +103,7 @@ def leaderboard_row(record: dict[str, Any]) -> dict[str, Any]:
     for name in METRICS:
         a = agg[name]
         row[name], row[f"{name}_ci_low"], row[f"{name}_ci_high"] = a["mean"], a["ci_low"], a["ci_high"]
+        row[f"{name}_n"] = a["n"]
     return row
 
 
@@ -123,7 +129,7 @@ def read_leaderboard(path: str | os.PathLike):
     missing = [c for c in KEY if c not in df.columns]
     if missing:
         raise ValueError(f"{path} is not a hazebench leaderboard (no column(s) {', '.join(missing)})")
-    for c in ("weights_sha256", "dataset_fingerprint"):  # empty strings come back from CSV as NaN
+    for c in ("model_spec", "weights_sha256", "dataset_fingerprint"):  # empty strings come back from CSV as NaN
         df[c] = df[c].astype(object).where(df[c].notna(), "")
     return df
 
@@ -190,10 +196,15 @@ def format_table(df, *, sort: str | None = None, markdown: bool = False, metrics
         if sort not in METRICS:
             raise ValueError(f"unknown metric {sort!r} to sort by; valid: {', '.join(METRICS)}")
         df = df.sort_values(sort, ascending=sort in LOWER_IS_BETTER, na_position="last")
-    headers = ["model", "source", "split", "n", *metrics, "depth scaling"]
+    headers = ["model", "source", "protocol", "data", "weights", "split", "n", *metrics, "depth scaling"]
     lines = []
     for _, r in df.iterrows():
-        cells = [str(r["model"]), str(r["source"]), str(r["split"]), _fmt_int(r["n_tuples"])]
+        fp = r.get("dataset_fingerprint")
+        weights = r.get("weights_sha256")
+        cells = [str(r["model"]), str(r["source"]), f"{r['protocol']} v{_fmt_int(r['protocol_version'])}",
+                 str(fp)[:8] if isinstance(fp, str) and fp else "paper",
+                 str(weights)[:8] if isinstance(weights, str) and weights else "",
+                 str(r["split"]), _fmt_int(r["n_tuples"])]
         for m in metrics:
             v = r.get(m)
             if v is None or (isinstance(v, float) and math.isnan(v)):

@@ -16,9 +16,12 @@ import hashlib
 import importlib.resources
 import json
 import tomllib
+import types
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from hazebench.physics import BETA_MAX
 
 __all__ = [
     "Protocol",
@@ -86,9 +89,24 @@ class Protocol:
     path: str
     sha256: str
 
+    def __post_init__(self) -> None:
+        # frozen all the way down: the split lists cannot be replaced after loading
+        object.__setattr__(self, "splits", types.MappingProxyType(dict(self.splits)))
+
+    def __getstate__(self):  # mappingproxy does not pickle (workers receive protocols)
+        state = dict(self.__dict__)
+        state["splits"] = dict(self.splits)
+        return state
+
+    def __setstate__(self, state) -> None:
+        for k, v in state.items():
+            object.__setattr__(self, k, v)
+        self.__post_init__()
+
     def as_dict(self) -> dict[str, Any]:
         """The resolved protocol, JSON-serialisable (for dataset.json and run records)."""
-        d = dataclasses.asdict(self)
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "splits"}
+        d = {k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in d.items()}
         d["splits"] = {k: (list(v) if v is not None else "all") for k, v in self.splits.items()}
         return json.loads(json.dumps(d))
 
@@ -216,7 +234,7 @@ def _parse(data: dict, path: str, sha256: str) -> Protocol:
         draws_per_frame=draws,
         airlight=h.interval("airlight", lo=0.0, hi=1.0, lo_open=True),
         airlight_channels=h.choice("airlight_channels", ("grey", "rgb")),
-        beta=h.interval("beta", lo=0.0, hi=float("inf")),
+        beta=h.interval("beta", lo=0.0, hi=BETA_MAX),
         depth_normalisation=h.choice("depth_normalisation", ("scene-max",)),
         size=h.choice("size", ("native",)),
     )

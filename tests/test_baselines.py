@@ -72,6 +72,67 @@ def test_dcp_leaves_a_haze_free_image_nearly_unchanged():
     assert ssim(r.dehazed, img, data_range=1.0) > 0.99
 
 
+def test_dcp_nearly_unchanged_with_a_small_dark_channel():
+    """A clear image whose dark channel is small but not zero (0.03): the estimated haze is
+    thin, so the result stays close to the input, but not equal to it."""
+    rng = np.random.default_rng(4)
+    img = cv2.GaussianBlur(rng.random((120, 160, 3)).astype(np.float32), (0, 0), 3)
+    zero = rng.integers(0, 3, (120 // 8, 160 // 8)).repeat(8, 0).repeat(8, 1)
+    for c in range(3):
+        img[..., c][zero == c] = 0.03
+    r = dark_channel_prior(img)
+    assert 0.9 < r.transmission.mean() < 0.99
+    assert 0.95 < ssim(r.dehazed, img, data_range=1.0) < 0.999
+
+
+def _reference_dcp(hazy):
+    """The dark channel prior written out independently, in float64, from He et al.'s papers:
+    scipy minimum filters; the airlight as the highest-intensity pixel among the 0.1 % with the
+    brightest dark channel; the guided filter with He's cumulative-sum box filter."""
+    img = hazy.astype(np.float64)
+
+    def dark(x):
+        return ndimage.minimum_filter(x.min(axis=2), size=15, mode="nearest")
+
+    def boxsum(x, r):  # He's boxfilter.m: cumulative sums, windows clipped at the borders
+        c = np.cumsum(np.pad(x, ((1, 0), (1, 0))), 0).cumsum(1)
+        h, w = x.shape
+        i0, i1 = np.clip(np.arange(h) - r, 0, h), np.clip(np.arange(h) + r + 1, 0, h)
+        j0, j1 = np.clip(np.arange(w) - r, 0, w), np.clip(np.arange(w) + r + 1, 0, w)
+        return c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]
+
+    def gf(guide, p, r, eps):
+        n = boxsum(np.ones_like(guide), r)
+        mean = lambda x: boxsum(x, r) / n  # noqa: E731
+        mi, mp = mean(guide), mean(p)
+        a = (mean(guide * p) - mi * mp) / (mean(guide * guide) - mi * mi + eps)
+        b = mp - a * mi
+        return mean(a) * guide + mean(b)
+
+    d = dark(img)
+    n = max(1, int(round(0.001 * d.size)))
+    cand = np.argsort(-d.ravel(), kind="stable")[:n]
+    pix = img.reshape(-1, 3)[np.sort(cand)]
+    a = pix[np.argmax(pix.mean(axis=1))]
+    t = 1 - 0.95 * dark(img / a)
+    grey = img @ np.array([0.299, 0.587, 0.114])
+    t = np.clip(gf(grey, t, 60, 1e-4), 0, 1)
+    j = np.clip((img - a) / np.maximum(t, 0.1)[..., None] + a, 0, 1)
+    return a, t, j
+
+
+@pytest.mark.parametrize("index", [1, 70])
+def test_dcp_matches_an_independent_float64_implementation(index):
+    require_shared()
+    rgb, depth = load_nyu_frame(index)
+    hazy, _ = physics.synthesize_haze(rgb / 255.0, depth, airlight=0.85, beta=1.0)
+    a, t, j = _reference_dcp(hazy)
+    r = dark_channel_prior(hazy)
+    np.testing.assert_allclose(r.airlight, a, atol=1e-6)
+    np.testing.assert_allclose(r.transmission, t, atol=1e-4)
+    np.testing.assert_allclose(r.dehazed, j, atol=2e-3)
+
+
 @pytest.mark.parametrize("index", [1, 4, 70, 73])
 def test_dcp_recovers_known_haze(index):
     """Haze synthesized from a real NYU frame's depth: DCP's transmission correlates with the

@@ -40,7 +40,10 @@ class _Server:
                 if rng and not outer.ignore_range:
                     start = int(rng.split("=")[1].split("-")[0])
                     if start >= len(data):
-                        self.send_error(416)
+                        self.send_response(416)
+                        self.send_header("Content-Range", f"bytes */{len(data)}")
+                        self.send_header("Content-Length", "0")
+                        self.end_headers()
                         return
                     self.send_response(206)
                     self.send_header("Content-Range", f"bytes {start}-{len(data) - 1}/{len(data)}")
@@ -101,6 +104,15 @@ def test_server_ignoring_range_restarts_cleanly(tmp_path):
             download(f"{srv.url}/f.bin", tmp_path / "f.bin")
         srv.ignore_range = True
         download(f"{srv.url}/f.bin", tmp_path / "f.bin", expected_bytes=len(PAYLOAD))
+    assert (tmp_path / "f.bin").read_bytes() == PAYLOAD
+
+
+def test_a_partial_file_longer_than_the_server_file_is_restarted(tmp_path):
+    """A 416 whose Content-Range says the file is shorter than what we hold: the partial file is
+    not a prefix of this file, so it is thrown away, never renamed to the final name."""
+    (tmp_path / "f.bin.part").write_bytes(b"garbage" * 500_000)
+    with _Server({"f.bin": PAYLOAD}) as srv:
+        download(f"{srv.url}/f.bin", tmp_path / "f.bin")
     assert (tmp_path / "f.bin").read_bytes() == PAYLOAD
 
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 import signal
 import subprocess
 import sys
@@ -381,7 +383,7 @@ def test_cli_generate_default_rooms(tmp_path):
     result = CliRunner().invoke(main, ["generate", "--out", str(tmp_path / "demo"), "--limit", "2", "--workers", "1"])
     assert result.exit_code == 0, result.output
     assert "made 8 tuples from 4 frames of protocol rooms v1" in result.output
-    assert "tuples/s" in result.output  # the progress line
+    assert "elapsed" in result.output and "left" in result.output  # the progress bar, not only the summary
     ds = open_dataset(tmp_path / "demo")
     assert ds.splits == ["train", "test"] and ds["train"][0].hazy.shape == (480, 640, 3)
     again = CliRunner().invoke(main, ["generate", "--out", str(tmp_path / "demo"), "--limit", "2", "--workers", "1",
@@ -404,3 +406,118 @@ def test_cli_generate_usage_errors(tmp_path):
     r = CliRunner().invoke(main, ["generate", "--nyu", str(tmp_path / "none.mat"), "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and r.output.startswith("hazebench: error: NYU file not found")
     assert not (tmp_path / "x").exists()
+
+
+# -- review follow-ups: failures mid-run and odd inputs ---------------------------------------------
+
+
+class DyingSource(RoomsSource):
+    """Rooms whose frame 3 kills the process reading it, as the out-of-memory killer would."""
+
+    def read(self, index):
+        if index == 3 and multiprocessing.current_process().name != "MainProcess":
+            os._exit(9)
+        return super().read(index)
+
+
+def test_a_dead_worker_stops_the_run_with_a_message(tmp_path):
+    proto = load_protocol(small_rooms_protocol(tmp_path))
+    source = DyingSource(seed=proto.rooms.seed, size=proto.rooms.size)
+    with pytest.raises(GenerateError, match=r"a worker process died while making train/shard-0001.*--resume"):
+        generate(proto, source, tmp_path / "out", workers=2, frames_per_shard=2)
+    assert not (tmp_path / "out" / "dataset.json").exists()
+
+
+def test_a_worker_error_comes_back_with_two_workers(tmp_path):
+    with pytest.raises(BadFrameError, match=r"frame 1 \(b\): depth has 1 non-finite value.*--skip-bad"):
+        generate(load_protocol("folder"), FolderSource(_bad_folder(tmp_path)), tmp_path / "out", workers=2,
+                 frames_per_shard=1)
+
+
+def test_resume_may_add_skip_bad_after_a_bad_frame_stop(tmp_path):
+    folder = _bad_folder(tmp_path)
+    with pytest.raises(BadFrameError):
+        generate(load_protocol("folder"), FolderSource(folder), tmp_path / "out", frames_per_shard=1)
+    summary = generate(load_protocol("folder"), FolderSource(folder), tmp_path / "out", frames_per_shard=1,
+                       resume=True, skip_bad=True)
+    assert summary.tuples == 8 and [s["name"] for s in summary.skipped] == ["b"]
+
+
+@pytest.mark.parametrize("value,match", [(-1.0, r"depth must be >= 0 metres"), (0.0, r"depth is zero everywhere")])
+def test_negative_or_empty_depth_is_a_bad_frame(tmp_path, value, match):
+    folder = tmp_path / "rgbd"
+    folder.mkdir()
+    np.save(folder / "a_rgb.npy", np.zeros((8, 8, 3), np.uint8))
+    depth = np.full((8, 8), 0.0 if value == 0.0 else 2.0, np.float32)
+    depth[0, 0] = value
+    np.save(folder / "a_depth.npy", depth)
+    with pytest.raises(BadFrameError, match=match):
+        generate(load_protocol("folder"), FolderSource(folder), tmp_path / "out")
+
+
+def test_frames_of_different_sizes_are_refused_before_writing(tmp_path):
+    """The shared NYU folder also holds a 425 x 560 crop: mixing it with 640 x 480 frames is
+    refused at the start, naming the odd frame, whatever the shard size."""
+    require_shared()
+    from tests.support import NYU_DENSE
+
+    source = FolderSource(NYU_DENSE, depth_scale=10000, depth_suffix="_depth_filled")
+    assert len(source) == 5
+    with pytest.raises(GenerateError, match=r"different sizes .*frames \[0\] differ from the most common 640 x 480"):
+        generate(load_protocol("folder"), source, tmp_path / "out", frames_per_shard=1)
+    assert not (tmp_path / "out").exists()
+
+
+def test_our_own_temporaries_do_not_make_a_folder_non_empty(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".hazebench-generate.json.tmp-12345").write_text("{")
+    summary, _ = rooms_run(tmp_path)
+    assert summary.tuples == 20 and not (out / ".hazebench-generate.json.tmp-12345").exists()
+
+
+def test_png_output_is_byte_identical_across_workers_and_resume(tmp_path):
+    one, _ = rooms_run(tmp_path, "one", fmt="png", workers=1)
+    two, _ = rooms_run(tmp_path, "two", fmt="png", workers=2)
+    with pytest.raises(KeyboardInterrupt):
+        rooms_run(tmp_path, "cut", fmt="png", on_progress=lambda d, t: (_ for _ in ()).throw(KeyboardInterrupt) if d >= 10 else None)
+    rooms_run(tmp_path, "cut", fmt="png", resume=True)
+    assert data_files(one.out) == data_files(two.out) == data_files(tmp_path / "cut")
+
+
+def test_split_view_pickles_after_reading(tmp_path):
+    import pickle
+
+    summary, _ = rooms_run(tmp_path)
+    view = open_dataset(summary.out)["test"]
+    first = view[0]
+    clone = pickle.loads(pickle.dumps(view))
+    np.testing.assert_array_equal(clone[0].hazy, first.hazy)
+
+
+def test_reader_checks_each_frames_clear_and_depth(tmp_path):
+    summary, _ = rooms_run(tmp_path)
+    ds = open_dataset(summary.out)
+    ds.manifest.loc[ds.manifest.frame == 6, "depth_sha256"] = "0" * 64
+    with pytest.raises(DatasetError, match=r"depth of frame 6 does not match its checksum"):
+        ds["test"][0]
+
+
+@pytest.mark.slow
+def test_kill_9_then_resume(tmp_path):
+    """A real crash (SIGKILL, no cleanup at all) in the middle of writing: --resume still ends
+    byte-identical to an uninterrupted run."""
+    proto = small_rooms_protocol(tmp_path, train=24, test=8, size=(240, 320))
+    args = [sys.executable, "-m", "hazebench.cli", "generate", "--protocol", str(proto),
+            "--frames-per-shard", "2", "--workers", "1"]
+    subprocess.run(args + ["--out", str(tmp_path / "ref")], check=True, capture_output=True)
+    out = tmp_path / "cut"
+    proc = subprocess.Popen(args + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while len(list(out.rglob("shard-*.json"))) < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait()
+    assert not (out / "dataset.json").exists()
+    subprocess.run(args + ["--out", str(out), "--resume"], check=True, capture_output=True)
+    assert data_files(out) == data_files(tmp_path / "ref")

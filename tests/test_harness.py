@@ -207,14 +207,76 @@ def test_compare_is_paired(data, tmp_path):
     assert re.search(r"ssim_dehazed\s+-?\d\.\d{4}\s+\[", result.output)
 
 
-def test_compare_refuses_different_datasets(data, tmp_path):
+def test_compare_refuses_different_data(data, tmp_path):
+    """Same tuple ids, other haze (another protocol seed): pairing them would be meaningless."""
+    proto_path = small_rooms_protocol(tmp_path, train=2, test=4, name="other")
+    proto_path.write_text(proto_path.read_text().replace("seed = 7", "seed = 8"))
+    proto = load_protocol(proto_path)
+    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp_path / "other", frames_per_shard=2)
     evaluate("hazy", data, out=tmp_path / "a")
-    evaluate("hazy", data, out=tmp_path / "b")
-    rec = json.loads((tmp_path / "b" / "run.json").read_text())
-    rec["dataset"]["fingerprint"] = "other"
-    (tmp_path / "b" / "run.json").write_text(json.dumps(rec))
-    with pytest.raises(ModelError, match=r"different datasets"):
+    evaluate("hazy", tmp_path / "other", out=tmp_path / "b")
+    with pytest.raises(ModelError, match=r"scored on different data: tuples with the same id have different hazy"):
         compare(tmp_path / "a", tmp_path / "b")
+
+
+def test_compare_without_a_common_metric(data, tmp_path):
+    evaluate("hazy", data, out=tmp_path / "a")
+    evaluate("x", data, model=ConstantDepth(), out=tmp_path / "b")
+    with pytest.raises(ModelError, match=r"no metric in common"):
+        compare(tmp_path / "a", tmp_path / "b")
+    result = CliRunner().invoke(main, ["compare", str(tmp_path / "a"), str(tmp_path / "b")])
+    assert result.exit_code == 2 and "no metric in common" in result.output
+
+
+def test_cluster_bootstrap_resamples_frames():
+    """Two frames with four identical draws each: resampling tuples would pretend there are 8
+    independent values; resampling frames knows there are 2."""
+    values = np.array([0.0] * 4 + [1.0] * 4)
+    frames = np.array([0] * 4 + [1] * 4)
+    _, lo_t, hi_t = bootstrap_ci(values)
+    _, lo_f, hi_f = bootstrap_ci(values, groups=frames)
+    assert (lo_f, hi_f) == (0.0, 1.0) and hi_t - lo_t < 1.0
+
+
+def test_pooled_bootstrap_weights():
+    values, n = np.array([1.0, 3.0]), np.array([1.0, 3.0])
+    assert bootstrap_ci(values, weights=n)[0] == pytest.approx((1 + 9) / 4)
+    assert bootstrap_ci(values, weights=n, root=True)[0] == pytest.approx(math.sqrt((1 + 27) / 4))
+
+
+def test_pixel_pooled_depth_follows_the_protocol(data, tmp_path):
+    from hazebench.harness import aggregate
+
+    result = evaluate("x", data, model=ConstantDepth(3.0), out=tmp_path / "c")
+    t = result.tuples
+    pooled = aggregate(t, depth_aggregation="pixel-pooled")["depth_rmse"]["mean"]
+    assert pooled == pytest.approx(math.sqrt((t.depth_n_valid * t.depth_rmse**2).sum() / t.depth_n_valid.sum()))
+    assert result.record["aggregates"]["depth_rmse"]["mean"] == pytest.approx(t.depth_rmse.mean())  # image-mean
+
+
+def test_infinite_psnr_counts_as_the_cap():
+    from hazebench.harness import PSNR_CAP_DB, aggregate
+
+    t = pd.DataFrame({m: [math.nan] * 3 for m in ("ssim_dehazed",)})
+    for m in ("psnr_dehazed", "ssim_transmission", "airlight_abs_error") + tuple(
+            f"depth_{k}" for k in ("rmse", "rel", "sq_rel", "log10", "rmse_log", "delta1", "delta2", "delta3")):
+        t[m] = math.nan
+    t["psnr_dehazed"] = [math.inf, math.inf, 20.0]
+    t["frame"] = [0, 1, 2]
+    a = aggregate(t)["psnr_dehazed"]
+    assert a["n"] == 3 and a["mean"] == pytest.approx((2 * PSNR_CAP_DB + 20) / 3)
+
+
+def test_model_level_scale_free_flag_is_honoured(data, tmp_path):
+    class RelDepth:
+        name = "rel-depth"
+        depth_scale_free = True
+
+        def predict(self, hazy):
+            return Prediction(depth=np.full(hazy.shape[:2], 0.01, np.float32))
+
+    result = evaluate("x", data, model=RelDepth(), out=tmp_path / "r")
+    assert (result.tuples.depth_scaling == "median").all()
 
 
 # -- the registry and model specs ----------------------------------------------------------------
@@ -294,6 +356,13 @@ def test_readme_example_model_is_scored(data, tmp_path):
 # -- leaderboards --------------------------------------------------------------------------------
 
 
+def test_a_limited_run_does_not_replace_the_full_row(data, tmp_path):
+    board = tmp_path / "lb.csv"
+    update_leaderboard(board, leaderboard_row(evaluate("hazy", data, out=tmp_path / "a").record))
+    update_leaderboard(board, leaderboard_row(evaluate("hazy", data, out=tmp_path / "b", limit=2).record))
+    assert sorted(read_leaderboard(board).n_tuples) == [2, 8]
+
+
 def test_leaderboard_rerun_replaces_its_row(data, tmp_path):
     board = tmp_path / "lb.csv"
     rec = evaluate("hazy", data, out=tmp_path / "a").record
@@ -305,7 +374,8 @@ def test_leaderboard_rerun_replaces_its_row(data, tmp_path):
     pq = pd.read_parquet(board.with_suffix(".parquet"))
     assert sorted(pq.model) == ["cap", "hazy"]
     row = df[df.model == "hazy"].iloc[0]
-    assert row.protocol == "small" and row.dataset_fingerprint == rec["dataset"]["fingerprint"]
+    assert row.protocol == "small" and row.dataset_fingerprint == rec["dataset"]["scored_fingerprint"]
+    assert row.ssim_dehazed_n == 8 and row.depth_rmse_n == 0
     assert row.ssim_dehazed == pytest.approx(rec["aggregates"]["ssim_dehazed"]["mean"])
     assert row.ssim_dehazed_ci_low <= row.ssim_dehazed <= row.ssim_dehazed_ci_high
     assert math.isnan(row.depth_rmse)

@@ -94,6 +94,7 @@ def _write(tmp_path, text):
         ('airlight = [0.5, 1.0]', 'airlight = [0.5, 1.2]', r"haze.airlight: must satisfy"),
         ('beta = [0.4, 1.6]', 'beta = [1.6, 0.4]', r"haze.beta: must satisfy low <= high"),
         ('beta = [0.4, 1.6]', 'beta = [0.4]', r"haze.beta: must be \[low, high\]"),
+        ('beta = [0.4, 1.6]', 'beta = [0.4, 99.0]', r"haze.beta: must satisfy low <= high within \[0.0, 80.0\]"),
         ('draws_per_frame = 2', 'draws_per_frame = 0', r"haze.draws_per_frame: must be >= 1"),
         ('airlight_channels = "grey"', 'airlight_channels = "gray"', r"airlight_channels: must be one of 'grey', 'rgb'"),
         ('source = "rooms"', 'source = "kitti"', r"source: must be one of 'nyu', 'folder', 'rooms'"),

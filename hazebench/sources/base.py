@@ -39,6 +39,11 @@ class Source(abc.ABC):
     def describe(self) -> dict[str, Any]:
         """What this source is, JSON-serialisable, for dataset.json."""
 
+    def frame_size(self, index: int) -> tuple[int, int]:
+        """(height, width) of frame ``index``; sources override this when they can tell
+        without decoding the frame."""
+        return tuple(self.read(index).depth.shape)
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release open files (sources reopen them on the next read)."""
 

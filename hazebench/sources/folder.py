@@ -136,6 +136,18 @@ class FolderSource(Source):
             )
         return Frame(index=index, name=name, rgb=rgb, depth=depth)
 
+    def frame_size(self, index: int) -> tuple[int, int]:
+        """From the depth file's header (.npy shape or PNG IHDR), without decoding it."""
+        index = self._check_index(index)
+        path = self.pairs[index][2]
+        if path.suffix.lower() == ".npy":
+            return tuple(np.load(path, mmap_mode="r").shape[:2])
+        with open(path, "rb") as fh:
+            head = fh.read(24)
+        if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+        return super().frame_size(index)
+
     def describe(self) -> dict[str, Any]:
         return {
             "kind": self.kind,

@@ -119,6 +119,10 @@ class NYUSource(Source):
         depth = cv2.transpose(np.ascontiguousarray(depth_t, dtype=np.float32))
         return Frame(index=index, name=f"nyu{index:04d}", rgb=rgb, depth=depth)
 
+    def frame_size(self, index: int) -> tuple[int, int]:
+        self._check_index(index)
+        return (NYU_HEIGHT, NYU_WIDTH)
+
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "path": str(self.path.resolve()), "bytes": self._size, "frames": self._n}
 

@@ -61,6 +61,10 @@ class RoomsSource(Source):
         rgb, depth = render_room(self.seed, index, self.size)
         return Frame(index=index, name=f"room{index:06d}", rgb=rgb, depth=depth)
 
+    def frame_size(self, index: int) -> tuple[int, int]:
+        self._check_index(index)
+        return self.size
+
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "seed": self.seed, "size": list(self.size), "renderer_version": RENDERER_VERSION}
 
