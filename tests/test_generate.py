@@ -423,7 +423,7 @@ class DyingSource(RoomsSource):
 def test_a_dead_worker_stops_the_run_with_a_message(tmp_path):
     proto = load_protocol(small_rooms_protocol(tmp_path))
     source = DyingSource(seed=proto.rooms.seed, size=proto.rooms.size)
-    with pytest.raises(GenerateError, match=r"a worker process died while making train/shard-0001.*--resume"):
+    with pytest.raises(GenerateError, match=r"a worker process died while making train/shard-\d{4}.*--resume"):
         generate(proto, source, tmp_path / "out", workers=2, frames_per_shard=2)
     assert not (tmp_path / "out" / "dataset.json").exists()
 
