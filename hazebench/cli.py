@@ -371,5 +371,71 @@ def compare(results_a, results_b) -> None:
         click.echo(f"{r['metric']:<20} {r['mean_a_minus_b']:10.4f}  [{r['ci_low']:.4f}, {r['ci_high']:.4f}]  {verdict}")
 
 
+# -- train ----------------------------------------------------------------------------------
+
+
+@main.group(cls=_Group)
+def train() -> None:
+    """Train hazebench's networks (needs the nets extra: torch)."""
+
+
+@train.command("joint")
+@click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset.")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str),
+              help="Run folder: last.pt, best.pt, log.csv.")
+@click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
+              help="paper: the published sizes; small: trains on 2 CPU cores in minutes.")
+@click.option("--epochs", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=4, show_default=True)
+@click.option("--lr", type=float, default=1e-4, show_default=True)
+@click.option("--size", type=(int, int), default=(512, 512), show_default=True, metavar="H W",
+              help="Training size (multiples of 32).")
+@click.option("--no-augment", is_flag=True, help="Turn the paper's augmentations off.")
+@click.option("--loss-weights", metavar="TERM=W,...", help="e.g. depth=0,consistency=0 (Table III's ablations).")
+@click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
+              help="torchvision densenet201 weights (.pth) for ImageNet initialisation.")
+@click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
+@click.option("--resume", is_flag=True, help="Continue the run in --out exactly where it stopped.")
+def train_joint(data, out, variant, epochs, batch_size, lr, size, no_augment, loss_weights, encoder_weights, limit,
+                seed, device, resume) -> None:
+    """The joint dehazing + depth network of Lee et al. 2020 (paper defaults)."""
+    from hazebench.baselines.joint.model import JointTask, loss_weights_from
+    from hazebench.progress import Progress
+    from hazebench.train import TrainConfig
+    from hazebench.train import train as run_train
+
+    if size[0] % 32 or size[1] % 32:
+        raise click.UsageError(f"--size must be multiples of 32, got {size[0]} {size[1]}")
+    task = JointTask(variant, loss_weights_from(loss_weights), encoder_weights)
+    cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, size=tuple(size), augment=not no_augment,
+                      seed=seed, device=device, limit=limit)
+    bars: dict[str, Progress] = {}
+
+    def on_step(step, n, terms):
+        epoch = len(bars) + 1
+        bar = bars.setdefault("current", Progress(f"epoch {epoch}/{epochs} loss {terms['total']:.4f}", "steps"))
+        bar.label = f"epoch loss {terms['total']:.4f}"
+        bar.update(step, n)
+
+    def on_epoch(row):
+        bar = bars.pop("current", None)
+        if bar:
+            bar.close()
+        bars[f"done{row['epoch']}"] = None  # count finished epochs
+        terms = ", ".join(f"{k} {row[k]:.4f}" for k in ("dehaze_recon", "dehaze_direct", "rehaze", "airlight",
+                                                        "transmission", "depth", "consistency") if k in row)
+        click.echo(f"epoch {row['epoch']}/{epochs}: total {row['total']:.4f} (val {row['val_total']:.4f}); {terms}; "
+                   f"{row['seconds']:.1f} s")
+
+    try:
+        run_train(task, data, out, cfg, resume=resume, on_step=on_step, on_epoch=on_epoch)
+    except KeyboardInterrupt:
+        click.echo(f"hazebench: interrupted; the last complete epoch is in {out}/last.pt: --resume continues", err=True)
+        sys.exit(130)
+    click.echo(f"done: {out}/best.pt (lowest validation loss), {out}/last.pt, {out}/log.csv")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

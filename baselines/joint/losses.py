@@ -1,0 +1,74 @@
+"""The training loss of Lee et al. 2020 (Eq. 4-7), with every term's weight configurable.
+
+.. math:: E = E_R + E_\\alpha + E_t + E_D + \\lambda E_C
+
+Choices the paper leaves open:
+
+- every ``||.||^2`` is the mean squared error over the elements (pixels and channels), so the
+  terms are comparable whatever the image size;
+- the rehazing term rebuilds I_recon = J t + A (1 - t) from **J_direct**, the predicted t and A.
+  With J_recon it would be identically the input wherever t >= t_min (J_recon inverts Eq. 1
+  exactly), a term that teaches nothing;
+- E_C is the square of the per-image standard deviation (population) of
+  C = ln(t) / D over all pixels, averaged over the batch; ln t is guarded by clamping t to
+  [1e-6, 1] (D is positive by construction, >= 1e-3 m);
+- lambda defaults to 1 ("set empirically" in the paper; with depth in metres and beta / max d
+  of order 0.1 to 1, C's variance is of order 0.01 to 0.1, comparable to the other terms).
+
+The ablation of Table III: without decoder D, ``depth = 0`` and ``consistency = 0``; without
+the consistency loss, ``consistency = 0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+__all__ = ["LossWeights", "joint_loss", "consistency_loss"]
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    dehaze_recon: float = 1.0   # ||J_recon - J||^2
+    dehaze_direct: float = 1.0  # ||J_direct - J||^2
+    rehaze: float = 1.0         # ||I_recon - I||^2
+    airlight: float = 1.0       # ||A_pred - A||^2
+    transmission: float = 1.0   # ||t_pred - t||^2
+    depth: float = 1.0          # ||D_pred - D||^2
+    consistency: float = 1.0    # lambda, on ||std(ln t_pred / D_pred)||^2
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def consistency_loss(t: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+    """mean over the batch of std(ln t / D)^2, the std over each image's pixels (Eq. 7)."""
+    c = torch.log(t.clamp(1e-6, 1.0)) / depth
+    c = c.flatten(1)
+    return c.var(dim=1, unbiased=False).mean()
+
+
+def joint_loss(out, batch: dict, weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
+    """All terms and their weighted sum ``total``.
+
+    ``out`` is a :class:`~hazebench.baselines.joint.network.JointOutput`; ``batch`` holds
+    ``hazy``, ``clear`` (N x 3 x H x W), ``transmission``, ``depth`` (N x 1 x H x W) and
+    ``airlight`` (N x 3).
+    """
+    mse = torch.nn.functional.mse_loss
+    hazy, clear = batch["hazy"], batch["clear"]
+    a = out.airlight[:, :, None, None]
+    i_recon = out.j_direct * out.transmission + a * (1 - out.transmission)
+    terms = {
+        "dehaze_recon": mse(out.j_recon, clear),
+        "dehaze_direct": mse(out.j_direct, clear),
+        "rehaze": mse(i_recon, hazy),
+        "airlight": mse(out.airlight, batch["airlight"]),
+        "transmission": mse(out.transmission, batch["transmission"]),
+        "depth": mse(out.depth, batch["depth"]),
+        "consistency": consistency_loss(out.transmission, out.depth),
+    }
+    w = dataclasses.asdict(weights)
+    terms["total"] = sum(w[k] * v for k, v in terms.items())
+    return terms

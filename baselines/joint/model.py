@@ -1,0 +1,108 @@
+"""The joint network as a training task and as a registered model (``joint``).
+
+``hazebench train joint --data DIR --out RUN`` trains it with hazebench's one training loop;
+``hazebench evaluate --model joint --weights RUN/best.pt --data DIR`` scores it. A checkpoint
+records the network configuration, so the weights file is all evaluation needs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hazebench.baselines.joint.losses import LossWeights, joint_loss
+from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
+from hazebench.models import Model, ModelError, Prediction
+
+__all__ = ["JointTask", "JointModel", "VARIANTS"]
+
+VARIANTS = {"paper": PAPER, "small": SMALL}
+
+
+class JointTask:
+    """What the training loop needs to know about the joint network."""
+
+    name = "joint"
+
+    def __init__(self, variant: str = "paper", weights: LossWeights = LossWeights(),
+                 encoder_weights: str | None = None):
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
+        self.variant, self.cfg, self.weights = variant, VARIANTS[variant], weights
+        self.encoder_weights = encoder_weights
+
+    def build(self) -> JointNet:
+        net = JointNet(self.cfg)
+        if self.encoder_weights is not None:
+            state = torch.load(self.encoder_weights, map_location="cpu", weights_only=True)
+            load_densenet_weights(net.encoder, state)
+        return net
+
+    def loss(self, model, batch):
+        return joint_loss(model(batch["hazy"]), batch, self.weights)
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "variant": self.variant, "config": self.cfg.as_dict(),
+                "loss_weights": self.weights.as_dict(),
+                "encoder_weights": None if self.encoder_weights is None else Path(self.encoder_weights).name}
+
+
+class JointModel(Model):
+    """Inference with trained weights: dehazed (Eq. 2 reconstruction), transmission, airlight,
+    metric depth."""
+
+    name = "joint"
+    outputs = ("dehazed", "transmission", "airlight", "depth")
+
+    def __init__(self, weights: str | None = None, device: str = "auto"):
+        if weights is None:
+            raise ModelError("model 'joint' needs --weights (a checkpoint from `hazebench train joint`)")
+        from hazebench.train import load_checkpoint
+
+        self.device = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else
+                                   "cpu" if device == "auto" else device)
+        state = load_checkpoint(weights, map_location=self.device)
+        task = state["task"]
+        if task.get("name") != "joint":
+            raise ModelError(f"{weights} holds a {task.get('name')!r} checkpoint, not 'joint'")
+        cfg = dict(task["config"])
+        cfg["blocks"] = tuple(cfg["blocks"])
+        cfg["decoder"] = tuple(tuple(s) for s in cfg["decoder"])
+        self.cfg = JointConfig(**cfg)
+        self.net = JointNet(self.cfg).to(self.device).eval()
+        self.net.load_state_dict(state["model"])
+
+    @torch.no_grad()
+    def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
+        x = torch.from_numpy(np.stack(hazy)).permute(0, 3, 1, 2).to(self.device, torch.float32)
+        out = self.net(x)
+        j = out.j_recon.clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
+        t = out.transmission[:, 0].cpu().numpy()
+        d = out.depth[:, 0].cpu().numpy()
+        a = out.airlight.cpu().numpy().astype(np.float64)
+        return [Prediction(dehazed=j[i], transmission=t[i], airlight=a[i], depth=d[i]) for i in range(len(hazy))]
+
+    def predict(self, hazy: np.ndarray) -> Prediction:
+        return self.predict_batch([hazy])[0]
+
+
+def loss_weights_from(text: str | None) -> LossWeights:
+    """``"depth=0,consistency=0"`` -> LossWeights with those terms changed."""
+    if not text:
+        return LossWeights()
+    fields = {f.name for f in dataclasses.fields(LossWeights)}
+    values = {}
+    for part in text.split(","):
+        key, _, value = part.partition("=")
+        key = key.strip()
+        if key not in fields:
+            raise ValueError(f"unknown loss term {key!r}; terms: {', '.join(sorted(fields))}")
+        try:
+            values[key] = float(value)
+        except ValueError:
+            raise ValueError(f"loss weight {key}={value!r} is not a number") from None
+    return LossWeights(**values)

@@ -1,0 +1,286 @@
+"""One training loop for hazebench's networks (torch is imported only when it runs).
+
+A *task* says how to build a model, compute its loss on a batch, and describe itself; the
+loop does the rest the same way for every network: the paper's optimiser and schedule (Adam,
+lr 1e-4, weight decay 1e-8, lr x 0.7 every 25 epochs, batch 4, 100 epochs), its augmentations
+(scale in [1, 1.5] with depth divided by the scale, rotation in [-5, 5] degrees, horizontal
+flip; one random transform per tuple applied to every map), atomic checkpoints every epoch
+with optimiser and scheduler state, exact resume, the best model on a validation split, a
+CSV log of every loss term, progress, DistributedDataParallel under ``torchrun`` and mixed
+precision on CUDA.
+
+Shuffling and augmentation draw from a generator seeded with (seed, epoch), so a resumed run
+repeats exactly what an uninterrupted one would have done.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from hazebench import _io
+from hazebench.dataset import open_dataset
+
+__all__ = ["TrainConfig", "Task", "train", "load_checkpoint", "augment_batch", "CHECKPOINT_FORMAT"]
+
+CHECKPOINT_FORMAT = "hazebench-checkpoint-1"
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 100
+    batch_size: int = 4
+    lr: float = 1e-4
+    weight_decay: float = 1e-8
+    lr_step: int = 25
+    lr_gamma: float = 0.7
+    size: tuple[int, int] = (512, 512)
+    augment: bool = True
+    seed: int = 0
+    device: str = "auto"
+    val_fraction: float = 0.1  # the last frames of the train split, held out
+    limit: int | None = None  # at most this many training tuples (demos, tests)
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["size"] = list(self.size)
+        return d
+
+
+class Task(Protocol):
+    name: str
+
+    def build(self) -> torch.nn.Module: ...
+
+    def loss(self, model: torch.nn.Module, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]: ...
+
+    def describe(self) -> dict[str, Any]: ...
+
+
+# -- data ------------------------------------------------------------------------------------------
+
+
+def _batch(view, indices) -> dict[str, torch.Tensor]:
+    samples = [view[int(i)] for i in indices]
+    return {
+        "hazy": torch.from_numpy(np.stack([s.hazy for s in samples])).permute(0, 3, 1, 2).contiguous(),
+        "clear": torch.from_numpy(np.stack([s.clear for s in samples])).permute(0, 3, 1, 2).contiguous(),
+        "transmission": torch.from_numpy(np.stack([s.transmission for s in samples]))[:, None],
+        "depth": torch.from_numpy(np.stack([s.depth for s in samples]))[:, None],
+        "airlight": torch.from_numpy(np.stack([s.airlight for s in samples])),
+    }
+
+
+def augment_batch(batch: dict[str, torch.Tensor], gen: torch.Generator) -> dict[str, torch.Tensor]:
+    """The paper's augmentations, one random draw per tuple, the same warp for every map.
+
+    Zooming in by ``s`` makes the scene look ``s`` times closer, so depth is divided by ``s``;
+    the transmission is unchanged (depth is normalised per scene). Borders left by the rotation
+    are filled by reflection.
+    """
+    n = batch["hazy"].shape[0]
+    s = 1.0 + 0.5 * torch.rand(n, generator=gen)
+    angle = (torch.rand(n, generator=gen) * 10.0 - 5.0) * math.pi / 180.0
+    flip = torch.where(torch.rand(n, generator=gen) < 0.5, -1.0, 1.0)
+    cos, sin = torch.cos(angle) / s, torch.sin(angle) / s
+    theta = torch.stack([torch.stack([cos * flip, -sin, torch.zeros(n)], 1),
+                         torch.stack([sin * flip, cos, torch.zeros(n)], 1)], 1)
+    out = dict(batch)
+    for key in ("hazy", "clear", "transmission", "depth"):
+        x = batch[key]
+        grid = F.affine_grid(theta.to(x.dtype), list(x.shape), align_corners=False)
+        out[key] = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
+    out["depth"] = out["depth"] / s[:, None, None, None].to(out["depth"].dtype)
+    return out
+
+
+# -- checkpoints -----------------------------------------------------------------------------------
+
+
+def _save(path: Path, state: dict) -> None:
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    _io.atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """A checkpoint written by :func:`train`, loaded with ``weights_only=True``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:
+        raise ValueError(f"{path} is not a readable checkpoint: {exc}") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a hazebench checkpoint (format {CHECKPOINT_FORMAT})")
+    return state
+
+
+# -- the loop --------------------------------------------------------------------------------------
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda was asked for, but torch sees no CUDA device")
+    if name not in ("cpu", "cuda"):
+        raise ValueError(f"device must be auto, cpu or cuda, got {name!r}")
+    return torch.device(name)
+
+
+def _split_train_val(view, fraction: float) -> tuple[list[int], list[int]]:
+    frames = list(dict.fromkeys(view.rows.frame.tolist()))
+    n_val = max(1, int(math.ceil(fraction * len(frames)))) if fraction > 0 and len(frames) > 1 else 0
+    val_frames = set(frames[len(frames) - n_val:])
+    is_val = view.rows.frame.isin(val_frames).to_numpy()
+    return [i for i in range(len(view)) if not is_val[i]], [i for i in range(len(view)) if is_val[i]]
+
+
+def train(
+    task: Task,
+    data: str | os.PathLike,
+    out: str | os.PathLike,
+    cfg: TrainConfig = TrainConfig(),
+    *,
+    split: str = "train",
+    resume: bool = False,
+    on_step: Callable[[int, int, dict[str, float]], None] | None = None,
+    on_epoch: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Train ``task``'s model on ``split`` of the dataset at ``data``; checkpoints go to ``out``.
+
+    Writes ``out/last.pt`` (every epoch), ``out/best.pt`` (lowest validation loss) and
+    ``out/log.csv``. Returns the final checkpoint state. Under ``torchrun`` (``WORLD_SIZE`` > 1)
+    each process trains on its share of every batch with DistributedDataParallel (gloo on
+    CPU, nccl on CUDA) and only rank 0 writes.
+    """
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    device = _device(cfg.device)
+    if world > 1:
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if device.type == "cuda":
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+    out = Path(out)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    last, best_path, log_path = out / "last.pt", out / "best.pt", out / "log.csv"
+    if not resume and rank == 0 and last.exists():
+        raise ValueError(f"{out} already holds a training run (last.pt): pass --resume to continue it")
+
+    ds = open_dataset(data)
+    view = ds.split(split, size=tuple(cfg.size))
+    train_idx, val_idx = _split_train_val(view, cfg.val_fraction)
+    if cfg.limit is not None:
+        train_idx = train_idx[: cfg.limit]
+    if not train_idx:
+        raise ValueError(f"split {split!r} of {ds.path} leaves no training tuples")
+
+    torch.manual_seed(cfg.seed)
+    model = task.build().to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
+    start_epoch, best, history = 0, math.inf, []
+    if resume and last.exists():
+        state = load_checkpoint(last, map_location=device)
+        if state["task"] != task.describe() or state["train_config"] != cfg.as_dict():
+            raise ValueError(f"{last} was made with another configuration; resume with the same arguments")
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        start_epoch, best, history = state["epoch"] + 1, state["best"], list(state["history"])
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    amp = device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=amp)
+
+    state: dict[str, Any] = {}
+    for epoch in range(start_epoch, cfg.epochs):
+        t0 = time.perf_counter()
+        gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
+        order = [train_idx[i] for i in torch.randperm(len(train_idx), generator=gen).tolist()]
+        net.train()
+        sums: dict[str, float] = {}
+        steps = 0
+        n_steps = math.ceil(len(order) / cfg.batch_size)
+        for step in range(n_steps):
+            chunk = order[step * cfg.batch_size:(step + 1) * cfg.batch_size]
+            batch = _batch(view, chunk)
+            if cfg.augment:
+                batch = augment_batch(batch, gen)  # drawn for the whole batch on every rank alike
+            if world > 1:
+                batch = {k: v[rank::world] for k, v in batch.items()}
+                if batch["hazy"].shape[0] == 0:
+                    continue
+            batch = {k: v.to(device) for k, v in batch.items()}
+            with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=amp):
+                terms = task.loss(net, batch)
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(terms["total"]).backward()
+            scaler.step(optimizer)
+            scaler.update()
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            steps += 1
+            if on_step and rank == 0:
+                on_step(step + 1, n_steps, {k: v / steps for k, v in sums.items()})
+        scheduler.step()
+        val = _validate(task, model, view, val_idx, cfg, device) if val_idx else math.nan
+        row = {"epoch": epoch + 1, **{k: v / max(steps, 1) for k, v in sums.items()}, "val_total": val,
+               "lr": optimizer.param_groups[0]["lr"], "seconds": time.perf_counter() - t0}
+        history.append(row)
+        improved = not math.isnan(val) and val < best
+        best = val if improved else best
+        state = {
+            "format": CHECKPOINT_FORMAT, "task": task.describe(), "train_config": cfg.as_dict(), "epoch": epoch,
+            "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+            "best": best, "history": history, "dataset_fingerprint": ds.fingerprint,
+            "protocol": {"name": ds.protocol["name"], "version": ds.protocol["version"]},
+        }
+        if rank == 0:
+            _save(last, state)
+            if improved or not val_idx:
+                _save(best_path, state)
+            _write_log(log_path, history)
+            if on_epoch:
+                on_epoch(row)
+    return state
+
+
+@torch.no_grad()
+def _validate(task, model, view, idx, cfg, device) -> float:
+    model.eval()
+    total, n = 0.0, 0
+    for start in range(0, len(idx), cfg.batch_size):
+        chunk = idx[start:start + cfg.batch_size]
+        batch = {k: v.to(device) for k, v in _batch(view, chunk).items()}
+        total += float(task.loss(model, batch)["total"]) * len(chunk)
+        n += len(chunk)
+    return total / n
+
+
+def _write_log(path: Path, history: list[dict]) -> None:
+    keys = list(dict.fromkeys(k for row in history for k in row))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer.writeheader()
+    writer.writerows(history)
+    _io.atomic_write_bytes(path, buf.getvalue().encode())
