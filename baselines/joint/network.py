@@ -206,7 +206,9 @@ class JointNet(nn.Module):
         return JointOutput(j_direct, airlight, t, depth, j_recon)
 
 
-_OLD_KEY = re.compile(r"^(.*denselayer\d+\.(?:norm|relu|conv))\.((?:[12])\.(?:weight|bias|running_mean|running_var))$")
+_OLD_KEY = re.compile(
+    r"^(.*denselayer\d+\.(?:norm|relu|conv))\.((?:[12])\.(?:weight|bias|running_mean|running_var|num_batches_tracked))$"
+)
 
 
 def load_densenet_weights(encoder: Encoder, state_dict: dict) -> list[str]:
@@ -226,11 +228,12 @@ def load_densenet_weights(encoder: Encoder, state_dict: dict) -> list[str]:
             key = key[len("features."):]
         fixed[key] = value
     own = encoder.features.state_dict()
-    missing = [k for k in own if k not in fixed]
+    # files saved before torch 0.4 have no BatchNorm step counters; the encoder keeps its own
+    missing = [k for k in own if k not in fixed and not k.endswith("num_batches_tracked")]
     if missing:
         raise ValueError(f"the DenseNet weights lack {len(missing)} encoder tensors, e.g. {missing[:3]}")
     for k, v in own.items():
-        if fixed[k].shape != v.shape:
+        if k in fixed and fixed[k].shape != v.shape:
             raise ValueError(f"DenseNet weight {k} has shape {tuple(fixed[k].shape)}, the encoder needs {tuple(v.shape)}")
-    encoder.features.load_state_dict({k: fixed[k] for k in own})
-    return list(own)
+    encoder.features.load_state_dict({k: fixed.get(k, v) for k, v in own.items()})
+    return [k for k in own if k in fixed]

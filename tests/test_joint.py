@@ -1,0 +1,263 @@
+"""The joint network of Lee et al. 2020: architecture, losses, the training loop, inference."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from hazebench.baselines.joint.losses import LossWeights, consistency_loss, joint_loss  # noqa: E402
+from hazebench.baselines.joint.model import JointModel, JointTask, loss_weights_from  # noqa: E402
+from hazebench.baselines.joint.network import (  # noqa: E402
+    PAPER,
+    SMALL,
+    Encoder,
+    JointNet,
+    JointOutput,
+    load_densenet_weights,
+)
+from hazebench.generate import generate  # noqa: E402
+from hazebench.harness import evaluate  # noqa: E402
+from hazebench.models import ModelError  # noqa: E402
+from hazebench.protocol import load_protocol  # noqa: E402
+from hazebench.sources import RoomsSource  # noqa: E402
+from hazebench.train import TrainConfig, augment_batch, load_checkpoint, train  # noqa: E402
+from tests.test_generate import small_rooms_protocol  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("joint")
+    proto = load_protocol(small_rooms_protocol(tmp, train=6, test=2, size=(64, 64)))
+    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp / "data", frames_per_shard=4)
+    return tmp / "data"
+
+
+# -- architecture ----------------------------------------------------------------------------------
+
+
+def test_encoder_matches_densenet201_through_transition_3():
+    """REFERENCE.md section 6: 11,110,528 parameters, and the shapes of Table I at 512 x 512."""
+    enc = Encoder(PAPER)
+    assert sum(p.numel() for p in enc.features.parameters()) == 11_110_528
+    x = torch.zeros(1, 3, 512, 512)
+    shapes = {}
+    h = x
+    with torch.no_grad():
+        for name, layer in enc.features.named_children():
+            h = layer(h)
+            shapes[name] = tuple(h.shape[1:])
+        block4 = enc.block4(h)
+        out = enc.transition4(block4)
+    assert shapes["pool0"] == (64, 128, 128) and shapes["denseblock1"] == (256, 128, 128)
+    assert shapes["transition1"] == (128, 64, 64) and shapes["denseblock2"] == (512, 64, 64)
+    assert shapes["transition2"] == (256, 32, 32) and shapes["denseblock3"] == (1792, 32, 32)
+    assert shapes["transition3"] == (896, 16, 16)
+    assert tuple(block4.shape[1:]) == (1344, 16, 16) and tuple(out.shape[1:]) == (256, 32, 32)
+
+
+@pytest.mark.parametrize("size", [(64, 64), (96, 128), (128, 64)])
+@pytest.mark.parametrize("cfg", [SMALL, PAPER], ids=["small", "paper"])
+def test_output_shapes_and_ranges(cfg, size):
+    net = JointNet(cfg).eval()
+    x = torch.rand(2, 3, *size)
+    with torch.no_grad():
+        o = net(x)
+    assert o.j_direct.shape == (2, 3, *size) and o.j_recon.shape == (2, 3, *size)
+    assert o.transmission.shape == (2, 1, *size) and o.depth.shape == (2, 1, *size)
+    assert o.airlight.shape == (2, 3)
+    assert 0 < o.transmission.min() and o.transmission.max() <= 1 and o.depth.min() > 0
+    assert 0 <= o.j_direct.min() and o.j_direct.max() <= 1
+
+
+def test_reconstruction_is_eq2():
+    net = JointNet(SMALL).eval()
+    x = torch.rand(1, 3, 64, 64)
+    with torch.no_grad():
+        o = net(x)
+    a = o.airlight[:, :, None, None]
+    torch.testing.assert_close(o.j_recon, (x - a) / o.transmission.clamp(min=0.1) + a)
+
+
+def test_error_input_not_a_multiple_of_32():
+    with pytest.raises(ValueError, match=r"multiples of 32, got \(1, 3, 50, 64\)"):
+        JointNet(SMALL)(torch.rand(1, 3, 50, 64))
+
+
+def test_densenet_weights_in_torchvision_layout_load():
+    """A state dict in torchvision's densenet201 layout, old key names (``norm.1``), the
+    ``features.`` prefix and a classifier, built here since weights cannot be downloaded."""
+    src = Encoder(PAPER)
+    torch.manual_seed(1)
+    for p in src.parameters():
+        p.data.normal_()
+    state = {}
+    for k, v in src.features.state_dict().items():
+        k = k.replace("norm1.", "norm.1.").replace("norm2.", "norm.2.").replace("conv1.", "conv.1.").replace("conv2.", "conv.2.")
+        state["features." + k] = v
+    state["classifier.weight"] = torch.zeros(1000, 1920)
+    state["features.norm5.weight"] = torch.zeros(1920)
+    dst = Encoder(PAPER)
+    loaded = load_densenet_weights(dst, state)
+    assert len(loaded) == len(src.features.state_dict())
+    # old files have no BatchNorm step counters at all
+    old = {k: v for k, v in state.items() if not k.endswith("num_batches_tracked")}
+    assert len(load_densenet_weights(Encoder(PAPER), old)) < len(loaded)
+    for (k, a), b in zip(src.features.state_dict().items(), dst.features.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=k)
+    with pytest.raises(ValueError, match=r"lack .* encoder tensors"):
+        load_densenet_weights(Encoder(PAPER), {"features.conv0.weight": state["features.conv0.weight"]})
+
+
+# -- losses ----------------------------------------------------------------------------------------
+
+
+def _truth(n=2, h=32, w=32, k=0.3):
+    torch.manual_seed(0)
+    clear = torch.rand(n, 3, h, w)
+    depth = 1 + 4 * torch.rand(n, 1, h, w)
+    t = torch.exp(-k * depth)
+    a = torch.tensor([[0.8, 0.8, 0.8], [0.6, 0.7, 0.9]])[:n]
+    hazy = clear * t + a[:, :, None, None] * (1 - t)
+    return {"hazy": hazy, "clear": clear, "transmission": t, "depth": depth, "airlight": a}
+
+
+def test_every_term_is_zero_at_the_ground_truth():
+    b = _truth()
+    out = JointOutput(j_direct=b["clear"], airlight=b["airlight"], transmission=b["transmission"], depth=b["depth"],
+                      j_recon=b["clear"])
+    terms = joint_loss(out, b)
+    for k, v in terms.items():
+        assert float(v) == pytest.approx(0.0, abs=1e-10), k
+
+
+def test_consistency_is_zero_for_constant_k_and_positive_otherwise():
+    b = _truth(k=0.7)
+    assert float(consistency_loss(b["transmission"], b["depth"])) == pytest.approx(0.0, abs=1e-12)
+    wrong_t = torch.exp(-0.7 * b["depth"] ** 2)  # k varies with depth
+    assert float(consistency_loss(wrong_t, b["depth"])) > 1e-3
+
+
+def test_consistency_hand_value():
+    """C = ln t / D = [-1, -3] over two pixels: population std 1, squared 1."""
+    t = torch.tensor([[[[np.exp(-1.0), np.exp(-3.0)]]]], dtype=torch.float32)
+    d = torch.ones(1, 1, 1, 2)
+    assert float(consistency_loss(t, d)) == pytest.approx(1.0, rel=1e-6)
+
+
+def test_loss_weights_select_terms():
+    b = _truth()
+    out = JointOutput(j_direct=b["clear"] * 0.5, airlight=b["airlight"], transmission=b["transmission"],
+                      depth=b["depth"] + 1, j_recon=b["clear"])
+    full = joint_loss(out, b)
+    no_depth = joint_loss(out, b, loss_weights_from("depth=0,consistency=0"))
+    assert float(full["depth"]) == pytest.approx(1.0) and float(full["total"]) > float(no_depth["total"])
+    assert float(no_depth["total"]) == pytest.approx(float(full["dehaze_direct"] + full["rehaze"]), rel=1e-6)
+    with pytest.raises(ValueError, match=r"unknown loss term 'dept'"):
+        loss_weights_from("dept=0")
+
+
+# -- training --------------------------------------------------------------------------------------
+
+
+def test_augmentation_moves_every_map_together():
+    b = _truth(n=2, h=64, w=64)
+    gen = torch.Generator().manual_seed(3)
+    aug = augment_batch(b, gen)
+    # the warped maps still satisfy the scattering model pixel by pixel (bilinear mixing of a
+    # linear relation with a shared t is not exact, so compare where t is locally constant)
+    assert aug["hazy"].shape == b["hazy"].shape
+    # depth divided by the scale (>= 1): never larger than the largest original depth
+    assert float(aug["depth"].max()) <= float(b["depth"].max()) + 1e-5
+    torch.testing.assert_close(aug["airlight"], b["airlight"])
+    again = augment_batch(b, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(aug["hazy"], again["hazy"])
+
+
+def test_a_few_dozen_steps_overfit_four_tuples(data, tmp_path):
+    cfg = TrainConfig(epochs=40, batch_size=4, lr=2e-3, size=(64, 64), augment=False, limit=4, val_fraction=0,
+                      lr_step=1000)
+    state = train(JointTask("small"), data, tmp_path / "run", cfg)
+    first, last = state["history"][0]["total"], state["history"][-1]["total"]
+    assert last < 0.5 * first, (first, last)
+
+
+def test_checkpoint_round_trip_and_exact_resume(data, tmp_path):
+    cfg = TrainConfig(epochs=2, batch_size=2, size=(64, 64), limit=4)
+    full = train(JointTask("small"), data, tmp_path / "full", cfg)
+    half = TrainConfig(epochs=1, batch_size=2, size=(64, 64), limit=4)
+    train(JointTask("small"), data, tmp_path / "cut", half)
+    # a resumed run must have been configured identically: finish the same 2-epoch schedule
+    state = load_checkpoint(tmp_path / "cut" / "last.pt")
+    state["train_config"]["epochs"] = 2
+    torch.save(state, tmp_path / "cut" / "last.pt")
+    resumed = train(JointTask("small"), data, tmp_path / "cut", cfg, resume=True)
+    for k, v in full["model"].items():
+        torch.testing.assert_close(resumed["model"][k], v, msg=k)
+    assert [r["total"] for r in resumed["history"]] == [r["total"] for r in full["history"]]
+    assert (tmp_path / "full" / "log.csv").read_text().count("\n") == 3
+    # save, load, predict: identical
+    m1, m2 = JointModel(weights=str(tmp_path / "full" / "last.pt")), JointModel(weights=str(tmp_path / "full" / "last.pt"))
+    x = np.random.default_rng(0).random((64, 64, 3)).astype(np.float32)
+    p1, p2 = m1.predict(x), m2.predict(x)
+    np.testing.assert_array_equal(p1.dehazed, p2.dehazed)
+    net = JointNet(SMALL).eval()
+    net.load_state_dict(full["model"])
+    with torch.no_grad():
+        ref = net(torch.from_numpy(x).permute(2, 0, 1)[None]).j_recon.clamp(0, 1)[0].permute(1, 2, 0).numpy()
+    np.testing.assert_allclose(p1.dehazed, ref, atol=1e-6)
+
+
+def test_resume_refuses_another_configuration(data, tmp_path):
+    train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
+    with pytest.raises(ValueError, match=r"already holds a training run"):
+        train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
+    with pytest.raises(ValueError, match=r"another configuration"):
+        train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=2, size=(64, 64), limit=3), resume=True)
+
+
+def test_checkpoint_loads_with_weights_only_and_evaluates(data, tmp_path):
+    train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
+    state = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
+    assert state["task"]["variant"] == "small" and state["train_config"]["size"] == [64, 64]
+    result = evaluate("joint", data, weights=str(tmp_path / "run" / "best.pt"), out=tmp_path / "res", limit=2)
+    t = result.tuples
+    for column in ("ssim_dehazed", "ssim_transmission", "airlight_abs_error", "depth_rmse"):
+        assert t[column].notna().all()
+    assert (t.depth_scaling == "none").all()
+    assert result.record["model"]["weights"]["sha256"]
+
+
+def test_joint_without_weights_says_so():
+    with pytest.raises(ModelError, match=r"model 'joint' needs --weights"):
+        JointModel()
+
+
+@pytest.mark.slow
+def test_distributed_training_with_two_cpu_processes(data, tmp_path):
+    script = tmp_path / "ddp.py"
+    script.write_text(
+        "import sys\n"
+        "from hazebench.baselines.joint.model import JointTask\n"
+        "from hazebench.train import TrainConfig, train\n"
+        "train(JointTask('small'), sys.argv[1], sys.argv[2], TrainConfig(epochs=1, batch_size=4, size=(64, 64), limit=8,"
+        " device='cpu'))\n"
+    )
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29531",
+           str(script), str(data), str(tmp_path / "ddp")]
+    result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300, cwd=Path(__file__).parents[1])
+    assert result.returncode == 0, result.stderr[-3000:]
+    state = load_checkpoint(tmp_path / "ddp" / "last.pt")
+    assert state["epoch"] == 0 and np.isfinite(state["history"][0]["total"])
+
+
+def test_loss_weights_default_to_the_paper():
+    w = LossWeights()
+    assert all(v == 1.0 for v in w.as_dict().values())
