@@ -261,3 +261,22 @@ def test_distributed_training_with_two_cpu_processes(data, tmp_path):
 def test_loss_weights_default_to_the_paper():
     w = LossWeights()
     assert all(v == 1.0 for v in w.as_dict().values())
+
+
+@pytest.mark.slow
+def test_small_variant_trained_briefly_beats_the_hazy_baseline(tmp_path):
+    """About 80 s on 2 cores: the small network, trained on rooms at 96 x 128 (scored at that
+    size too), dehazes held-out rooms tuples better than leaving them hazy."""
+    path = small_rooms_protocol(tmp_path, train=40, test=8, size=(96, 128), name="tiny")
+    text = (path.read_text().replace("input_size = [512, 512]", "input_size = [96, 128]")
+            .replace("image_score_size = [512, 512]", "image_score_size = [96, 128]")
+            .replace("depth_score_size = [480, 640]", "depth_score_size = [96, 128]"))
+    path.write_text(text)
+    proto = load_protocol(path)
+    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp_path / "data", frames_per_shard=8)
+    cfg = TrainConfig(epochs=12, batch_size=8, lr=1e-3, size=(96, 128), lr_step=1000)
+    train(JointTask("small"), tmp_path / "data", tmp_path / "run", cfg)
+    hazy = evaluate("hazy", tmp_path / "data", out=tmp_path / "h").record["aggregates"]["ssim_dehazed"]["mean"]
+    joint = evaluate("joint", tmp_path / "data", weights=str(tmp_path / "run" / "best.pt"),
+                     out=tmp_path / "j").record["aggregates"]["ssim_dehazed"]["mean"]
+    assert joint > hazy, (joint, hazy)
