@@ -395,11 +395,14 @@ def train() -> None:
 @click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
               help="torchvision densenet201 weights (.pth) for ImageNet initialisation.")
 @click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples.")
+@click.option("--val-fraction", type=click.FloatRange(0, 0.5), default=0.1, show_default=True,
+              help="Last frames of the train split held out to pick best.pt (0: train on all, best = last).")
+@click.option("--no-depth-decoder", is_flag=True, help="Table III's ablation without decoder D.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out exactly where it stopped.")
 def train_joint(data, out, variant, epochs, batch_size, lr, size, no_augment, loss_weights, encoder_weights, limit,
-                seed, device, resume) -> None:
+                val_fraction, no_depth_decoder, seed, device, resume) -> None:
     """The joint dehazing + depth network of Lee et al. 2020 (paper defaults)."""
     from hazebench.baselines.joint.model import JointTask, loss_weights_from
     from hazebench.progress import Progress
@@ -408,22 +411,23 @@ def train_joint(data, out, variant, epochs, batch_size, lr, size, no_augment, lo
 
     if size[0] % 32 or size[1] % 32:
         raise click.UsageError(f"--size must be multiples of 32, got {size[0]} {size[1]}")
-    task = JointTask(variant, loss_weights_from(loss_weights), encoder_weights)
+    task = JointTask(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder)
     cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, size=tuple(size), augment=not no_augment,
-                      seed=seed, device=device, limit=limit)
+                      seed=seed, device=device, limit=limit, val_fraction=val_fraction)
     bars: dict[str, Progress] = {}
+    short = {"dehaze_recon": "Jr", "dehaze_direct": "Jd", "rehaze": "I", "airlight": "A", "transmission": "t",
+             "depth": "D", "consistency": "C"}
 
-    def on_step(step, n, terms):
-        epoch = len(bars) + 1
-        bar = bars.setdefault("current", Progress(f"epoch {epoch}/{epochs} loss {terms['total']:.4f}", "steps"))
-        bar.label = f"epoch loss {terms['total']:.4f}"
+    def on_step(epoch, step, n, terms):
+        bar = bars.setdefault("current", Progress("epoch", "steps"))
+        parts = " ".join(f"{short[k]} {terms[k]:.3g}" for k in short if k in terms)
+        bar.label = f"epoch {epoch}/{epochs} loss {terms['total']:.4f} ({parts})"
         bar.update(step, n)
 
     def on_epoch(row):
         bar = bars.pop("current", None)
         if bar:
             bar.close()
-        bars[f"done{row['epoch']}"] = None  # count finished epochs
         terms = ", ".join(f"{k} {row[k]:.4f}" for k in ("dehaze_recon", "dehaze_direct", "rehaze", "airlight",
                                                         "transmission", "depth", "consistency") if k in row)
         click.echo(f"epoch {row['epoch']}/{epochs}: total {row['total']:.4f} (val {row['val_total']:.4f}); {terms}; "

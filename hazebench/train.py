@@ -49,7 +49,7 @@ class TrainConfig:
     augment: bool = True
     seed: int = 0
     device: str = "auto"
-    val_fraction: float = 0.1  # the last frames of the train split, held out
+    val_fraction: float = 0.1  # the last frames of the train split, held out for best.pt (0: none)
     limit: int | None = None  # at most this many training tuples (demos, tests)
 
     def as_dict(self) -> dict:
@@ -89,19 +89,25 @@ def augment_batch(batch: dict[str, torch.Tensor], gen: torch.Generator) -> dict[
     the transmission is unchanged (depth is normalised per scene). Borders left by the rotation
     are filled by reflection.
     """
-    n = batch["hazy"].shape[0]
+    n, _, h, w = batch["hazy"].shape
     s = 1.0 + 0.5 * torch.rand(n, generator=gen)
     angle = (torch.rand(n, generator=gen) * 10.0 - 5.0) * math.pi / 180.0
     flip = torch.where(torch.rand(n, generator=gen) < 0.5, -1.0, 1.0)
     cos, sin = torch.cos(angle) / s, torch.sin(angle) / s
-    theta = torch.stack([torch.stack([cos * flip, -sin, torch.zeros(n)], 1),
-                         torch.stack([sin * flip, cos, torch.zeros(n)], 1)], 1)
+    # a rotation in pixels, written in affine_grid's coordinates (-1..1 across each side), so
+    # that a non-square image is rotated, not sheared; the zoom is centred
+    theta = torch.stack([torch.stack([cos * flip, -sin * (h / w), torch.zeros(n)], 1),
+                         torch.stack([sin * flip * (w / h), cos, torch.zeros(n)], 1)], 1)
     out = dict(batch)
-    for key in ("hazy", "clear", "transmission", "depth"):
-        x = batch[key]
+    valid = (batch["depth"] > 0).to(batch["depth"].dtype)
+    for key, x in (("hazy", batch["hazy"]), ("clear", batch["clear"]), ("transmission", batch["transmission"]),
+                   ("depth", batch["depth"]), ("valid", valid)):
         grid = F.affine_grid(theta.to(x.dtype), list(x.shape), align_corners=False)
         out[key] = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
-    out["depth"] = out["depth"] / s[:, None, None, None].to(out["depth"].dtype)
+    # missing depth (0) stays missing: only pixels whose warp drew on measured depth alone keep it
+    keep = out.pop("valid") > 0.999
+    out["depth"] = torch.where(keep, out["depth"] / s[:, None, None, None].to(out["depth"].dtype),
+                               torch.zeros_like(out["depth"]))
     return out
 
 
@@ -157,7 +163,7 @@ def train(
     *,
     split: str = "train",
     resume: bool = False,
-    on_step: Callable[[int, int, dict[str, float]], None] | None = None,
+    on_step: Callable[[int, int, int, dict[str, float]], None] | None = None,
     on_epoch: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Train ``task``'s model on ``split`` of the dataset at ``data``; checkpoints go to ``out``.
@@ -198,21 +204,30 @@ def train(
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
     start_epoch, best, history = 0, math.inf, []
+    resumed_state: dict[str, Any] = {}
     if resume and last.exists():
         state = load_checkpoint(last, map_location=device)
-        if state["task"] != task.describe() or state["train_config"] != cfg.as_dict():
-            raise ValueError(f"{last} was made with another configuration; resume with the same arguments")
+        same = {k: v for k, v in cfg.as_dict().items() if k not in ("epochs", "device")}
+        old = {k: v for k, v in state["train_config"].items() if k not in ("epochs", "device")}
+        if state["task"] != task.describe() or old != same:
+            raise ValueError(f"{last} was made with another configuration; resume with the same arguments "
+                             "(only --epochs and --device may change)")
+        if state["dataset_fingerprint"] != ds.fingerprint:
+            raise ValueError(f"{last} was trained on another dataset (fingerprints differ)")
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         start_epoch, best, history = state["epoch"] + 1, state["best"], list(state["history"])
+        resumed_state = state
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     amp = device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=amp)
+    if resume and last.exists() and resumed_state.get("scaler"):
+        scaler.load_state_dict(resumed_state["scaler"])
 
-    state: dict[str, Any] = {}
+    state: dict[str, Any] = resumed_state if resume and last.exists() else {}
     for epoch in range(start_epoch, cfg.epochs):
         t0 = time.perf_counter()
         gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
@@ -223,13 +238,13 @@ def train(
         n_steps = math.ceil(len(order) / cfg.batch_size)
         for step in range(n_steps):
             chunk = order[step * cfg.batch_size:(step + 1) * cfg.batch_size]
+            if len(chunk) < world:  # every rank must take part in every gradient all-reduce
+                continue
             batch = _batch(view, chunk)
             if cfg.augment:
                 batch = augment_batch(batch, gen)  # drawn for the whole batch on every rank alike
             if world > 1:
                 batch = {k: v[rank::world] for k, v in batch.items()}
-                if batch["hazy"].shape[0] == 0:
-                    continue
             batch = {k: v.to(device) for k, v in batch.items()}
             with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=amp):
                 terms = task.loss(net, batch)
@@ -241,24 +256,33 @@ def train(
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
             steps += 1
             if on_step and rank == 0:
-                on_step(step + 1, n_steps, {k: v / steps for k, v in sums.items()})
+                on_step(epoch + 1, step + 1, n_steps, {k: v / steps for k, v in sums.items()})
+        lr = optimizer.param_groups[0]["lr"]  # the rate this epoch used
         scheduler.step()
-        val = _validate(task, model, view, val_idx, cfg, device) if val_idx else math.nan
-        row = {"epoch": epoch + 1, **{k: v / max(steps, 1) for k, v in sums.items()}, "val_total": val,
-               "lr": optimizer.param_groups[0]["lr"], "seconds": time.perf_counter() - t0}
+        means = {k: v / max(steps, 1) for k, v in sums.items()}
+        if world > 1:  # the log shows the mean over all ranks' shards
+            import torch.distributed as dist
+
+            keys = sorted(means)
+            vec = torch.tensor([means[k] for k in keys], dtype=torch.float64, device=device)
+            dist.all_reduce(vec)
+            means = dict(zip(keys, (vec / world).tolist()))
+        val = _validate(task, model, view, val_idx, cfg, device) if val_idx and rank == 0 else math.nan
+        row = {"epoch": epoch + 1, **means, "val_total": val, "lr": lr, "seconds": time.perf_counter() - t0}
         history.append(row)
         improved = not math.isnan(val) and val < best
         best = val if improved else best
         state = {
             "format": CHECKPOINT_FORMAT, "task": task.describe(), "train_config": cfg.as_dict(), "epoch": epoch,
             "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+            "scaler": scaler.state_dict() if amp else {},
             "best": best, "history": history, "dataset_fingerprint": ds.fingerprint,
             "protocol": {"name": ds.protocol["name"], "version": ds.protocol["version"]},
         }
         if rank == 0:
-            _save(last, state)
-            if improved or not val_idx:
+            if improved or not val_idx:  # best first: an interruption between the two leaves them consistent
                 _save(best_path, state)
+            _save(last, state)
             _write_log(log_path, history)
             if on_epoch:
                 on_epoch(row)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -12,7 +13,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hazebench.baselines.joint.losses import LossWeights, consistency_loss, joint_loss  # noqa: E402
+from hazebench.baselines.joint.losses import consistency_loss, joint_loss  # noqa: E402
 from hazebench.baselines.joint.model import JointModel, JointTask, loss_weights_from  # noqa: E402
 from hazebench.baselines.joint.network import (  # noqa: E402
     PAPER,
@@ -102,6 +103,12 @@ def test_densenet_weights_in_torchvision_layout_load():
         k = k.replace("norm1.", "norm.1.").replace("norm2.", "norm.2.").replace("conv1.", "conv.1.").replace("conv2.", "conv.2.")
         state["features." + k] = v
     state["classifier.weight"] = torch.zeros(1000, 1920)
+    # keys and shapes of torchvision's densenet201-c1103571.pth (REFERENCE.md section 6)
+    for key, shape in (("features.conv0.weight", (64, 3, 7, 7)), ("features.norm0.running_var", (64,)),
+                       ("features.denseblock1.denselayer1.norm.1.weight", (64,)),
+                       ("features.denseblock3.denselayer48.conv.2.weight", (32, 128, 3, 3)),
+                       ("features.transition3.conv.weight", (896, 1792, 1, 1))):
+        assert tuple(state[key].shape) == shape, key
     state["features.norm5.weight"] = torch.zeros(1920)
     dst = Encoder(PAPER)
     loaded = load_densenet_weights(dst, state)
@@ -129,12 +136,32 @@ def _truth(n=2, h=32, w=32, k=0.3):
 
 
 def test_every_term_is_zero_at_the_ground_truth():
-    b = _truth()
+    b = _truth()  # t = exp(-0.3 d) >= 0.22 > t_min, so Eq. 2 inverts Eq. 1 exactly
+    a = b["airlight"][:, :, None, None]
+    j_recon = (b["hazy"] - a) / b["transmission"].clamp(min=0.1) + a
     out = JointOutput(j_direct=b["clear"], airlight=b["airlight"], transmission=b["transmission"], depth=b["depth"],
-                      j_recon=b["clear"])
+                      j_recon=j_recon)
     terms = joint_loss(out, b)
     for k, v in terms.items():
         assert float(v) == pytest.approx(0.0, abs=1e-10), k
+
+
+def test_depth_loss_ignores_missing_depth():
+    b = _truth()
+    b["depth"][:, :, :4] = 0  # missing measurements
+    out = JointOutput(j_direct=b["clear"], airlight=b["airlight"], transmission=b["transmission"],
+                      depth=torch.where(b["depth"] > 0, b["depth"], torch.full_like(b["depth"], 7.0)), j_recon=b["clear"])
+    assert float(joint_loss(out, b)["depth"]) == 0.0
+
+
+def test_ablation_without_decoder_d():
+    net = JointNet(dataclasses.replace(SMALL, depth_decoder=False)).eval()
+    with torch.no_grad():
+        o = net(torch.rand(1, 3, 64, 64))
+    assert o.depth is None and net.decoder_d is None
+    b = {k: v[:1] for k, v in _truth(h=64, w=64).items()}
+    terms = joint_loss(o, b)
+    assert float(terms["depth"]) == 0.0 and float(terms["consistency"]) == 0.0
 
 
 def test_consistency_is_zero_for_constant_k_and_positive_otherwise():
@@ -167,17 +194,53 @@ def test_loss_weights_select_terms():
 
 
 def test_augmentation_moves_every_map_together():
-    b = _truth(n=2, h=64, w=64)
-    gen = torch.Generator().manual_seed(3)
-    aug = augment_batch(b, gen)
-    # the warped maps still satisfy the scattering model pixel by pixel (bilinear mixing of a
-    # linear relation with a shared t is not exact, so compare where t is locally constant)
-    assert aug["hazy"].shape == b["hazy"].shape
-    # depth divided by the scale (>= 1): never larger than the largest original depth
-    assert float(aug["depth"].max()) <= float(b["depth"].max()) + 1e-5
-    torch.testing.assert_close(aug["airlight"], b["airlight"])
+    """With a constant depth (so a constant t per image) Eq. 1 is linear in J, and one shared
+    warp keeps it exact: a warp that differed between hazy and clear would break it. Depth is
+    divided by the zoom factor s in [1, 1.5]; t and airlight are unchanged."""
+    n, h, w = 3, 64, 96
+    torch.manual_seed(0)
+    clear = torch.rand(n, 3, h, w)
+    depth = torch.full((n, 1, h, w), 4.0)
+    t = torch.full((n, 1, h, w), 0.6)
+    a = torch.tensor([[0.8, 0.8, 0.8], [0.6, 0.7, 0.9], [0.9, 0.9, 0.9]])
+    hazy = clear * t + a[:, :, None, None] * (1 - t)
+    b = {"hazy": hazy, "clear": clear, "transmission": t, "depth": depth, "airlight": a}
+    aug = augment_batch(b, torch.Generator().manual_seed(3))
+    residual = aug["hazy"] - (aug["clear"] * aug["transmission"] + a[:, :, None, None] * (1 - aug["transmission"]))
+    assert float(residual.abs().max()) < 1e-5
+    assert not torch.allclose(aug["clear"], clear), "something was warped"
+    s = 4.0 / aug["depth"][:, 0, h // 2, w // 2]
+    assert torch.all((s >= 1.0 - 1e-6) & (s <= 1.5 + 1e-6))
+    torch.testing.assert_close(aug["depth"], 4.0 / s[:, None, None, None].expand(n, 1, h, w))
+    torch.testing.assert_close(aug["transmission"], t)
     again = augment_batch(b, torch.Generator().manual_seed(3))
     torch.testing.assert_close(aug["hazy"], again["hazy"])
+
+
+def test_augmentation_keeps_missing_depth_missing():
+    b = {k: v[:1] for k, v in _truth(h=64, w=64).items()}
+    b["depth"][..., 20:40, 20:40] = 0
+    aug = augment_batch(b, torch.Generator().manual_seed(0))
+    d = aug["depth"]
+    assert (d == 0).any() and float(d[d > 0].min()) > 0.5  # no blend of 0 with real depths
+
+
+def test_rotation_is_a_rotation_on_non_square_images():
+    """A disk in a 64 x 192 image stays a disk after the augmentation (zoom and rotation are a
+    similarity in pixels); a rotation written in normalised coordinates would shear it into an
+    ellipse."""
+    yy, xx = torch.meshgrid(torch.arange(64.0), torch.arange(192.0), indexing="ij")
+    disk = (((yy - 31.5) ** 2 + (xx - 95.5) ** 2) < 18**2).float()[None, None]
+    b = {"hazy": disk.repeat(1, 3, 1, 1), "clear": disk.repeat(1, 3, 1, 1), "transmission": disk,
+         "depth": torch.ones_like(disk), "airlight": torch.ones(1, 3)}
+    for seed in range(5):
+        m = augment_batch(b, torch.Generator().manual_seed(seed))["transmission"][0, 0]
+        w = m / m.sum()
+        my, mx = (w * yy).sum(), (w * xx).sum()
+        cov = torch.tensor([[(w * (yy - my) ** 2).sum(), (w * (yy - my) * (xx - mx)).sum()],
+                            [(w * (yy - my) * (xx - mx)).sum(), (w * (xx - mx) ** 2).sum()]])
+        ev = torch.linalg.eigvalsh(cov)
+        assert float(ev[1] / ev[0]) < 1.05, (seed, ev)
 
 
 def test_a_few_dozen_steps_overfit_four_tuples(data, tmp_path):
@@ -193,10 +256,7 @@ def test_checkpoint_round_trip_and_exact_resume(data, tmp_path):
     full = train(JointTask("small"), data, tmp_path / "full", cfg)
     half = TrainConfig(epochs=1, batch_size=2, size=(64, 64), limit=4)
     train(JointTask("small"), data, tmp_path / "cut", half)
-    # a resumed run must have been configured identically: finish the same 2-epoch schedule
-    state = load_checkpoint(tmp_path / "cut" / "last.pt")
-    state["train_config"]["epochs"] = 2
-    torch.save(state, tmp_path / "cut" / "last.pt")
+    # extending the run to the full schedule (only --epochs and --device may change on resume)
     resumed = train(JointTask("small"), data, tmp_path / "cut", cfg, resume=True)
     for k, v in full["model"].items():
         torch.testing.assert_close(resumed["model"][k], v, msg=k)
@@ -220,6 +280,28 @@ def test_resume_refuses_another_configuration(data, tmp_path):
         train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
     with pytest.raises(ValueError, match=r"another configuration"):
         train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=2, size=(64, 64), limit=3), resume=True)
+    done = train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2), resume=True)
+    assert done["epoch"] == 0, "resuming a finished run returns its state"
+
+
+def test_best_checkpoint_is_the_lowest_validation_loss(data, tmp_path):
+    state = train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=3, size=(64, 64), limit=4, lr=3e-3))
+    vals = [r["val_total"] for r in state["history"]]
+    best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert best["epoch"] == int(np.argmin(vals)) and best["best"] == min(vals)
+
+
+def test_cli_train_joint(data, tmp_path):
+    from click.testing import CliRunner
+
+    from hazebench.cli import main
+
+    result = CliRunner().invoke(main, ["train", "joint", "--data", str(data), "--out", str(tmp_path / "run"),
+                                       "--variant", "small", "--epochs", "1", "--size", "64", "64", "--limit", "2"])
+    assert result.exit_code == 0, result.output
+    assert "epoch 1/1: total" in result.output and "Jd " in result.output and (tmp_path / "run" / "best.pt").exists()
+    bad = CliRunner().invoke(main, ["train", "joint", "--data", str(data), "--out", str(tmp_path / "x"), "--size", "50", "64"])
+    assert bad.exit_code == 2 and "multiples of 32" in bad.output
 
 
 def test_checkpoint_loads_with_weights_only_and_evaluates(data, tmp_path):
@@ -234,6 +316,15 @@ def test_checkpoint_loads_with_weights_only_and_evaluates(data, tmp_path):
     assert result.record["model"]["weights"]["sha256"]
 
 
+def test_joint_model_pads_inputs_that_are_not_multiples_of_32(data, tmp_path):
+    train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
+    model = JointModel(weights=str(tmp_path / "run" / "last.pt"))
+    p = model.predict(np.random.default_rng(1).random((50, 70, 3)).astype(np.float32))
+    assert p.dehazed.shape == (50, 70, 3) and p.transmission.shape == (50, 70) and p.depth.shape == (50, 70)
+    batch = model.predict_batch([np.zeros((64, 64, 3), np.float32)] * 3)
+    assert len(batch) == 3 and batch[0].airlight.shape == (3,)
+
+
 def test_joint_without_weights_says_so():
     with pytest.raises(ModelError, match=r"model 'joint' needs --weights"):
         JointModel()
@@ -246,7 +337,7 @@ def test_distributed_training_with_two_cpu_processes(data, tmp_path):
         "import sys\n"
         "from hazebench.baselines.joint.model import JointTask\n"
         "from hazebench.train import TrainConfig, train\n"
-        "train(JointTask('small'), sys.argv[1], sys.argv[2], TrainConfig(epochs=1, batch_size=4, size=(64, 64), limit=8,"
+        "train(JointTask('small'), sys.argv[1], sys.argv[2], TrainConfig(epochs=2, batch_size=4, size=(64, 64), limit=5,"
         " device='cpu'))\n"
     )
     env = dict(os.environ, OMP_NUM_THREADS="1")
@@ -254,13 +345,9 @@ def test_distributed_training_with_two_cpu_processes(data, tmp_path):
            str(script), str(data), str(tmp_path / "ddp")]
     result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300, cwd=Path(__file__).parents[1])
     assert result.returncode == 0, result.stderr[-3000:]
-    state = load_checkpoint(tmp_path / "ddp" / "last.pt")
-    assert state["epoch"] == 0 and np.isfinite(state["history"][0]["total"])
+    state = load_checkpoint(tmp_path / "ddp" / "last.pt")  # 5 tuples in batches of 4: a last batch of 1 < 2 ranks
+    assert state["epoch"] == 1 and all(np.isfinite(r["total"]) for r in state["history"])
 
-
-def test_loss_weights_default_to_the_paper():
-    w = LossWeights()
-    assert all(v == 1.0 for v in w.as_dict().values())
 
 
 @pytest.mark.slow

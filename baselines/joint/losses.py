@@ -5,7 +5,8 @@
 Choices the paper leaves open:
 
 - every ``||.||^2`` is the mean squared error over the elements (pixels and channels), so the
-  terms are comparable whatever the image size;
+  terms are comparable whatever the image size; the depth term only over pixels with a
+  measured depth (> 0);
 - the rehazing term rebuilds I_recon = J t + A (1 - t) from **J_direct**, the predicted t and A.
   With J_recon it would be identically the input wherever t >= t_min (J_recon inverts Eq. 1
   exactly), a term that teaches nothing;
@@ -15,8 +16,8 @@ Choices the paper leaves open:
 - lambda defaults to 1 ("set empirically" in the paper; with depth in metres and beta / max d
   of order 0.1 to 1, C's variance is of order 0.01 to 0.1, comparable to the other terms).
 
-The ablation of Table III: without decoder D, ``depth = 0`` and ``consistency = 0``; without
-the consistency loss, ``consistency = 0``.
+The ablations of Table III: without decoder D, a network built with ``depth_decoder=False``
+(no depth, so neither E_D nor E_C); without the consistency loss, ``consistency = 0``.
 """
 
 from __future__ import annotations
@@ -66,9 +67,14 @@ def joint_loss(out, batch: dict, weights: LossWeights = LossWeights()) -> dict[s
         "rehaze": mse(i_recon, hazy),
         "airlight": mse(out.airlight, batch["airlight"]),
         "transmission": mse(out.transmission, batch["transmission"]),
-        "depth": mse(out.depth, batch["depth"]),
-        "consistency": consistency_loss(out.transmission, out.depth),
     }
+    if out.depth is not None:
+        known = batch["depth"] > 0  # 0 = no measurement: not a depth to learn
+        terms["depth"] = mse(out.depth[known], batch["depth"][known]) if known.any() else out.depth.sum() * 0
+        terms["consistency"] = consistency_loss(out.transmission, out.depth)
+    else:  # the ablation without decoder D
+        zero = out.transmission.sum() * 0
+        terms["depth"], terms["consistency"] = zero, zero
     w = dataclasses.asdict(weights)
     terms["total"] = sum(w[k] * v for k, v in terms.items())
     return terms

@@ -29,10 +29,11 @@ class JointTask:
     name = "joint"
 
     def __init__(self, variant: str = "paper", weights: LossWeights = LossWeights(),
-                 encoder_weights: str | None = None):
+                 encoder_weights: str | None = None, depth_decoder: bool = True):
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
-        self.variant, self.cfg, self.weights = variant, VARIANTS[variant], weights
+        self.variant, self.weights = variant, weights
+        self.cfg = dataclasses.replace(VARIANTS[variant], depth_decoder=depth_decoder)
         self.encoder_weights = encoder_weights
 
     def build(self) -> JointNet:
@@ -61,10 +62,9 @@ class JointModel(Model):
     def __init__(self, weights: str | None = None, device: str = "auto"):
         if weights is None:
             raise ModelError("model 'joint' needs --weights (a checkpoint from `hazebench train joint`)")
-        from hazebench.train import load_checkpoint
+        from hazebench.train import _device, load_checkpoint
 
-        self.device = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else
-                                   "cpu" if device == "auto" else device)
+        self.device = _device(device)
         state = load_checkpoint(weights, map_location=self.device)
         task = state["task"]
         if task.get("name") != "joint":
@@ -79,10 +79,15 @@ class JointModel(Model):
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
         x = torch.from_numpy(np.stack(hazy)).permute(0, 3, 1, 2).to(self.device, torch.float32)
+        h, w = x.shape[-2:]
+        # the network needs sides that are multiples of 32: pad by reflection, crop back
+        ph, pw = -h % 32, -w % 32
+        if ph or pw:
+            x = torch.nn.functional.pad(x, (0, pw, 0, ph), mode="reflect" if ph < h and pw < w else "replicate")
         out = self.net(x)
-        j = out.j_recon.clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
-        t = out.transmission[:, 0].cpu().numpy()
-        d = out.depth[:, 0].cpu().numpy()
+        j = out.j_recon.clamp(0, 1)[..., :h, :w].permute(0, 2, 3, 1).cpu().numpy()
+        t = out.transmission[:, 0, :h, :w].cpu().numpy()
+        d = out.depth[:, 0, :h, :w].cpu().numpy() if out.depth is not None else [None] * len(hazy)
         a = out.airlight.cpu().numpy().astype(np.float64)
         return [Prediction(dehazed=j[i], transmission=t[i], airlight=a[i], depth=d[i]) for i in range(len(hazy))]
 

@@ -27,8 +27,9 @@ Choices the paper leaves open, made here and why:
 - **Reconstruction**: J_recon = (I - A) / max(t, t_min) + A with t_min = 0.1 (He et al.'s bound,
   as hazebench's physics), unclipped in the losses and clipped to [0, 1] as the prediction.
 
-Inputs are N x 3 x H x W in [0, 1] with H and W multiples of 32. Torch is imported only in this
-package.
+Inputs are N x 3 x H x W in [0, 1] with H and W multiples of 32 (the registered model pads
+other sizes); the encoder normalises them with ImageNet's mean and std, as torchvision's weights
+expect. Torch is imported only in this package.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ class JointConfig:
     decoder: tuple[tuple[int, int], ...] = ((256, 128), (128, 64), (64, 32), (32, 16))
     refine: int = 20
     t_min: float = 0.1
+    depth_decoder: bool = True  # False: Table III's ablation without decoder D
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -133,9 +135,13 @@ class Encoder(nn.Module):
         c += cfg.block4_growth
         self.transition4 = _Transition(c, cfg.bottleneck_channels, up=True)
         self.out_channels = cfg.bottleneck_channels
+        # torchvision's ImageNet weights expect mean/std-normalised RGB; the encoder always
+        # normalises so that the same network works with and without them
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
 
     def forward(self, x):
-        return self.transition4(self.block4(self.features(x)))
+        return self.transition4(self.block4(self.features((x - self.mean) / self.std)))
 
 
 class Decoder(nn.Module):
@@ -175,7 +181,7 @@ class JointOutput:
     j_direct: torch.Tensor
     airlight: torch.Tensor
     transmission: torch.Tensor
-    depth: torch.Tensor
+    depth: torch.Tensor | None  # None without decoder D
     j_recon: torch.Tensor  # unclipped Eq. 2 reconstruction; the prediction is its clip to [0, 1]
 
 
@@ -190,7 +196,7 @@ class JointNet(nn.Module):
         self.decoder_j = Decoder(cfg, c, 3)
         self.decoder_a = Decoder(cfg, c, 3)
         self.decoder_t = Decoder(cfg, c, 1)
-        self.decoder_d = Decoder(cfg, c, 1)
+        self.decoder_d = Decoder(cfg, c, 1) if cfg.depth_decoder else None
 
     def forward(self, hazy: torch.Tensor) -> JointOutput:
         n, ch, h, w = hazy.shape
@@ -200,7 +206,7 @@ class JointNet(nn.Module):
         j_direct = torch.sigmoid(self.decoder_j(z, hazy))
         airlight = torch.sigmoid(self.decoder_a(z, hazy).mean(dim=(2, 3)))
         t = torch.sigmoid(self.decoder_t(z, hazy))
-        depth = F.softplus(self.decoder_d(z, hazy)) + 1e-3
+        depth = F.softplus(self.decoder_d(z, hazy)) + 1e-3 if self.decoder_d is not None else None
         a = airlight[:, :, None, None]
         j_recon = (hazy - a) / t.clamp(min=self.cfg.t_min) + a
         return JointOutput(j_direct, airlight, t, depth, j_recon)
