@@ -19,28 +19,18 @@ Depth is ``d`` (in units of 1 / beta: scale-free), floored at 1e-3 so it stays p
 
 from __future__ import annotations
 
-import dataclasses
-
 import cv2
 import numpy as np
 
-from hazebench.baselines.dcp import PriorModel, brightest_airlight
+from hazebench.baselines.dcp import PriorModel, PriorResult, brightest_airlight
 from hazebench.baselines.guided_filter import guided_filter
 
 THETA = (0.121779, 0.959710, -0.780245)
 
 
-@dataclasses.dataclass(frozen=True)
-class CAPResult:
-    dehazed: np.ndarray
-    transmission: np.ndarray
-    airlight: np.ndarray
-    depth: np.ndarray  # up to scale
-
-
 def colour_attenuation_prior(
     hazy: np.ndarray, *, patch: int = 15, beta: float = 1.0, top: float = 0.001, radius: int = 60, eps: float = 1e-3
-) -> CAPResult:
+) -> PriorResult:
     """Dehaze an H x W x 3 float image in [0, 1] with the colour attenuation prior."""
     img = np.ascontiguousarray(hazy, dtype=np.float32)
     v = np.maximum(np.maximum(img[..., 0], img[..., 1]), img[..., 2])
@@ -55,7 +45,7 @@ def colour_attenuation_prior(
     a = brightest_airlight(img, d_ref, top)
     t_bounded = np.clip(t, np.float32(0.1), np.float32(0.9))
     dehazed = np.clip((img - a) / t_bounded[..., None] + a, 0.0, 1.0)
-    return CAPResult(dehazed, t, a, d_ref)
+    return PriorResult(dehazed, t, a, d_ref)
 
 
 class ColourAttenuationPrior(PriorModel):

@@ -29,11 +29,18 @@ from hazebench.models import Model, Prediction
 
 
 @dataclasses.dataclass(frozen=True)
-class DCPResult:
+class PriorResult:
+    """What a classical prior estimates: the dehazed image, transmission, airlight (3,) and
+    depth known only up to scale."""
+
     dehazed: np.ndarray
     transmission: np.ndarray
     airlight: np.ndarray
-    depth: np.ndarray  # up to scale
+    depth: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class DCPResult(PriorResult):
     dark_channel: np.ndarray
 
 

@@ -134,40 +134,43 @@ def test_dcp_matches_an_independent_float64_implementation(index):
 
 
 @pytest.mark.parametrize("index", [1, 4, 70, 73])
-def test_dcp_recovers_known_haze(index):
-    """Haze synthesized from a real NYU frame's depth: DCP's transmission correlates with the
-    true one, its airlight is close, and its scale-free depth correlates with the true depth."""
+@pytest.mark.parametrize("method", [dark_channel_prior, colour_attenuation_prior], ids=["dcp", "cap"])
+def test_priors_recover_known_haze(method, index):
+    """Haze synthesized from a real NYU frame's depth: the estimated transmission correlates
+    with the true one, the airlight is close, the scale-free depth correlates with the true
+    depth, and the dehazed image is closer to the clear one than the hazy input (CAP; DCP
+    over-corrects bright walls on some frames)."""
     require_shared()
     rgb, depth = load_nyu_frame(index)
-    hazy, t_true = physics.synthesize_haze(rgb / 255.0, depth, airlight=0.8, beta=1.2)
-    r = dark_channel_prior(hazy)
+    clear = (rgb / 255.0).astype(np.float32)
+    hazy, t_true = physics.synthesize_haze(clear, depth, airlight=0.8, beta=1.2)
+    r = method(hazy)
     assert np.corrcoef(r.transmission.ravel(), t_true.ravel())[0, 1] > 0.4
     assert np.abs(r.airlight - 0.8).max() < 0.15
     assert np.corrcoef(r.depth.ravel(), depth.ravel())[0, 1] > 0.4
+    if method is colour_attenuation_prior:
+        assert ssim(r.dehazed, clear, data_range=1.0) > ssim(hazy, clear, data_range=1.0)
 
 
-def test_dcp_pinned_outputs():
-    """A fixed input gives fixed outputs (computed with this implementation, to catch changes)."""
-    r = dark_channel_prior(_pattern(), radius=8)
-    np.testing.assert_allclose(r.airlight, [0.8998294, 0.896944, 0.7182942], atol=1e-6)
-    assert r.transmission.mean() == pytest.approx(0.74449, abs=1e-5)
-    assert r.transmission[7, 11] == pytest.approx(0.6446828, abs=1e-5)
-    assert r.dehazed.mean() == pytest.approx(0.4854612, abs=1e-5)
-    assert r.depth.mean() == pytest.approx(0.3053211, abs=1e-5)
+PINNED = {  # outputs of this implementation on _pattern() with radius 8, to catch changes
+    "dcp": (dark_channel_prior, [0.8998294, 0.896944, 0.7182942], 0.74449, 0.6446828, 0.4854612, 0.3053211),
+    "cap": (colour_attenuation_prior, [0.8941799, 0.896944, 0.7052744], 0.8278084, 0.6994517, 0.5094426, 0.2001657),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PINNED))
+def test_pinned_outputs(name):
+    """A fixed input gives fixed outputs."""
+    method, airlight, t_mean, t_711, j_mean, d_mean = PINNED[name]
+    r = method(_pattern(), radius=8)
+    np.testing.assert_allclose(r.airlight, airlight, atol=1e-6)
+    assert r.transmission.mean() == pytest.approx(t_mean, abs=1e-5)
+    assert r.transmission[7, 11] == pytest.approx(t_711, abs=1e-5)
+    assert r.dehazed.mean() == pytest.approx(j_mean, abs=1e-5)
+    assert r.depth.mean() == pytest.approx(d_mean, abs=1e-5)
 
 
 # -- CAP -------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("index", [1, 4, 70, 73])
-def test_cap_recovers_known_haze(index):
-    require_shared()
-    rgb, depth = load_nyu_frame(index)
-    hazy, t_true = physics.synthesize_haze(rgb / 255.0, depth, airlight=0.8, beta=1.2)
-    r = colour_attenuation_prior(hazy)
-    assert np.corrcoef(r.transmission.ravel(), t_true.ravel())[0, 1] > 0.4
-    assert np.abs(r.airlight - 0.8).max() < 0.15
-    assert ssim(r.dehazed, (rgb / 255.0).astype(np.float32), data_range=1.0) > ssim(hazy, (rgb / 255.0).astype(np.float32), data_range=1.0)
 
 
 def test_cap_uses_the_published_coefficients():
@@ -175,15 +178,6 @@ def test_cap_uses_the_published_coefficients():
     img = np.full((40, 40, 3), 0.5, np.float32)
     r = colour_attenuation_prior(img, radius=4)
     np.testing.assert_allclose(r.depth, 0.121779 + 0.959710 * 0.5, atol=1e-5)
-
-
-def test_cap_pinned_outputs():
-    r = colour_attenuation_prior(_pattern(), radius=8)
-    np.testing.assert_allclose(r.airlight, [0.8941799, 0.896944, 0.7052744], atol=1e-6)
-    assert r.transmission.mean() == pytest.approx(0.8278084, abs=1e-5)
-    assert r.transmission[7, 11] == pytest.approx(0.6994517, abs=1e-5)
-    assert r.dehazed.mean() == pytest.approx(0.5094426, abs=1e-5)
-    assert r.depth.mean() == pytest.approx(0.2001657, abs=1e-5)
 
 
 # -- every baseline on real hazy photographs ---------------------------------------------------
