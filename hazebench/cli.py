@@ -379,44 +379,41 @@ def train() -> None:
     """Train hazebench's networks (needs the nets extra: torch)."""
 
 
-@train.command("joint")
-@click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset.")
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str),
-              help="Run folder: last.pt, best.pt, log.csv.")
-@click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
-              help="paper: the published sizes; small: trains on 2 CPU cores in minutes.")
-@click.option("--epochs", type=click.IntRange(min=1), default=100, show_default=True)
-@click.option("--batch-size", type=click.IntRange(min=1), default=4, show_default=True)
-@click.option("--lr", type=float, default=1e-4, show_default=True)
-@click.option("--size", type=(int, int), default=(512, 512), show_default=True, metavar="H W",
-              help="Training size (multiples of 32).")
-@click.option("--no-augment", is_flag=True, help="Turn the paper's augmentations off.")
-@click.option("--loss-weights", metavar="TERM=W,...", help="e.g. depth=0,consistency=0 (Table III's ablations).")
-@click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
-              help="torchvision densenet201 weights (.pth) for ImageNet initialisation.")
-@click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples.")
-@click.option("--val-fraction", type=click.FloatRange(0, 0.5), default=0.1, show_default=True,
-              help="Last frames of the train split held out to pick best.pt (0: train on all, best = last).")
-@click.option("--no-depth-decoder", is_flag=True, help="Table III's ablation without decoder D.")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True)
-@click.option("--resume", is_flag=True, help="Continue the run in --out exactly where it stopped.")
-def train_joint(data, out, variant, epochs, batch_size, lr, size, no_augment, loss_weights, encoder_weights, limit,
-                val_fraction, no_depth_decoder, seed, device, resume) -> None:
-    """The joint dehazing + depth network of Lee et al. 2020 (paper defaults)."""
-    from hazebench.baselines.joint.model import JointTask, loss_weights_from
+def _train_options(f):
+    """The options every network's training shares (the one training loop's)."""
+    options = [
+        click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset."),
+        click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str),
+                     help="Run folder: last.pt, best.pt, log.csv."),
+        click.option("--epochs", type=click.IntRange(min=1), default=100, show_default=True),
+        click.option("--batch-size", type=click.IntRange(min=1), default=4, show_default=True),
+        click.option("--lr", type=float, default=1e-4, show_default=True),
+        click.option("--size", type=(int, int), default=(512, 512), show_default=True, metavar="H W",
+                     help="Training size (multiples of 32 for the joint network)."),
+        click.option("--no-augment", is_flag=True, help="Turn the paper's augmentations off."),
+        click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples."),
+        click.option("--val-fraction", type=click.FloatRange(0, 0.5), default=0.1, show_default=True,
+                     help="Last frames of the train split held out to pick best.pt (0: train on all, best = last)."),
+        click.option("--seed", type=int, default=0, show_default=True),
+        click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True),
+        click.option("--resume", is_flag=True, help="Continue the run in --out exactly where it stopped."),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
+def _run_training(task, *, data, out, epochs, batch_size, lr, size, no_augment, limit, val_fraction, seed, device,
+                  resume) -> None:
     from hazebench.progress import Progress
     from hazebench.train import TrainConfig
     from hazebench.train import train as run_train
 
-    if size[0] % 32 or size[1] % 32:
-        raise click.UsageError(f"--size must be multiples of 32, got {size[0]} {size[1]}")
-    task = JointTask(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder)
     cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, size=tuple(size), augment=not no_augment,
                       seed=seed, device=device, limit=limit, val_fraction=val_fraction)
     bars: dict[str, Progress] = {}
     short = {"dehaze_recon": "Jr", "dehaze_direct": "Jd", "rehaze": "I", "airlight": "A", "transmission": "t",
-             "depth": "D", "consistency": "C"}
+             "depth": "D", "consistency": "C", "dehaze": "J"}
 
     def on_step(epoch, step, n, terms):
         bar = bars.setdefault("current", Progress("epoch", "steps"))
@@ -428,8 +425,7 @@ def train_joint(data, out, variant, epochs, batch_size, lr, size, no_augment, lo
         bar = bars.pop("current", None)
         if bar:
             bar.close()
-        terms = ", ".join(f"{k} {row[k]:.4f}" for k in ("dehaze_recon", "dehaze_direct", "rehaze", "airlight",
-                                                        "transmission", "depth", "consistency") if k in row)
+        terms = ", ".join(f"{k} {row[k]:.4f}" for k in short if k in row)
         click.echo(f"epoch {row['epoch']}/{epochs}: total {row['total']:.4f} (val {row['val_total']:.4f}); {terms}; "
                    f"{row['seconds']:.1f} s")
 
@@ -439,6 +435,47 @@ def train_joint(data, out, variant, epochs, batch_size, lr, size, no_augment, lo
         click.echo(f"hazebench: interrupted; the last complete epoch is in {out}/last.pt: --resume continues", err=True)
         sys.exit(130)
     click.echo(f"done: {out}/best.pt (lowest validation loss), {out}/last.pt, {out}/log.csv")
+
+
+@train.command("joint")
+@_train_options
+@click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
+              help="paper: the published sizes; small: trains on 2 CPU cores in minutes.")
+@click.option("--loss-weights", metavar="TERM=W,...", help="e.g. consistency=0 (Table III's ablation).")
+@click.option("--no-depth-decoder", is_flag=True, help="Table III's ablation without decoder D.")
+@click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
+              help="torchvision densenet201 weights (.pth) for ImageNet initialisation.")
+def train_joint(variant, loss_weights, no_depth_decoder, encoder_weights, **common) -> None:
+    """The joint dehazing + depth network of Lee et al. 2020 (paper defaults)."""
+    from hazebench.baselines.joint.model import JointTask, loss_weights_from
+
+    size = common["size"]
+    if size[0] % 32 or size[1] % 32:
+        raise click.UsageError(f"--size must be multiples of 32, got {size[0]} {size[1]}")
+    task = JointTask(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder)
+    _run_training(task, **common)
+
+
+@train.command("aodnet")
+@_train_options
+def train_aodnet(**common) -> None:
+    """AOD-Net (Li et al. 2017): MSE between its output and the clear image."""
+    from hazebench.baselines.aodnet import AODNetTask
+
+    _run_training(AODNetTask(), **common)
+
+
+@train.command("export")
+@click.argument("checkpoint", type=click.Path(dir_okay=False, path_type=str))
+@click.argument("dest", type=click.Path(dir_okay=False, path_type=str))
+@click.option("--note", default="", help="A line saying what the weights are for.")
+def train_export(checkpoint, dest, note) -> None:
+    """Weights only (no optimiser state), with their provenance: for shipping or sharing."""
+    from hazebench.train import export_weights
+
+    info = export_weights(checkpoint, dest, note=note)
+    click.echo(f"{dest}: {Path(dest).stat().st_size} bytes; trained on {info['protocol']} (data {info['dataset_fingerprint'][:12]}), "
+               f"{info['epochs']} epochs")
 
 
 if __name__ == "__main__":  # pragma: no cover

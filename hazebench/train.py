@@ -289,6 +289,31 @@ def train(
     return state
 
 
+def export_weights(src: str | os.PathLike, dest: str | os.PathLike, *, note: str = "") -> dict[str, Any]:
+    """Write ``src``'s model weights without optimiser, scheduler or scaler state, with a
+    ``provenance`` record (protocol, dataset fingerprint, epochs, validation loss, note)."""
+    import datetime
+
+    from hazebench import __version__
+
+    state = load_checkpoint(src)
+    provenance = {
+        "protocol": f"{state['protocol']['name']} v{state['protocol']['version']}",
+        "dataset_fingerprint": state["dataset_fingerprint"],
+        "epochs": state["epoch"] + 1,
+        "val_total": state["best"],
+        "train_config": state["train_config"],
+        "hazebench_version": __version__,
+        "exported": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "note": note,
+    }
+    slim = {k: state[k] for k in ("format", "task", "train_config", "epoch", "model", "best", "dataset_fingerprint",
+                                  "protocol")}
+    slim.update(optimizer={}, scheduler={}, scaler={}, history=[], provenance=provenance)
+    _save(Path(dest), slim)
+    return provenance
+
+
 @torch.no_grad()
 def _validate(task, model, view, idx, cfg, device) -> float:
     model.eval()
