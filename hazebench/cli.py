@@ -413,7 +413,7 @@ def _run_training(task, *, data, out, epochs, batch_size, lr, size, no_augment, 
                       seed=seed, device=device, limit=limit, val_fraction=val_fraction)
     bars: dict[str, Progress] = {}
     short = {"dehaze_recon": "Jr", "dehaze_direct": "Jd", "rehaze": "I", "airlight": "A", "transmission": "t",
-             "depth": "D", "consistency": "C", "dehaze": "J"}
+             "depth": "D", "consistency": "C", "dehaze": "J", "depth_l1": "L1"}
 
     def on_step(epoch, step, n, terms):
         bar = bars.setdefault("current", Progress("epoch", "steps"))
@@ -463,6 +463,19 @@ def train_aodnet(**common) -> None:
     from hazebench.baselines.aodnet import AODNetTask
 
     _run_training(AODNetTask(), **common)
+
+
+@train.command("rgbdepth")
+@_train_options
+@click.option("--encoder", type=click.Choice(["resnet50", "resnet18"]), default="resnet50", show_default=True)
+@click.option("--decoder", type=click.Choice(["upproj", "deconv3"]), default="upproj", show_default=True)
+@click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
+              help="torchvision resnet50 / resnet18 weights (.pth) for ImageNet initialisation.")
+def train_rgbdepth(encoder, decoder, encoder_weights, **common) -> None:
+    """Ma and Karaman's RGB-only depth regressor, on the hazy images (L1 on measured depth)."""
+    from hazebench.baselines.rgbdepth import RGBDepthTask
+
+    _run_training(RGBDepthTask(encoder, decoder, encoder_weights), **common)
 
 
 @train.command("export")

@@ -1,0 +1,215 @@
+"""``rgbdepth``: Ma and Karaman's RGB-only depth regressor ("Sparse-to-Dense", ICRA 2018).
+
+A ResNet encoder (written here in torch with torchvision's module names, so its ImageNet
+weights load unchanged; torchvision itself is not available beside the CPU torch build),
+a 1 x 1 convolution and batch norm halving the channels (2048 -> 1024 for ResNet-50), four
+decoder stages halving them again, a 3 x 3 convolution to one channel and bilinear upsampling
+to the input size. Decoder stages are Laina et al.'s up-projection (``upproj``, the paper's
+best) or a 3 x 3 transposed convolution (``deconv3``), as in their code. Trained with the L1
+error on pixels with a measured depth. Predicts metric depth only.
+
+Training here uses hazebench's one loop (Adam, the paper's schedule for the joint network);
+Ma and Karaman's own SGD schedule is not wired into it yet.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from hazebench.models import Model, ModelError, Prediction
+
+__all__ = ["ResNetEncoder", "RGBDepthNet", "RGBDepthTask", "RGBDepthModel", "load_resnet_weights"]
+
+
+class _Bottleneck(nn.Module):
+    expansion = 4
+
+    def __init__(self, c_in, width, stride=1, downsample=None):
+        super().__init__()
+        self.conv1 = nn.Conv2d(c_in, width, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(width)
+        self.conv2 = nn.Conv2d(width, width, 3, stride=stride, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(width)
+        self.conv3 = nn.Conv2d(width, width * 4, 1, bias=False)
+        self.bn3 = nn.BatchNorm2d(width * 4)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = downsample
+
+    def forward(self, x):
+        identity = x if self.downsample is None else self.downsample(x)
+        y = self.relu(self.bn1(self.conv1(x)))
+        y = self.relu(self.bn2(self.conv2(y)))
+        return self.relu(self.bn3(self.conv3(y)) + identity)
+
+
+class _Basic(nn.Module):
+    expansion = 1
+
+    def __init__(self, c_in, width, stride=1, downsample=None):
+        super().__init__()
+        self.conv1 = nn.Conv2d(c_in, width, 3, stride=stride, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(width)
+        self.conv2 = nn.Conv2d(width, width, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(width)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = downsample
+
+    def forward(self, x):
+        identity = x if self.downsample is None else self.downsample(x)
+        y = self.relu(self.bn1(self.conv1(x)))
+        return self.relu(self.bn2(self.conv2(y)) + identity)
+
+
+_LAYOUTS = {"resnet50": (_Bottleneck, (3, 4, 6, 3)), "resnet18": (_Basic, (2, 2, 2, 2))}
+
+
+class ResNetEncoder(nn.Module):
+    """torchvision's ResNet without its classifier (same module names)."""
+
+    def __init__(self, arch: str = "resnet50"):
+        super().__init__()
+        if arch not in _LAYOUTS:
+            raise ValueError(f"unknown encoder {arch!r}; valid: {', '.join(_LAYOUTS)}")
+        block, counts = _LAYOUTS[arch]
+        self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
+        self.bn1 = nn.BatchNorm2d(64)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
+        c = 64
+        for i, (n, width) in enumerate(zip(counts, (64, 128, 256, 512))):
+            layers = []
+            for j in range(n):
+                stride = 2 if (j == 0 and i > 0) else 1
+                down = None
+                if j == 0 and (stride != 1 or c != width * block.expansion):
+                    down = nn.Sequential(nn.Conv2d(c, width * block.expansion, 1, stride=stride, bias=False),
+                                         nn.BatchNorm2d(width * block.expansion))
+                layers.append(block(c, width, stride, down))
+                c = width * block.expansion
+            setattr(self, f"layer{i + 1}", nn.Sequential(*layers))
+        self.out_channels = c
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, x):
+        x = self.maxpool(self.relu(self.bn1(self.conv1((x - self.mean) / self.std))))
+        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
+
+
+class _UpProj(nn.Module):
+    """Laina et al.'s up-projection: 2x unpooling (zeros between), then 5x5-BN-ReLU-3x3-BN plus
+    a 5x5-BN shortcut, summed, ReLU; halves the channels."""
+
+    def __init__(self, c_in):
+        super().__init__()
+        c = c_in // 2
+        self.branch1 = nn.Sequential(nn.Conv2d(c_in, c, 5, padding=2, bias=False), nn.BatchNorm2d(c),
+                                     nn.ReLU(inplace=True), nn.Conv2d(c, c, 3, padding=1, bias=False), nn.BatchNorm2d(c))
+        self.branch2 = nn.Sequential(nn.Conv2d(c_in, c, 5, padding=2, bias=False), nn.BatchNorm2d(c))
+
+    def forward(self, x):
+        n, ch, h, w = x.shape
+        up = x.new_zeros(n, ch, 2 * h, 2 * w)
+        up[:, :, ::2, ::2] = x  # unpooling: each value at the top-left of its 2 x 2 cell
+        return F.relu(self.branch1(up) + self.branch2(up))
+
+
+class _Deconv(nn.Sequential):
+    def __init__(self, c_in):
+        super().__init__(nn.ConvTranspose2d(c_in, c_in // 2, 3, stride=2, padding=1, output_padding=1, bias=False),
+                         nn.BatchNorm2d(c_in // 2), nn.ReLU(inplace=True))
+
+
+class RGBDepthNet(nn.Module):
+    def __init__(self, encoder: str = "resnet50", decoder: str = "upproj"):
+        super().__init__()
+        if decoder not in ("upproj", "deconv3"):
+            raise ValueError(f"unknown decoder {decoder!r}; valid: upproj, deconv3")
+        self.encoder = ResNetEncoder(encoder)
+        c = self.encoder.out_channels // 2
+        self.conv2 = nn.Conv2d(self.encoder.out_channels, c, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(c)
+        stage = _UpProj if decoder == "upproj" else _Deconv
+        self.decoder = nn.Sequential(*(stage(c // 2**i) for i in range(4)))
+        self.conv3 = nn.Conv2d(c // 16, 1, 3, padding=1)
+
+    def forward(self, x):
+        h, w = x.shape[-2:]
+        y = self.bn2(self.conv2(self.encoder(x)))
+        y = self.conv3(self.decoder(y))
+        return F.interpolate(y, size=(h, w), mode="bilinear", align_corners=True)
+
+
+def load_resnet_weights(encoder: ResNetEncoder, state_dict: dict) -> list[str]:
+    """torchvision ``resnet50`` / ``resnet18`` weights into the encoder (``fc`` ignored)."""
+    own = encoder.state_dict()
+    missing = [k for k in own if k not in state_dict and not k.endswith("num_batches_tracked")]
+    if missing:
+        raise ValueError(f"the ResNet weights lack {len(missing)} encoder tensors, e.g. {missing[:3]}")
+    for k, v in own.items():
+        if k in state_dict and state_dict[k].shape != v.shape:
+            raise ValueError(f"ResNet weight {k} has shape {tuple(state_dict[k].shape)}, the encoder needs {tuple(v.shape)}")
+    encoder.load_state_dict({k: state_dict.get(k, v) for k, v in own.items()})
+    return [k for k in own if k in state_dict]
+
+
+class RGBDepthTask:
+    name = "rgbdepth"
+
+    def __init__(self, encoder: str = "resnet50", decoder: str = "upproj", encoder_weights: str | None = None):
+        self.encoder, self.decoder, self.encoder_weights = encoder, decoder, encoder_weights
+        RGBDepthNet(encoder, decoder)  # reject bad names now
+
+    def build(self) -> RGBDepthNet:
+        net = RGBDepthNet(self.encoder, self.decoder)
+        if self.encoder_weights is not None:
+            load_resnet_weights(net.encoder, torch.load(self.encoder_weights, map_location="cpu", weights_only=True))
+        return net
+
+    def loss(self, model, batch) -> dict[str, torch.Tensor]:
+        pred = model(batch["hazy"])
+        known = batch["depth"] > 0
+        l1 = (pred[known] - batch["depth"][known]).abs().mean() if known.any() else pred.sum() * 0
+        return {"depth_l1": l1, "total": l1}
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "encoder": self.encoder, "decoder": self.decoder,
+                "encoder_weights": None if self.encoder_weights is None else str(self.encoder_weights).rsplit("/", 1)[-1]}
+
+
+class RGBDepthModel(Model):
+    """Depth from the hazy image alone, in metres; needs ``--weights``."""
+
+    name = "rgbdepth"
+    outputs = ("depth",)
+
+    def __init__(self, weights: str | None = None, device: str = "auto"):
+        if weights is None:
+            raise ModelError("model 'rgbdepth' needs --weights (a checkpoint from `hazebench train rgbdepth`)")
+        from hazebench.train import _device, load_checkpoint
+
+        self.device = _device(device)
+        state = load_checkpoint(weights, map_location=self.device)
+        task = state["task"]
+        if task.get("name") != "rgbdepth":
+            raise ModelError(f"{weights} holds a {task.get('name')!r} checkpoint, not 'rgbdepth'")
+        self.net = RGBDepthNet(task["encoder"], task["decoder"]).to(self.device).eval()
+        self.net.load_state_dict(state["model"])
+
+    @torch.no_grad()
+    def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
+        x = torch.from_numpy(np.stack(hazy)).permute(0, 3, 1, 2).to(self.device, torch.float32)
+        h, w = x.shape[-2:]
+        ph, pw = -h % 32, -w % 32
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+        d = self.net(x)[:, 0, :h, :w].clamp(min=1e-3).cpu().numpy()
+        return [Prediction(depth=d[i]) for i in range(len(hazy))]
+
+    def predict(self, hazy: np.ndarray) -> Prediction:
+        return self.predict_batch([hazy])[0]
