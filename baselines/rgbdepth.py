@@ -8,8 +8,9 @@ to the input size. Decoder stages are Laina et al.'s up-projection (``upproj``, 
 best) or a 3 x 3 transposed convolution (``deconv3``), as in their code. Trained with the L1
 error on pixels with a measured depth. Predicts metric depth only.
 
-Training here uses hazebench's one loop (Adam, the paper's schedule for the joint network);
-Ma and Karaman's own SGD schedule is not wired into it yet.
+Training uses hazebench's one loop; ``hazebench train rgbdepth`` defaults to Ma and Karaman's
+schedule (their main.py: SGD with momentum 0.9, lr 0.01 divided by 10 every 5 epochs, weight
+decay 1e-4, batch 8, 15 epochs).
 """
 
 from __future__ import annotations

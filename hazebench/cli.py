@@ -379,15 +379,31 @@ def train() -> None:
     """Train hazebench's networks (needs the nets extra: torch)."""
 
 
-def _train_options(f):
-    """The options every network's training shares (the one training loop's)."""
+PAPER_SCHEDULE = {"epochs": 100, "batch_size": 4, "lr": 1e-4, "weight_decay": 1e-8, "lr_step": 25, "lr_gamma": 0.7,
+                  "optimizer": "adam"}
+# sparse-to-dense's main.py: SGD, momentum 0.9, lr 0.01 divided by 10 every 5 epochs, weight
+# decay 1e-4, batch 8, 15 epochs
+MA_SCHEDULE = {"epochs": 15, "batch_size": 8, "lr": 0.01, "weight_decay": 1e-4, "lr_step": 5, "lr_gamma": 0.1,
+               "optimizer": "sgd"}
+
+
+def _train_options(f=None, *, schedule=PAPER_SCHEDULE):
+    """The options every network's training shares (the one training loop's), with the
+    defaults of the network's own paper."""
+    if f is None:
+        return lambda g: _train_options(g, schedule=schedule)
     options = [
         click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset."),
         click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str),
                      help="Run folder: last.pt, best.pt, log.csv."),
-        click.option("--epochs", type=click.IntRange(min=1), default=100, show_default=True),
-        click.option("--batch-size", type=click.IntRange(min=1), default=4, show_default=True),
-        click.option("--lr", type=float, default=1e-4, show_default=True),
+        click.option("--epochs", type=click.IntRange(min=1), default=schedule["epochs"], show_default=True),
+        click.option("--batch-size", type=click.IntRange(min=1), default=schedule["batch_size"], show_default=True),
+        click.option("--lr", type=float, default=schedule["lr"], show_default=True),
+        click.option("--weight-decay", type=float, default=schedule["weight_decay"], show_default=True),
+        click.option("--lr-step", type=click.IntRange(min=1), default=schedule["lr_step"], show_default=True,
+                     help="Epochs between learning-rate decays."),
+        click.option("--lr-gamma", type=float, default=schedule["lr_gamma"], show_default=True),
+        click.option("--optimizer", type=click.Choice(["adam", "sgd"]), default=schedule["optimizer"], show_default=True),
         click.option("--size", type=(int, int), default=(512, 512), show_default=True, metavar="H W",
                      help="Training size (multiples of 32 for the joint network)."),
         click.option("--no-augment", is_flag=True, help="Turn the paper's augmentations off."),
@@ -403,13 +419,14 @@ def _train_options(f):
     return f
 
 
-def _run_training(task, *, data, out, epochs, batch_size, lr, size, no_augment, limit, val_fraction, seed, device,
-                  resume) -> None:
+def _run_training(task, *, data, out, epochs, batch_size, lr, weight_decay, lr_step, lr_gamma, optimizer, size,
+                  no_augment, limit, val_fraction, seed, device, resume) -> None:
     from hazebench.progress import Progress
     from hazebench.train import TrainConfig
     from hazebench.train import train as run_train
 
-    cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, size=tuple(size), augment=not no_augment,
+    cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=weight_decay, lr_step=lr_step,
+                      lr_gamma=lr_gamma, optimizer=optimizer, size=tuple(size), augment=not no_augment,
                       seed=seed, device=device, limit=limit, val_fraction=val_fraction)
     bars: dict[str, Progress] = {}
     short = {"dehaze_recon": "Jr", "dehaze_direct": "Jd", "rehaze": "I", "airlight": "A", "transmission": "t",
@@ -466,13 +483,14 @@ def train_aodnet(**common) -> None:
 
 
 @train.command("rgbdepth")
-@_train_options
+@_train_options(schedule=MA_SCHEDULE)
 @click.option("--encoder", type=click.Choice(["resnet50", "resnet18"]), default="resnet50", show_default=True)
 @click.option("--decoder", type=click.Choice(["upproj", "deconv3"]), default="upproj", show_default=True)
 @click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
               help="torchvision resnet50 / resnet18 weights (.pth) for ImageNet initialisation.")
 def train_rgbdepth(encoder, decoder, encoder_weights, **common) -> None:
-    """Ma and Karaman's RGB-only depth regressor, on the hazy images (L1 on measured depth)."""
+    """Ma and Karaman's RGB-only depth regressor, on the hazy images (L1 on measured depth);
+    their schedule by default (SGD, lr 0.01 / 10 every 5 epochs, batch 8, 15 epochs)."""
     from hazebench.baselines.rgbdepth import RGBDepthTask
 
     _run_training(RGBDepthTask(encoder, decoder, encoder_weights), **common)

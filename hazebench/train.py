@@ -50,6 +50,8 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"
     val_fraction: float = 0.1  # the last frames of the train split, held out for best.pt (0: none)
+    optimizer: str = "adam"  # or "sgd" (with momentum), e.g. Ma and Karaman's schedule
+    momentum: float = 0.9
     limit: int | None = None  # at most this many training tuples (demos, tests)
 
     def as_dict(self) -> dict:
@@ -201,7 +203,12 @@ def train(
 
     torch.manual_seed(cfg.seed)
     model = task.build().to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    if cfg.optimizer == "adam":
+        optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    elif cfg.optimizer == "sgd":
+        optimizer = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    else:
+        raise ValueError(f"optimizer must be adam or sgd, got {cfg.optimizer!r}")
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_step, gamma=cfg.lr_gamma)
     start_epoch, best, history = 0, math.inf, []
     resumed_state: dict[str, Any] = {}
