@@ -242,7 +242,7 @@ def models_list() -> None:
     width = max((len(r["name"]) for r in rows), default=4)
     for r in rows:
         if r["error"]:
-            what = f"(failed to load: {r['error']})"
+            what = f"({r['error']})"
         else:
             outs = ", ".join(r["outputs"]) if r["outputs"] else "(does not say)"
             what = outs + (" (depth up to scale)" if r["depth_scale_free"] else "")

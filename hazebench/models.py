@@ -176,10 +176,16 @@ def load_model(spec: str, *, weights: str | None = None):
         try:
             target = registry[spec].load()
         except Exception as exc:
-            raise ModelError(f"registered model {spec!r} ({registry[spec].value}) failed to load: {exc}") from exc
+            raise ModelError(f"registered model {spec!r} ({registry[spec].value}) failed to load: {_why(exc)}") from exc
     else:
         target = _import_target(spec)
     return _instantiate(target, spec, weights)
+
+
+def _why(exc: Exception) -> str:
+    if isinstance(exc, ModuleNotFoundError) and exc.name == "torch":
+        return "needs torch: pip install 'hazebench[nets]' (or torch==2.13.0 first where a CPU build lies on disk)"
+    return f"{type(exc).__name__}: {exc}"
 
 
 def describe_registered() -> list[dict[str, Any]]:
@@ -192,7 +198,7 @@ def describe_registered() -> list[dict[str, Any]]:
             scale_free = bool(getattr(target, "depth_scale_free", False))
             error = None
         except Exception as exc:  # a broken plug-in must not hide the others
-            outputs, scale_free, error = None, False, f"{type(exc).__name__}: {exc}"
+            outputs, scale_free, error = None, False, _why(exc)
         rows.append({"name": name, "target": ep.value, "outputs": outputs, "depth_scale_free": scale_free,
                      "error": error})
     return rows

@@ -44,3 +44,17 @@ def test_core_and_cli_import_without_torch():
         "assert 'torch' not in {m.split('.')[0] for m in sys.modules if sys.modules[m] is not None}\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_models_list_without_torch_says_what_to_install():
+    """The torch models are listed, with the install that enables them, when torch is absent."""
+    code = (
+        "import sys; sys.modules['torch'] = None\n"
+        "from click.testing import CliRunner\n"
+        "from hazebench.cli import main\n"
+        "out = CliRunner().invoke(main, ['models', 'list']).output\n"
+        "assert 'dcp ' in out and \"needs torch: pip install 'hazebench[nets]'\" in out, out\n"
+        "r = CliRunner().invoke(main, ['evaluate', '--model', 'joint', '--data', 'x'])\n"
+        "assert r.exit_code == 2, r.output\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
