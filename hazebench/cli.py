@@ -371,6 +371,72 @@ def compare(results_a, results_b) -> None:
         click.echo(f"{r['metric']:<20} {r['mean_a_minus_b']:10.4f}  [{r['ci_low']:.4f}, {r['ci_high']:.4f}]  {verdict}")
 
 
+# -- dehaze ---------------------------------------------------------------------------------
+
+
+@main.command()
+@click.argument("photos", nargs=-1, required=True, type=click.Path(dir_okay=False, exists=True, path_type=str))
+@click.option("--model", "model_spec", required=True, metavar="SPEC", help="As for evaluate.")
+@click.option("--weights", type=click.Path(path_type=str), help="Weights file for the model.")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str), help="Folder for the results.")
+@click.option("--max-side", type=click.IntRange(min=32), default=1024, show_default=True,
+              help="Larger photos are scaled down for the model and the results scaled back up.")
+def dehaze(photos, model_spec, weights, out, max_side) -> None:
+    """Run a model on your own hazy photographs (any size).
+
+    Writes NAME_dehazed.png, and where the model predicts them NAME_transmission.png (grey)
+    and NAME_depth.png (colour map; NAME_depth.npy holds the values).
+    """
+    import cv2
+    import numpy as np
+
+    from hazebench._io import atomic_path
+    from hazebench.harness import check_prediction
+    from hazebench.models import load_model
+    from hazebench.progress import Progress
+
+    model = load_model(model_spec, weights=weights)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    bar = Progress(f"dehaze {model.name}", "photos")
+
+    def write(path: Path, img) -> None:
+        ok, buf = cv2.imencode(".png", img)
+        if not ok:  # pragma: no cover
+            raise OSError(f"cannot encode {path}")
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(buf.tobytes())
+
+    for i, photo in enumerate(photos):
+        raw = cv2.imread(photo, cv2.IMREAD_COLOR)
+        if raw is None:
+            raise ValueError(f"{photo} is not a readable image")
+        h, w = raw.shape[:2]
+        scale = min(1.0, max_side / max(h, w))
+        work = cv2.resize(raw, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) if scale < 1 else raw
+        hazy = cv2.cvtColor(work, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
+        pred = check_prediction(model.name, Path(photo).name, model.predict(hazy), hazy.shape[:2])
+        stem = out_dir / Path(photo).stem
+
+        def back(a, interp=cv2.INTER_LINEAR):
+            return cv2.resize(a, (w, h), interpolation=interp) if a.shape[:2] != (h, w) else a
+
+        if pred.dehazed is not None:
+            j = np.clip(back(pred.dehazed), 0, 1)
+            write(Path(f"{stem}_dehazed.png"), cv2.cvtColor(np.rint(j * 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+        if pred.transmission is not None:
+            write(Path(f"{stem}_transmission.png"), np.rint(np.clip(back(pred.transmission), 0, 1) * 255).astype(np.uint8))
+        if pred.depth is not None:
+            d = back(pred.depth).astype(np.float32)
+            np.save(f"{stem}_depth.npy", d)
+            lo, hi = float(np.percentile(d, 1)), float(np.percentile(d, 99))
+            norm = np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1)
+            write(Path(f"{stem}_depth.png"), cv2.applyColorMap(np.rint(norm * 255).astype(np.uint8), cv2.COLORMAP_TURBO))
+        bar.update(i + 1, len(photos))
+    bar.close()
+    click.echo(f"{len(photos)} photo(s) -> {out_dir}")
+
+
 # -- train ----------------------------------------------------------------------------------
 
 
