@@ -371,6 +371,97 @@ def compare(results_a, results_b) -> None:
         click.echo(f"{r['metric']:<20} {r['mean_a_minus_b']:10.4f}  [{r['ci_low']:.4f}, {r['ci_high']:.4f}]  {verdict}")
 
 
+# -- pictures -------------------------------------------------------------------------------
+
+
+@main.command()
+@click.argument("results", nargs=-1, required=True, type=click.Path(file_okay=False, exists=True, path_type=str))
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=str), help="The grid PNG.")
+@click.option("--kind", type=click.Choice(["dehazed", "transmission", "depth"]), default="dehazed", show_default=True)
+@click.option("--tuples", "ids", metavar="ID,ID", help="Rows by tuple id.")
+@click.option("--random", type=click.IntRange(min=1), help="N rows at random (with --seed).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--best-worst", is_flag=True, help="Each model's best and worst tuple.")
+def show(results, out, kind, ids, random, seed, best_worst) -> None:
+    """A comparison grid (like the paper's Figs. 3 and 5) from evaluation results folders:
+    rows of tuples, columns hazy input / each model / ground truth."""
+    from hazebench.report import comparison_grid
+
+    path = comparison_grid(results, out, kind=kind, ids=ids.split(",") if ids else None, random=random, seed=seed,
+                           best_worst=best_worst)
+    click.echo(f"grid: {path}")
+
+
+@main.command()
+@click.argument("results", nargs=-1, required=True, type=click.Path(file_okay=False, exists=True, path_type=str))
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=str), help="PNG path (an SVG beside it).")
+@click.option("--metric", default="ssim_dehazed", show_default=True)
+@click.option("--bins", type=click.IntRange(min=2), default=6, show_default=True)
+def plot(results, out, metric, bins) -> None:
+    """A metric against beta (haze density) and airlight, one line per model with its 95%
+    band (needs the plots extra: matplotlib)."""
+    from hazebench.harness import METRICS
+    from hazebench.report import haze_density_plot
+
+    if metric not in METRICS:
+        raise click.UsageError(f"unknown metric {metric!r}; valid: {', '.join(METRICS)}")
+    try:
+        paths = haze_density_plot(results, out, metric=metric, bins=bins)
+    except ImportError as exc:
+        raise click.UsageError(str(exc)) from None
+    click.echo("plot: " + ", ".join(map(str, paths)))
+
+
+@main.command()
+@click.option("--out", default="hazebench-demo", show_default=True, type=click.Path(file_okay=False, path_type=str))
+@click.option("--limit", type=click.IntRange(min=1), help="Only the first N test frames (quick look).")
+def demo(out, limit) -> None:
+    """The whole tool in one command: generate the built-in rooms test split, evaluate every
+    model that needs no download or training, write a leaderboard, a comparison grid and a
+    haze-density plot into OUT, and print the table and the paths."""
+    from hazebench.generate import generate as run_generate
+    from hazebench.harness import evaluate as run_evaluate
+    from hazebench.leaderboard import format_table, leaderboard_row, read_leaderboard, update_leaderboard
+    from hazebench.models import describe_registered
+    from hazebench.progress import Progress
+    from hazebench.protocol import load_protocol
+    from hazebench.sources import RoomsSource
+
+    out_dir = Path(out)
+    proto = load_protocol("rooms")
+    data = out_dir / "rooms"
+    bar = Progress("demo: generate rooms/test", "tuples")
+    run_generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), data, splits=["test"], limit=limit,
+                 resume=True, workers=min(2, os.cpu_count() or 1), on_progress=bar.update)
+    bar.close()
+    ready = [r["name"] for r in describe_registered() if not r["error"] and r["name"] not in ("joint", "rgbdepth")]
+    board = out_dir / "leaderboard.csv"
+    result_dirs = []
+    for name in ready:
+        bar = Progress(f"demo: evaluate {name}", "tuples")
+        res = run_evaluate(name, data, out=out_dir / "results" / name, on_progress=bar.update)
+        bar.close()
+        update_leaderboard(board, leaderboard_row(res.record))
+        result_dirs.append(res.out)
+    from hazebench.report import comparison_grid
+
+    grid = comparison_grid(result_dirs, out_dir / "grid.png", random=3, seed=0)
+    import pandas as pd
+
+    with_depth = [d for d in result_dirs if pd.read_parquet(d / "tuples.parquet")["depth_rmse"].notna().any()]
+    depth_grid = (comparison_grid(with_depth, out_dir / "grid_depth.png", kind="depth", random=2, seed=1)
+                  if with_depth else None)
+    click.echo(format_table(read_leaderboard(board), sort="ssim_dehazed"))
+    click.echo(f"leaderboard: {board} (and .parquet); grids: {grid}" + (f", {depth_grid}" if depth_grid else ""))
+    try:
+        from hazebench.report import haze_density_plot
+
+        plots = haze_density_plot(result_dirs, out_dir / "ssim_vs_haze.png")
+        click.echo("plot: " + ", ".join(map(str, plots)))
+    except ImportError as exc:
+        click.echo(f"(no plot: {exc})")
+
+
 # -- dehaze ---------------------------------------------------------------------------------
 
 

@@ -1,0 +1,208 @@
+"""Pictures of results: comparison grids (like the paper's Figs. 3 and 5) and haze-density plots.
+
+The grid is drawn with OpenCV (no extra dependency); the plots need matplotlib (the ``plots``
+extra).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hazebench import _io
+from hazebench.dataset import open_dataset
+from hazebench.harness import _resize, bootstrap_ci, check_prediction, load_results
+from hazebench.models import load_model
+
+__all__ = ["comparison_grid", "select_tuples", "haze_density_plot", "KINDS"]
+
+KINDS = ("dehazed", "transmission", "depth")
+_LABEL_H = 22
+_METRIC = {"dehazed": ("ssim_dehazed", "SSIM"), "transmission": ("ssim_transmission", "SSIM"),
+           "depth": ("depth_rmse", "RMSE")}
+
+
+def select_tuples(results: Sequence, *, ids: Sequence[str] | None = None, random: int | None = None, seed: int = 0,
+                  best_worst: bool = False, kind: str = "dehazed") -> list[str]:
+    """Tuple ids for the grid's rows: given ``ids``, ``random`` of them drawn with ``seed``, or
+    per model its best and its worst tuple on the kind's metric."""
+    common = set.intersection(*(set(t.tuple_id) for t, _ in results))
+    if ids:
+        missing = [i for i in ids if i not in common]
+        if missing:
+            raise ValueError(f"tuple(s) {missing} are not in every results folder")
+        return list(ids)
+    ordered = [i for i in results[0][0].tuple_id if i in common]
+    if best_worst:
+        metric, _ = _METRIC[kind]
+        chosen: list[str] = []
+        for t, _ in results:
+            t = t[t.tuple_id.isin(common)].dropna(subset=[metric])
+            if t.empty:
+                continue
+            lower_better = metric == "depth_rmse"
+            best = t.loc[t[metric].idxmin() if lower_better else t[metric].idxmax()].tuple_id
+            worst = t.loc[t[metric].idxmax() if lower_better else t[metric].idxmin()].tuple_id
+            chosen += [i for i in (best, worst) if i not in chosen]
+        return chosen
+    n = min(random or 3, len(ordered))
+    rng = np.random.Generator(np.random.PCG64(seed))
+    return [ordered[i] for i in sorted(rng.choice(len(ordered), n, replace=False))]
+
+
+def _label(panel: np.ndarray, text: str) -> np.ndarray:
+    bar = np.full((_LABEL_H, panel.shape[1], 3), 255, np.uint8)
+    cv2.putText(bar, text, (4, _LABEL_H - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.vstack([bar, panel])
+
+
+def _u8(rgb: np.ndarray) -> np.ndarray:
+    return np.rint(np.clip(rgb, 0, 1) * 255).astype(np.uint8)
+
+
+def _grey(t: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(_u8(t), cv2.COLOR_GRAY2RGB)
+
+
+def _colour(depth: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    norm = np.clip((depth - lo) / max(hi - lo, 1e-6), 0, 1)
+    return cv2.cvtColor(cv2.applyColorMap(_u8(norm), cv2.COLORMAP_TURBO), cv2.COLOR_BGR2RGB)
+
+
+def _colour_bar(height: int, lo: float, hi: float) -> np.ndarray:
+    bar = np.full((height, 64, 3), 255, np.uint8)
+    ramp = np.linspace(1, 0, height - 2 * _LABEL_H)[:, None].repeat(14, 1)
+    bar[_LABEL_H:height - _LABEL_H, 4:18] = cv2.cvtColor(cv2.applyColorMap(_u8(ramp), cv2.COLORMAP_TURBO),
+                                                         cv2.COLOR_BGR2RGB)
+    for frac in (0.0, 0.5, 1.0):
+        y = int(_LABEL_H + (1 - frac) * (height - 2 * _LABEL_H - 1))
+        cv2.putText(bar, f"{lo + frac * (hi - lo):.1f}m", (20, min(height - 4, y + 4)), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.36, (0, 0, 0), 1, cv2.LINE_AA)
+    return bar
+
+
+def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind: str = "dehazed",
+                    ids: Sequence[str] | None = None, random: int | None = None, seed: int = 0,
+                    best_worst: bool = False, panel: tuple[int, int] = (192, 256)) -> Path:
+    """A PNG grid: one row per tuple; columns hazy input, each model, ground truth.
+
+    Each model is rebuilt from its run record (spec and weights) and run again on the chosen
+    tuples at the protocol's input size; panels show ``kind`` (dehazed image, transmission in
+    grey, or depth with one colour scale per row and a colour bar in metres), labelled with the
+    model's name and the tuple's SSIM (or depth RMSE) from the per-tuple results.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"unknown kind {kind!r}; valid: {', '.join(KINDS)}")
+    results = [load_results(d) for d in result_dirs]
+    datasets = {r["dataset"]["path"] for _, r in results}
+    if len(datasets) != 1:
+        raise ValueError(f"the results come from different datasets: {sorted(datasets)}")
+    ds = open_dataset(datasets.pop())
+    split = results[0][1]["dataset"]["split"]
+    view = ds.split(split)
+    index = {t: i for i, t in enumerate(view.rows.tuple_id)}
+    chosen = select_tuples(results, ids=ids, random=random, seed=seed, best_worst=best_worst, kind=kind)
+    metric, metric_name = _METRIC[kind]
+    in_size = tuple(ds.protocol["scoring"]["input_size"])
+    models = []
+    for t, rec in results:
+        m = rec["model"]
+        models.append((load_model(m["spec"], weights=m["weights"]["path"]), t.set_index("tuple_id")))
+    ph, pw = panel
+    rows = []
+    for tid in chosen:
+        sample = view[index[tid]]
+        hazy_in = np.clip(_resize(sample.hazy, in_size, "bilinear"), 0, 1)
+        preds = []
+        for model, table in models:
+            p = check_prediction(model.name, tid, model.predict(hazy_in), in_size)
+            if getattr(model, "depth_scale_free", False):
+                p.depth_scale_free = True
+            preds.append((model.name, p, table.loc[tid, metric] if tid in table.index else math.nan))
+        fit = lambda a: cv2.resize(a, (pw, ph), interpolation=cv2.INTER_AREA)  # noqa: E731
+        cells = [_label(fit(_u8(sample.hazy)), f"hazy  {sample.tuple_id}  beta {sample.beta:.2f}")]
+        if kind == "depth":
+            lo, hi = float(np.min(sample.depth)), float(np.max(sample.depth))
+        for name, p, value in preds:
+            text = f"{name}  {metric_name} {value:.3f}" if np.isfinite(value) else f"{name}  (no {kind})"
+            if kind == "dehazed":
+                img = _u8(p.dehazed) if p.dehazed is not None else np.zeros((ph, pw, 3), np.uint8)
+            elif kind == "transmission":
+                img = _grey(p.transmission) if p.transmission is not None else np.zeros((ph, pw, 3), np.uint8)
+            else:
+                if p.depth is None:
+                    img = np.zeros((ph, pw, 3), np.uint8)
+                else:
+                    d = p.depth
+                    if p.depth_scale_free:
+                        gt_in = _resize(sample.depth, d.shape, "bilinear")
+                        d = d * float(np.median(gt_in) / max(np.median(d), 1e-6))
+                        text += " (median-scaled)"
+                    img = _colour(d, lo, hi)
+            cells.append(_label(fit(img), text))
+        truth = {"dehazed": lambda: _u8(sample.clear), "transmission": lambda: _grey(sample.transmission),
+                 "depth": lambda: _colour(sample.depth, lo, hi)}[kind]()
+        cells.append(_label(fit(truth), "ground truth"))
+        row = np.hstack(cells)
+        if kind == "depth":
+            row = np.hstack([row, _colour_bar(row.shape[0], lo, hi)])
+        rows.append(row)
+    grid = np.vstack(rows)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(grid, cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover
+        raise OSError(f"cannot encode {out}")
+    _io.atomic_write_bytes(out, buf.tobytes())
+    return out
+
+
+def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, metric: str = "ssim_dehazed",
+                      bins: int = 6) -> list[Path]:
+    """``metric`` against beta and against airlight, one line per model with its 95 % bootstrap
+    band (frames resampled) per bin; writes ``out`` (.png) and the same as .svg."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
+    results = [load_results(d) for d in result_dirs]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    for ax, x in zip(axes, ("beta", "airlight")):
+        lo = min(float(t[x].min()) for t, _ in results)
+        hi = max(float(t[x].max()) for t, _ in results)
+        edges = np.linspace(lo, hi, bins + 1)
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        for t, rec in results:
+            if metric not in t or t[metric].isna().all():
+                continue
+            means, lows, highs = [], [], []
+            for a, b in zip(edges[:-1], edges[1:]):
+                sel = t[(t[x] >= a) & ((t[x] < b) | (b == edges[-1])) & t[metric].notna()]
+                vals = np.minimum(sel[metric].to_numpy(dtype=float), 100.0)
+                m, l_, h_ = bootstrap_ci(vals, groups=sel["frame"].to_numpy()) if len(vals) else (np.nan,) * 3
+                means.append(m), lows.append(l_), highs.append(h_)
+            line, = ax.plot(centres, means, marker="o", label=rec["model"]["name"])
+            ax.fill_between(centres, lows, highs, color=line.get_color(), alpha=0.2)
+        ax.set_xlabel({"beta": "beta (haze density)", "airlight": "airlight"}[x])
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    protocol = results[0][1]["protocol"]
+    fig.suptitle(f"{metric} against haze: {protocol['name']} v{protocol['version']}, "
+                 f"{results[0][1]['dataset']['split']} split (95% intervals)", fontsize=10)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    written = []
+    for path in (out.with_suffix(".png"), out.with_suffix(".svg")):
+        with _io.atomic_path(path) as tmp:
+            fig.savefig(tmp, format=path.suffix[1:], dpi=110)
+        written.append(path)
+    plt.close(fig)
+    return written

@@ -1,0 +1,81 @@
+"""Comparison grids, haze-density plots and the demo."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from hazebench import open_dataset
+from hazebench.cli import main
+from hazebench.generate import generate
+from hazebench.harness import evaluate
+from hazebench.protocol import load_protocol
+from hazebench.report import _LABEL_H, comparison_grid
+from hazebench.sources import RoomsSource
+from tests.test_generate import small_rooms_protocol
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("report")
+    proto = load_protocol(small_rooms_protocol(tmp, train=2, test=4, size=(96, 128)))
+    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp / "data", frames_per_shard=2)
+    return tmp, evaluate("hazy", tmp / "data", out=tmp / "hazy").out, evaluate("dcp", tmp / "data", out=tmp / "dcp").out
+
+
+def test_grid_panels_are_hazy_models_truth_in_order(runs, tmp_path):
+    tmp, hazy, dcp = runs
+    path = comparison_grid([hazy, dcp], tmp_path / "g.png", ids=["00003_1", "00004_0"], panel=(60, 80))
+    grid = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
+    assert grid.shape == (2 * (60 + _LABEL_H), 4 * 80, 3)
+    view = open_dataset(tmp / "data")["test"]
+    sample = next(view[i] for i in range(len(view)) if view[i].tuple_id == "00004_0")
+    u8 = lambda a: np.rint(np.clip(a, 0, 1) * 255).astype(np.uint8)  # noqa: E731
+    fit = lambda a: cv2.resize(a, (80, 60), interpolation=cv2.INTER_AREA)  # noqa: E731
+    row = grid[60 + 2 * _LABEL_H:]  # second row, below its labels
+    np.testing.assert_array_equal(row[:, :80], fit(u8(sample.hazy)))  # column 1: the hazy input
+    np.testing.assert_array_equal(row[:, 240:], fit(u8(sample.clear)))  # last column: ground truth
+    hazy_model = row[:, 80:160].astype(int)  # the identity model: the hazy image again (resized twice)
+    assert np.abs(hazy_model - fit(u8(sample.hazy)).astype(int)).mean() < 3
+    assert np.abs(row[:, 160:240].astype(int) - hazy_model).mean() > 5  # DCP changed it
+
+
+@pytest.mark.parametrize("kind", ["transmission", "depth"])
+def test_grid_of_maps(runs, tmp_path, kind):
+    _, hazy, dcp = runs
+    result = CliRunner().invoke(main, ["show", str(dcp), "--out", str(tmp_path / f"{kind}.png"), "--kind", kind,
+                                       "--random", "2", "--seed", "3"])
+    assert result.exit_code == 0, result.output
+    img = cv2.imread(str(tmp_path / f"{kind}.png"))
+    columns = 3 * 256 + (64 if kind == "depth" else 0)  # hazy, dcp, truth (+ colour bar in metres)
+    assert img.shape == (2 * (192 + _LABEL_H), columns, 3)
+
+
+def test_best_worst_selection(runs, tmp_path):
+    _, hazy, dcp = runs
+    result = CliRunner().invoke(main, ["show", str(hazy), str(dcp), "--out", str(tmp_path / "bw.png"), "--best-worst"])
+    assert result.exit_code == 0, result.output
+    assert cv2.imread(str(tmp_path / "bw.png")).shape[0] >= 2 * (192 + _LABEL_H)
+
+
+def test_plot_writes_png_and_svg(runs, tmp_path):
+    pytest.importorskip("matplotlib")
+    _, hazy, dcp = runs
+    result = CliRunner().invoke(main, ["plot", str(hazy), str(dcp), "--out", str(tmp_path / "p.png"), "--bins", "3"])
+    assert result.exit_code == 0, result.output
+    png = cv2.imread(str(tmp_path / "p.png"))
+    assert png.shape == (418, 1100, 3)
+    assert (tmp_path / "p.svg").read_text().lstrip().startswith("<?xml")
+    bad = CliRunner().invoke(main, ["plot", str(hazy), "--out", str(tmp_path / "q.png"), "--metric", "ssim"])
+    assert bad.exit_code == 2 and "unknown metric" in bad.output
+
+
+@pytest.mark.slow
+def test_demo_end_to_end(tmp_path):
+    result = CliRunner().invoke(main, ["demo", "--out", str(tmp_path / "demo"), "--limit", "3"])
+    assert result.exit_code == 0, result.output
+    for name in ("leaderboard.csv", "leaderboard.parquet", "grid.png", "grid_depth.png", "ssim_vs_haze.png"):
+        assert (tmp_path / "demo" / name).exists(), name
+    assert "dcp" in result.output and "hazy" in result.output and "ssim_dehazed" in result.output
