@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hazebench.models import Model, ModelError, Prediction
+from hazebench.models import Model, Prediction
 
 __all__ = ["AODNet", "AODNetTask", "AODNetModel", "SHIPPED_WEIGHTS"]
 
@@ -67,16 +67,13 @@ class AODNetModel(Model):
     outputs = ("dehazed",)
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        from hazebench.train import _device, load_checkpoint
+        from hazebench.train import load_for_inference
 
-        self.device = _device(device)
         if weights is None:
             with resources.as_file(resources.files("hazebench.baselines") / "weights" / SHIPPED_WEIGHTS) as path:
-                state = load_checkpoint(path, map_location=self.device)
+                self.device, state = load_for_inference(path, "aodnet", device)
         else:
-            state = load_checkpoint(weights, map_location=self.device)
-        if state["task"].get("name") != "aodnet":
-            raise ModelError(f"{weights} holds a {state['task'].get('name')!r} checkpoint, not 'aodnet'")
+            self.device, state = load_for_inference(weights, "aodnet", device)
         self.provenance = state.get("provenance", {})
         self.net = AODNet().to(self.device).eval()
         self.net.load_state_dict(state["model"])

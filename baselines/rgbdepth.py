@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hazebench.models import Model, ModelError, Prediction
+from hazebench.models import Model, Prediction
 
 __all__ = ["ResNetEncoder", "RGBDepthNet", "RGBDepthTask", "RGBDepthModel", "load_resnet_weights"]
 
@@ -148,15 +148,9 @@ class RGBDepthNet(nn.Module):
 
 def load_resnet_weights(encoder: ResNetEncoder, state_dict: dict) -> list[str]:
     """torchvision ``resnet50`` / ``resnet18`` weights into the encoder (``fc`` ignored)."""
-    own = encoder.state_dict()
-    missing = [k for k in own if k not in state_dict and not k.endswith("num_batches_tracked")]
-    if missing:
-        raise ValueError(f"the ResNet weights lack {len(missing)} encoder tensors, e.g. {missing[:3]}")
-    for k, v in own.items():
-        if k in state_dict and state_dict[k].shape != v.shape:
-            raise ValueError(f"ResNet weight {k} has shape {tuple(state_dict[k].shape)}, the encoder needs {tuple(v.shape)}")
-    encoder.load_state_dict({k: state_dict.get(k, v) for k, v in own.items()})
-    return [k for k in own if k in state_dict]
+    from hazebench.baselines.joint.network import load_matching
+
+    return load_matching(encoder, state_dict, "ResNet")
 
 
 class RGBDepthTask:
@@ -190,25 +184,18 @@ class RGBDepthModel(Model):
     outputs = ("depth",)
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        if weights is None:
-            raise ModelError("model 'rgbdepth' needs --weights (a checkpoint from `hazebench train rgbdepth`)")
-        from hazebench.train import _device, load_checkpoint
+        from hazebench.train import load_for_inference
 
-        self.device = _device(device)
-        state = load_checkpoint(weights, map_location=self.device)
+        self.device, state = load_for_inference(weights, "rgbdepth", device)
         task = state["task"]
-        if task.get("name") != "rgbdepth":
-            raise ModelError(f"{weights} holds a {task.get('name')!r} checkpoint, not 'rgbdepth'")
         self.net = RGBDepthNet(task["encoder"], task["decoder"]).to(self.device).eval()
         self.net.load_state_dict(state["model"])
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        x = torch.from_numpy(np.stack(hazy)).permute(0, 3, 1, 2).to(self.device, torch.float32)
-        h, w = x.shape[-2:]
-        ph, pw = -h % 32, -w % 32
-        if ph or pw:
-            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+        from hazebench.train import images_to_batch
+
+        x, h, w = images_to_batch(hazy, self.device, multiple=32)
         d = self.net(x)[:, 0, :h, :w].clamp(min=1e-3).cpu().numpy()
         return [Prediction(depth=d[i]) for i in range(len(hazy))]
 

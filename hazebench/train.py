@@ -136,6 +136,32 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return state
 
 
+def load_for_inference(weights: str | os.PathLike | None, task_name: str, device: str = "auto"):
+    """(device, checkpoint state) for a registered network's inference: the weights are
+    required, must be a ``task_name`` checkpoint, and load on the asked device."""
+    from hazebench.models import ModelError
+
+    if weights is None:
+        raise ModelError(f"model {task_name!r} needs --weights (a checkpoint from `hazebench train {task_name}`)")
+    dev = _device(device)
+    state = load_checkpoint(weights, map_location=dev)
+    if state["task"].get("name") != task_name:
+        raise ModelError(f"{weights} holds a {state['task'].get('name')!r} checkpoint, not {task_name!r}")
+    return dev, state
+
+
+def images_to_batch(images, device: torch.device, multiple: int = 1) -> tuple[torch.Tensor, int, int]:
+    """H x W x 3 float arrays -> an N x 3 x H' x W' tensor on ``device``, padded at the bottom and
+    right (reflection, or replication for tiny images) so that H' and W' are multiples of
+    ``multiple``; returns it with the original H and W, for cropping the outputs back."""
+    x = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).to(device, torch.float32)
+    h, w = x.shape[-2:]
+    ph, pw = -h % multiple, -w % multiple
+    if ph or pw:
+        x = F.pad(x, (0, pw, 0, ph), mode="reflect" if ph < h and pw < w else "replicate")
+    return x, h, w
+
+
 # -- the loop --------------------------------------------------------------------------------------
 
 

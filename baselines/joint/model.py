@@ -16,7 +16,7 @@ import torch
 
 from hazebench.baselines.joint.losses import LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
-from hazebench.models import Model, ModelError, Prediction
+from hazebench.models import Model, Prediction
 
 __all__ = ["JointTask", "JointModel", "VARIANTS"]
 
@@ -60,16 +60,10 @@ class JointModel(Model):
     outputs = ("dehazed", "transmission", "airlight", "depth")
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        if weights is None:
-            raise ModelError("model 'joint' needs --weights (a checkpoint from `hazebench train joint`)")
-        from hazebench.train import _device, load_checkpoint
+        from hazebench.train import load_for_inference
 
-        self.device = _device(device)
-        state = load_checkpoint(weights, map_location=self.device)
-        task = state["task"]
-        if task.get("name") != "joint":
-            raise ModelError(f"{weights} holds a {task.get('name')!r} checkpoint, not 'joint'")
-        cfg = dict(task["config"])
+        self.device, state = load_for_inference(weights, "joint", device)
+        cfg = dict(state["task"]["config"])
         cfg["blocks"] = tuple(cfg["blocks"])
         cfg["decoder"] = tuple(tuple(s) for s in cfg["decoder"])
         self.cfg = JointConfig(**cfg)
@@ -78,12 +72,9 @@ class JointModel(Model):
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        x = torch.from_numpy(np.stack(hazy)).permute(0, 3, 1, 2).to(self.device, torch.float32)
-        h, w = x.shape[-2:]
-        # the network needs sides that are multiples of 32: pad by reflection, crop back
-        ph, pw = -h % 32, -w % 32
-        if ph or pw:
-            x = torch.nn.functional.pad(x, (0, pw, 0, ph), mode="reflect" if ph < h and pw < w else "replicate")
+        from hazebench.train import images_to_batch
+
+        x, h, w = images_to_batch(hazy, self.device, multiple=32)  # padded to the network's multiple, cropped back
         out = self.net(x)
         j = out.j_recon.clamp(0, 1)[..., :h, :w].permute(0, 2, 3, 1).cpu().numpy()
         t = out.transmission[:, 0, :h, :w].cpu().numpy()

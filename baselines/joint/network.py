@@ -233,13 +233,19 @@ def load_densenet_weights(encoder: Encoder, state_dict: dict) -> list[str]:
         if key.startswith("features."):
             key = key[len("features."):]
         fixed[key] = value
-    own = encoder.features.state_dict()
-    # files saved before torch 0.4 have no BatchNorm step counters; the encoder keeps its own
-    missing = [k for k in own if k not in fixed and not k.endswith("num_batches_tracked")]
+    return load_matching(encoder.features, fixed, "DenseNet")
+
+
+def load_matching(module: nn.Module, state_dict: dict, what: str) -> list[str]:
+    """Load every tensor ``module`` has from ``state_dict`` (extra keys ignored), refusing
+    missing or differently shaped ones by name; returns the keys loaded."""
+    own = module.state_dict()
+    # files saved before torch 0.4 have no BatchNorm step counters; the module keeps its own
+    missing = [k for k in own if k not in state_dict and not k.endswith("num_batches_tracked")]
     if missing:
-        raise ValueError(f"the DenseNet weights lack {len(missing)} encoder tensors, e.g. {missing[:3]}")
+        raise ValueError(f"the {what} weights lack {len(missing)} encoder tensors, e.g. {missing[:3]}")
     for k, v in own.items():
-        if k in fixed and fixed[k].shape != v.shape:
-            raise ValueError(f"DenseNet weight {k} has shape {tuple(fixed[k].shape)}, the encoder needs {tuple(v.shape)}")
-    encoder.features.load_state_dict({k: fixed.get(k, v) for k, v in own.items()})
-    return [k for k in own if k in fixed]
+        if k in state_dict and state_dict[k].shape != v.shape:
+            raise ValueError(f"{what} weight {k} has shape {tuple(state_dict[k].shape)}, the encoder needs {tuple(v.shape)}")
+    module.load_state_dict({k: state_dict.get(k, v) for k, v in own.items()})
+    return [k for k in own if k in state_dict]
