@@ -8,13 +8,11 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from hazebench.baselines.aodnet import AODNet, AODNetModel, AODNetTask  # noqa: E402
-from hazebench.generate import generate  # noqa: E402
 from hazebench.harness import evaluate  # noqa: E402
 from hazebench.models import load_model  # noqa: E402
 from hazebench.protocol import load_protocol  # noqa: E402
-from hazebench.sources import RoomsSource  # noqa: E402
 from hazebench.train import TrainConfig, export_weights, load_checkpoint, train  # noqa: E402
-from tests.test_generate import small_rooms_protocol  # noqa: E402
+from tests.test_generate import generate_rooms, small_rooms_dataset  # noqa: E402
 
 
 def test_parameter_count_is_the_published_1761():
@@ -39,10 +37,7 @@ def test_output_is_relu_k_i_minus_k_plus_1():
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("aod")
-    proto = load_protocol(small_rooms_protocol(tmp, train=4, test=2, size=(48, 64)))
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp / "data", frames_per_shard=4)
-    return tmp / "data"
+    return small_rooms_dataset(tmp_path_factory.mktemp("aod"), train=4, test=2, size=(48, 64))
 
 
 def test_a_few_dozen_steps_overfit_four_tuples(data, tmp_path):
@@ -73,8 +68,7 @@ def test_shipped_weights_are_labelled():
 def test_shipped_weights_beat_the_hazy_baseline_on_fresh_rooms(tmp_path):
     """The packaged weights, on a freshly generated rooms test split (the protocol's own sizes)."""
     proto = load_protocol("rooms")
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp_path / "rooms", splits=["test"],
-             limit=12, workers=1)
+    generate_rooms(proto, tmp_path / "rooms", splits=["test"], limit=12, workers=1)
     hazy = evaluate("hazy", tmp_path / "rooms", out=tmp_path / "h").record["aggregates"]["ssim_dehazed"]["mean"]
     aod = evaluate("aodnet", tmp_path / "rooms", out=tmp_path / "a").record["aggregates"]["ssim_dehazed"]["mean"]
     assert aod > hazy, (aod, hazy)

@@ -42,6 +42,18 @@ def small_rooms_protocol(tmp_path: Path, *, train=6, test=4, draws=2, size=(96, 
     return path
 
 
+def generate_rooms(proto, out: Path, **kw):
+    """Generate a rooms protocol's dataset into ``out`` with the protocol's own rooms source."""
+    return generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), out, **kw)
+
+
+def small_rooms_dataset(tmp_path: Path, *, frames_per_shard: int = 4, **protocol_kw) -> Path:
+    """A small rooms dataset at ``tmp_path / "data"`` (see small_rooms_protocol)."""
+    generate_rooms(load_protocol(small_rooms_protocol(tmp_path, **protocol_kw)), tmp_path / "data",
+                   frames_per_shard=frames_per_shard)
+    return tmp_path / "data"
+
+
 def rooms_run(tmp_path, out_name="out", **kw):
     proto = load_protocol(small_rooms_protocol(tmp_path))
     source = RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size)

@@ -16,14 +16,12 @@ from click.testing import CliRunner
 
 from hazebench import open_dataset
 from hazebench.cli import main
-from hazebench.generate import generate
 from hazebench.harness import PredictionError, bootstrap_ci, compare, evaluate, load_results
 from hazebench.leaderboard import KEY, leaderboard_row, read_leaderboard, reported_rows, update_leaderboard
 from hazebench.metrics import depth_metrics, psnr, ssim
 from hazebench.models import ModelError, Prediction, load_model, registered_models
 from hazebench.protocol import load_protocol
-from hazebench.sources import RoomsSource
-from tests.test_generate import small_rooms_protocol
+from tests.test_generate import generate_rooms, small_rooms_dataset, small_rooms_protocol
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -32,10 +30,7 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 def data(tmp_path_factory):
     """A small rooms dataset: 4 test frames x 2 draws at 96 x 128, scored at the protocol's
     sizes (input 512 x 512, depth 480 x 640)."""
-    tmp = tmp_path_factory.mktemp("harness")
-    proto = load_protocol(small_rooms_protocol(tmp, train=2, test=4))
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp / "data", frames_per_shard=2)
-    return tmp / "data"
+    return small_rooms_dataset(tmp_path_factory.mktemp("harness"), train=2, test=4, frames_per_shard=2)
 
 
 class ConstantDepth:
@@ -212,7 +207,7 @@ def test_compare_refuses_different_data(data, tmp_path):
     proto_path = small_rooms_protocol(tmp_path, train=2, test=4, name="other")
     proto_path.write_text(proto_path.read_text().replace("seed = 7", "seed = 8"))
     proto = load_protocol(proto_path)
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp_path / "other", frames_per_shard=2)
+    generate_rooms(proto, tmp_path / "other", frames_per_shard=2)
     evaluate("hazy", data, out=tmp_path / "a")
     evaluate("hazy", tmp_path / "other", out=tmp_path / "b")
     with pytest.raises(ModelError, match=r"scored on different data: tuples with the same id have different hazy"):

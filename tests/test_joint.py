@@ -23,21 +23,16 @@ from hazebench.baselines.joint.network import (  # noqa: E402
     JointOutput,
     load_densenet_weights,
 )
-from hazebench.generate import generate  # noqa: E402
 from hazebench.harness import evaluate  # noqa: E402
 from hazebench.models import ModelError  # noqa: E402
 from hazebench.protocol import load_protocol  # noqa: E402
-from hazebench.sources import RoomsSource  # noqa: E402
 from hazebench.train import TrainConfig, augment_batch, load_checkpoint, train  # noqa: E402
-from tests.test_generate import small_rooms_protocol  # noqa: E402
+from tests.test_generate import generate_rooms, small_rooms_dataset, small_rooms_protocol  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("joint")
-    proto = load_protocol(small_rooms_protocol(tmp, train=6, test=2, size=(64, 64)))
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp / "data", frames_per_shard=4)
-    return tmp / "data"
+    return small_rooms_dataset(tmp_path_factory.mktemp("joint"), train=6, test=2, size=(64, 64))
 
 
 # -- architecture ----------------------------------------------------------------------------------
@@ -360,7 +355,7 @@ def test_small_variant_trained_briefly_beats_the_hazy_baseline(tmp_path):
             .replace("depth_score_size = [480, 640]", "depth_score_size = [96, 128]"))
     path.write_text(text)
     proto = load_protocol(path)
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp_path / "data", frames_per_shard=8)
+    generate_rooms(proto, tmp_path / "data", frames_per_shard=8)
     cfg = TrainConfig(epochs=12, batch_size=8, lr=1e-3, size=(96, 128), lr_step=1000)
     train(JointTask("small"), tmp_path / "data", tmp_path / "run", cfg)
     hazy = evaluate("hazy", tmp_path / "data", out=tmp_path / "h").record["aggregates"]["ssim_dehazed"]["mean"]

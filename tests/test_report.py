@@ -9,19 +9,15 @@ from click.testing import CliRunner
 
 from hazebench import open_dataset
 from hazebench.cli import main
-from hazebench.generate import generate
 from hazebench.harness import evaluate
-from hazebench.protocol import load_protocol
 from hazebench.report import _LABEL_H, comparison_grid
-from hazebench.sources import RoomsSource
-from tests.test_generate import small_rooms_protocol
+from tests.test_generate import small_rooms_dataset
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("report")
-    proto = load_protocol(small_rooms_protocol(tmp, train=2, test=4, size=(96, 128)))
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp / "data", frames_per_shard=2)
+    small_rooms_dataset(tmp, train=2, test=4, size=(96, 128), frames_per_shard=2)
     return tmp, evaluate("hazy", tmp / "data", out=tmp / "hazy").out, evaluate("dcp", tmp / "data", out=tmp / "dcp").out
 
 

@@ -14,13 +14,10 @@ from hazebench.baselines.rgbdepth import (  # noqa: E402
     RGBDepthTask,
     load_resnet_weights,
 )
-from hazebench.generate import generate  # noqa: E402
 from hazebench.harness import evaluate  # noqa: E402
 from hazebench.models import ModelError  # noqa: E402
-from hazebench.protocol import load_protocol  # noqa: E402
-from hazebench.sources import RoomsSource  # noqa: E402
 from hazebench.train import TrainConfig, train  # noqa: E402
-from tests.test_generate import small_rooms_protocol  # noqa: E402
+from tests.test_generate import small_rooms_dataset  # noqa: E402
 
 
 @pytest.mark.parametrize("arch,count", [("resnet50", 23_508_032), ("resnet18", 11_176_512)])
@@ -62,10 +59,7 @@ def test_torchvision_weights_load():
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("rgbd")
-    proto = load_protocol(small_rooms_protocol(tmp, train=4, test=2, size=(64, 64)))
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), tmp / "data", frames_per_shard=4)
-    return tmp / "data"
+    return small_rooms_dataset(tmp_path_factory.mktemp("rgbd"), train=4, test=2, size=(64, 64))
 
 
 def test_l1_ignores_missing_depth():
