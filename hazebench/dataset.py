@@ -215,7 +215,8 @@ class SplitView(Sequence):
                 self._check_frame(r, clear, depth)
                 self._frame_cache = (key, (clear, depth))
             clear, depth = self._frame_cache[1]
-            return _read_chunk(f["hazy"], r.row), clear.copy(), depth.copy(), None
+            # clear is converted (copied) by the caller; depth is handed out, so copy it
+            return _read_chunk(f["hazy"], r.row), clear, depth.copy(), None
         base = self.ds.path / self.name
 
         def png(sub, name):

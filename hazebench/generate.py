@@ -55,7 +55,7 @@ DATASET_FORMAT_VERSION = 1
 FORMATS = ("hdf5", "png")
 PLAN_FILE = ".hazebench-generate.json"
 DEFAULT_FRAMES_PER_SHARD = 32
-GZIP_LEVEL = 1  # fast; hazy images still shrink to about half
+GZIP_LEVEL = 1  # ISA-L's fastest useful level; 8-bit hazy images shrink to about three quarters
 
 
 class GenerateError(ValueError):
@@ -122,7 +122,7 @@ def _check_frame(frame: Frame) -> None:
     if depth.shape != rgb.shape[:2]:
         raise BadFrameError(f"{label}: depth is {depth.shape} but RGB is {rgb.shape[:2]}")
     try:
-        physics.transmission(depth, beta=0.0)  # the physics' own depth checks
+        physics.check_depth(depth)
     except ValueError as exc:
         raise BadFrameError(f"{label}: {exc}") from None
 
@@ -569,8 +569,9 @@ def _run_parallel(pending: list[_ShardTask], workers: int, records: dict, advanc
                     records[(task.split, task.shard)] = fut.result()  # re-raises a worker's error
                 except concurrent.futures.process.BrokenProcessPool:
                     raise GenerateError(
-                        f"a worker process died while making {shard_stem(task.split, task.shard)} (killed, or out of "
-                        "memory?); complete shards are kept: run the same command with --resume"
+                        f"a worker process died (killed, or out of memory?) while shards were being made, "
+                        f"{shard_stem(task.split, task.shard)} among them; complete shards are kept: run the same "
+                        "command with --resume"
                     ) from None
         drain()
     except BaseException:

@@ -349,17 +349,15 @@ def evaluate(
     in_size = tuple(scoring["input_size"])
     # a model may declare once that its depth is up to scale instead of flagging every prediction
     model_scale_free = bool(getattr(model, "depth_scale_free", False))
-    sample_index = {t: i for i, t in enumerate(native.rows.tuple_id)}
-
     def load(i):
         sample = native[i]
         hazy_in = np.clip(_resize(sample.hazy, in_size, scoring["image_resize"]), 0, 1)
         return sample, hazy_in
 
-    def score(sample, pred):
+    def score(i, sample, pred):
         row = {"tuple_id": sample.tuple_id, "split": split, "frame": sample.frame, "draw": sample.draw,
                "airlight": float(np.mean(sample.airlight.astype(np.float64))), "beta": sample.beta,
-               "hazy_sha256": native.rows.hazy_sha256.iat[sample_index[sample.tuple_id]]}
+               "hazy_sha256": native.rows.hazy_sha256.iat[i]}
         try:
             row.update(score_tuple(sample, pred, scoring))
         except ValueError as exc:
@@ -388,11 +386,11 @@ def evaluate(
         else:
             raws = [model.predict(loaded[0][1])]
         model_seconds += time.perf_counter() - t0
-        for (sample, _), raw in zip(loaded, raws):
+        for i, (sample, _), raw in zip(range(start, n), loaded, raws):
             pred = check_prediction(name, sample.tuple_id, raw, in_size)
             if model_scale_free and pred.depth is not None:
                 pred.depth_scale_free = True
-            rows.append(score(sample, pred))
+            rows.append(score(i, sample, pred))
         if on_progress:
             on_progress(len(rows), n)
     total_seconds = time.perf_counter() - t_start

@@ -32,6 +32,7 @@ __all__ = [
     "transmission",
     "synthesize_haze",
     "quantised_haze",
+    "check_depth",
     "recover_radiance",
     "depth_from_transmission",
     "as_airlight",
@@ -87,6 +88,12 @@ def _check_beta(beta, *, strictly_positive: bool = False) -> float:
     if beta > BETA_MAX:
         raise ValueError(f"beta must be <= {BETA_MAX:g} (exp(-beta) underflows float32 beyond), got {beta!r}")
     return beta
+
+
+def check_depth(depth) -> np.ndarray:
+    """Validate a depth map as :func:`transmission` does (H x W float, finite, >= 0, not zero
+    everywhere) and return it; raises ``ValueError`` saying what is wrong."""
+    return _check_depth(depth)
 
 
 def _check_depth(depth) -> np.ndarray:

@@ -61,6 +61,16 @@ def rooms_run(tmp_path, out_name="out", **kw):
     return generate(proto, source, tmp_path / out_name, **kw), proto
 
 
+def interrupt_after(n: int):
+    """An on_progress callback that simulates Ctrl-C once ``n`` tuples are done."""
+
+    def callback(done, total):
+        if done >= n:
+            raise KeyboardInterrupt
+
+    return callback
+
+
 def data_files(folder: Path) -> dict[str, bytes]:
     """Every file's bytes, dataset.json without its creation time."""
     out = {}
@@ -190,12 +200,8 @@ def test_a_subset_gives_the_same_tuples(tmp_path):
 def test_interrupted_run_resumes_to_identical_output(tmp_path):
     reference, _ = rooms_run(tmp_path, "reference")
 
-    def stop_midway(done, total):
-        if done >= 10:  # two shards of 4 tuples done, the third half made
-            raise KeyboardInterrupt
-
-    with pytest.raises(KeyboardInterrupt):
-        rooms_run(tmp_path, "resumed", on_progress=stop_midway)
+    with pytest.raises(KeyboardInterrupt):  # two shards of 4 tuples done, the third half made
+        rooms_run(tmp_path, "resumed", on_progress=interrupt_after(10))
     out = tmp_path / "resumed"
     # nothing half-written looks complete
     assert not (out / "dataset.json").exists() and not (out / "manifest.parquet").exists()
@@ -217,7 +223,7 @@ def test_interrupted_run_resumes_to_identical_output(tmp_path):
 def test_resume_remakes_a_shard_whose_file_was_damaged(tmp_path):
     reference, _ = rooms_run(tmp_path, "reference")
     with pytest.raises(KeyboardInterrupt):
-        rooms_run(tmp_path, "cut", on_progress=lambda d, t: (_ for _ in ()).throw(KeyboardInterrupt) if d >= 10 else None)
+        rooms_run(tmp_path, "cut", on_progress=interrupt_after(10))
     shard = tmp_path / "cut" / "train" / "shard-0000.h5"
     data = bytearray(shard.read_bytes())
     data[-100] ^= 0xFF
@@ -342,7 +348,7 @@ def test_error_complete_dataset_is_not_overwritten(tmp_path):
 
 def test_error_resume_with_other_arguments(tmp_path):
     with pytest.raises(KeyboardInterrupt):
-        rooms_run(tmp_path, on_progress=lambda d, t: (_ for _ in ()).throw(KeyboardInterrupt) if d >= 4 else None)
+        rooms_run(tmp_path, on_progress=interrupt_after(4))
     with pytest.raises(GenerateError, match=r"made with other arguments \(differs in: frames, limit\)"):
         rooms_run(tmp_path, resume=True, limit=2)
 
@@ -435,7 +441,7 @@ class DyingSource(RoomsSource):
 def test_a_dead_worker_stops_the_run_with_a_message(tmp_path):
     proto = load_protocol(small_rooms_protocol(tmp_path))
     source = DyingSource(seed=proto.rooms.seed, size=proto.rooms.size)
-    with pytest.raises(GenerateError, match=r"a worker process died while making train/shard-\d{4}.*--resume"):
+    with pytest.raises(GenerateError, match=r"a worker process died .* (train|test)/shard-\d{4} among them.*--resume"):
         generate(proto, source, tmp_path / "out", workers=2, frames_per_shard=2)
     assert not (tmp_path / "out" / "dataset.json").exists()
 
@@ -492,7 +498,7 @@ def test_png_output_is_byte_identical_across_workers_and_resume(tmp_path):
     one, _ = rooms_run(tmp_path, "one", fmt="png", workers=1)
     two, _ = rooms_run(tmp_path, "two", fmt="png", workers=2)
     with pytest.raises(KeyboardInterrupt):
-        rooms_run(tmp_path, "cut", fmt="png", on_progress=lambda d, t: (_ for _ in ()).throw(KeyboardInterrupt) if d >= 10 else None)
+        rooms_run(tmp_path, "cut", fmt="png", on_progress=interrupt_after(10))
     rooms_run(tmp_path, "cut", fmt="png", resume=True)
     assert data_files(one.out) == data_files(two.out) == data_files(tmp_path / "cut")
 

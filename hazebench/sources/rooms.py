@@ -89,17 +89,16 @@ def _rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
 
 
 _TEXTURE_NAMES = ("plaster", "grain", "tiles", "fabric")
-_texture_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+_texture_cache: dict[int, np.ndarray] = {}
 
 
-def _texture_stack() -> tuple[np.ndarray, np.ndarray]:
+def _texture_stack() -> np.ndarray:
     """The detail textures, (n, T, T) float32, built once per process from a fixed seed
-    (frames differ by colours, offsets and geometry), and a spare noise tile."""
+    (frames differ by colours, offsets and geometry)."""
     if RENDERER_VERSION not in _texture_cache:
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([RENDERER_VERSION, 0xC0FFEE])))
         tex = _textures(rng)
-        noise = rng.standard_normal((_TEX, _TEX, 3)).astype(np.float32)
-        _texture_cache[RENDERER_VERSION] = (np.stack([tex[n] for n in _TEXTURE_NAMES]), noise)
+        _texture_cache[RENDERER_VERSION] = np.stack([tex[n] for n in _TEXTURE_NAMES])
     return _texture_cache[RENDERER_VERSION]
 
 
@@ -249,7 +248,7 @@ def render_room(seed: int, index: int, size: tuple[int, int] = (480, 640)) -> tu
 
     # -- shading, vectorised over all surfaces through per-surface lookup tables ------------
     # (cv2.LUT maps the uint8 surface ids through 256-entry tables in one pass.)
-    texstack, _ = _texture_stack()
+    texstack = _texture_stack()
     floor_tex = 1 if rng.random() < 0.6 else 2  # grain or tiles
     tex_lut = np.zeros(256, np.uint8)
     tex_lut[: 6 + len(boxes)] = [0, 0, floor_tex, 0, 0, 0] + [int(rng.integers(0, 4)) for _ in boxes]
