@@ -7,7 +7,10 @@ dark and how saturated it is, and how its depth is laid out (t = exp(-beta d / m
 :func:`frame_statistics` measures them on one frame, :func:`hazy_input_ssim` hazes frames
 with a protocol's haze and scores the hazy input as the ``hazy`` baseline is scored, and
 :func:`reference_frames` reads the real indoor frames of the ``shared/data`` folder that every
-rendered source is judged against (``hazebench realism``, ``benchmarks/realism.py``).
+rendered source is judged against. :func:`realism_report` puts a candidate set beside the
+reference (same statistics, same haze draws), :func:`format_table` and :func:`format_frames`
+print it and :func:`write_histograms` draws it (``hazebench realism``,
+``benchmarks/realism.py``, ``docs/realism.md``).
 
 Every statistic is computed at 512 x 512 (the protocols' input size), on the image brought
 there with bilinear interpolation, in [0, 1]:
@@ -27,8 +30,9 @@ there with bilinear interpolation, in [0, 1]:
 from __future__ import annotations
 
 import dataclasses
+import operator
 import re
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
 import cv2
@@ -41,6 +45,9 @@ from hazebench.metrics.image import ssim
 __all__ = [
     "STATISTICS", "STATISTIC_LABELS", "RealFrame", "frame_statistics", "hazy_input_ssim",
     "reference_frames", "trim_black_border", "summarise", "haze_draws",
+    "ROWS", "ROW_LABELS", "WIDEN", "SSIM_TOLERANCE", "FrameSet", "RealismReport", "SourceFrames",
+    "measure_frames", "realism_report", "reference_bounds", "within_reference", "ssim_bounds",
+    "close_to_reference", "format_table", "format_frames", "write_histograms",
 ]
 
 SIZE = (512, 512)
@@ -157,18 +164,18 @@ def hazy_input_ssim(frames: Iterable[tuple[np.ndarray, np.ndarray]], protocol, *
     return np.asarray(out, np.float64).reshape(-1, draws)
 
 
+def _summary(values) -> dict[str, float]:
+    v = np.asarray(values, np.float64).ravel()
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"mean": float("nan"), "min": float("nan"), "max": float("nan"), "median": float("nan"), "n": 0}
+    return {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max()),
+            "median": float(np.median(v)), "n": int(v.size)}
+
+
 def summarise(stats: Sequence[dict[str, float]]) -> dict[str, dict[str, float]]:
     """Per statistic: mean, min, max, median and count over frames (NaNs left out)."""
-    out = {}
-    for name in STATISTICS:
-        v = np.array([s[name] for s in stats], np.float64)
-        v = v[np.isfinite(v)]
-        if v.size == 0:
-            out[name] = {"mean": float("nan"), "min": float("nan"), "max": float("nan"), "median": float("nan"), "n": 0}
-        else:
-            out[name] = {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max()),
-                         "median": float(np.median(v)), "n": int(v.size)}
-    return out
+    return {name: _summary([s[name] for s in stats]) for name in STATISTICS}
 
 
 # -- the real reference frames -----------------------------------------------------------------
@@ -263,3 +270,446 @@ def reference_frames(root: str | Path) -> Iterator[RealFrame]:
             raise ValueError(f"{dpath}: depth {depth.shape} does not match {p.name} {rgb.shape[:2]}")
         rgb, depth = trim_black_border(rgb, depth)
         yield RealFrame(str(p.relative_to(root)), rgb, depth, depth is not None and bool(np.all(depth > 0)))
+
+
+# -- a candidate set beside the reference ------------------------------------------------------
+
+SSIM_ROW = "hazy_input_ssim"
+ROW_LABELS = {**STATISTIC_LABELS, SSIM_ROW: "hazy-input SSIM (protocol haze, dense depth)"}
+ROWS = tuple(ROW_LABELS)
+# A statistic is "inside" when the candidate mean lies in the reference per-frame range widened
+# by WIDEN of its width on each side; hazy-input SSIM when it is within SSIM_TOLERANCE of the
+# reference mean (see docs/realism.md for why these two rules).
+WIDEN = 0.1
+SSIM_TOLERANCE = 0.04
+
+
+def _finite(values) -> np.ndarray:
+    v = np.asarray(values, np.float64).ravel()
+    return v[np.isfinite(v)]
+
+
+def reference_bounds(ref_values, widen: float = WIDEN) -> tuple[float, float]:
+    """The accepted interval for a statistic: the range of the reference per-frame values widened
+    on each side by ``widen`` times its width.
+
+    .. math:: [\\,lo - w (hi - lo),\\; hi + w (hi - lo)\\,]
+
+    with ``lo``, ``hi`` the least and greatest finite value of ``ref_values``.
+
+    Raises
+    ------
+    ValueError
+        ``widen`` negative or not finite; no finite reference value.
+    """
+    if not (np.isfinite(widen) and widen >= 0):
+        raise ValueError(f"widen must be a finite number >= 0, got {widen!r}")
+    v = _finite(ref_values)
+    if v.size == 0:
+        raise ValueError("no finite reference values to compare against")
+    lo, hi = float(v.min()), float(v.max())
+    pad = widen * (hi - lo)
+    return lo - pad, hi + pad
+
+
+def within_reference(value: float, ref_values, widen: float = WIDEN) -> bool:
+    """Whether ``value`` (a candidate set's mean) lies inside :func:`reference_bounds`
+    (ends included). A NaN value is never inside. This is the one rule behind the "inside?"
+    column of :func:`format_table` for every statistic."""
+    lo, hi = reference_bounds(ref_values, widen)
+    return bool(np.isfinite(value) and lo <= value <= hi)
+
+
+def ssim_bounds(ref_values, tol: float = SSIM_TOLERANCE) -> tuple[float, float]:
+    """[mean - tol, mean + tol] around the mean of the finite ``ref_values``.
+
+    Raises
+    ------
+    ValueError
+        ``tol`` negative or not finite; no finite reference value.
+    """
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tol must be a finite number >= 0, got {tol!r}")
+    v = _finite(ref_values)
+    if v.size == 0:
+        raise ValueError("no finite reference values to compare against")
+    m = float(v.mean())
+    return m - tol, m + tol
+
+
+def close_to_reference(value: float, ref_values, tol: float = SSIM_TOLERANCE) -> bool:
+    """Whether ``value`` lies within ``tol`` of the mean of ``ref_values`` (:func:`ssim_bounds`,
+    ends included): the rule of the hazy-input SSIM row. A NaN value is never close."""
+    lo, hi = ssim_bounds(ref_values, tol)
+    return bool(np.isfinite(value) and lo <= value <= hi)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FrameSet:
+    """What :func:`measure_frames` found on a set of frames.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The frames, in the order given.
+    statistics : tuple of dict
+        :func:`frame_statistics` of each frame.
+    depth : tuple of bool
+        Whether each frame came with a depth map.
+    ssim_names : tuple of str
+        The frames with dense depth (no missing pixel), the only ones hazed.
+    hazy_ssim : (len(ssim_names), draws) float64 array
+        :func:`hazy_input_ssim` of those frames.
+    """
+
+    names: tuple[str, ...]
+    statistics: tuple[dict[str, float], ...]
+    depth: tuple[bool, ...]
+    ssim_names: tuple[str, ...]
+    hazy_ssim: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def n_depth(self) -> int:
+        return sum(self.depth)
+
+    @property
+    def n_dense(self) -> int:
+        return len(self.ssim_names)
+
+    def values(self, row: str) -> np.ndarray:
+        """Per-frame values of ``row`` (one of :data:`ROWS`): the statistic of every frame (NaN
+        where it was not measured), or for ``hazy_input_ssim`` each dense frame's mean over the
+        haze draws."""
+        if row == SSIM_ROW:
+            return self.hazy_ssim.mean(axis=1) if self.hazy_ssim.size else np.empty(0)
+        if row not in STATISTIC_LABELS:
+            raise ValueError(f"unknown statistic {row!r}; valid: {', '.join(ROWS)}")
+        return np.array([s[row] for s in self.statistics], np.float64)
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """:func:`summarise` of the statistics, with the ``hazy_input_ssim`` row (over dense
+        frames' means over draws) added."""
+        return {**summarise(self.statistics), SSIM_ROW: _summary(self.values(SSIM_ROW))}
+
+
+def _unpack(frame, k: int):
+    if isinstance(frame, tuple):
+        rgb, depth = frame
+        return f"frame {k}", rgb, depth
+    return str(getattr(frame, "name", f"frame {k}")), frame.rgb, frame.depth
+
+
+def measure_frames(frames: Iterable, protocol, *, draws: int = 10,
+                   on_progress: Callable[[int, int], None] | None = None) -> FrameSet:
+    """:func:`frame_statistics` of every frame, and :func:`hazy_input_ssim` of those with
+    dense depth under ``protocol``'s haze (the same ``draws`` draws for every frame).
+
+    Parameters
+    ----------
+    frames : iterable
+        Objects with ``rgb`` and ``depth`` (and ``name``) attributes, as :class:`RealFrame`
+        and :class:`hazebench.sources.Frame`, or ``(rgb, depth)`` pairs; ``depth`` may be None.
+        Read one at a time, so a lazy sequence (:class:`SourceFrames`) keeps one frame in memory.
+    protocol : hazebench.protocol.Protocol
+        Gives the haze distribution and the scoring (size, resize, SSIM flavour).
+    draws : int
+        Haze draws per dense frame, >= 1.
+    on_progress : callable, optional
+        Called as ``on_progress(done, total)`` after each frame (``total`` from ``len`` where
+        the frames have one).
+
+    Raises
+    ------
+    ValueError
+        ``draws`` < 1; a frame that :func:`frame_statistics` refuses (named in the message).
+    """
+    haze_draws(protocol, draws)  # checks draws before any frame is read
+    names, stats, has_depth, ssim_names, rows = [], [], [], [], []
+    total = operator.length_hint(frames, 0)
+    for k, frame in enumerate(frames):
+        name, rgb, depth = _unpack(frame, k)
+        try:
+            stats.append(frame_statistics(rgb, depth))
+            dense = depth is not None and bool(np.all(np.asarray(depth) > 0))
+            if dense:
+                rows.append(hazy_input_ssim([(rgb, depth)], protocol, draws=draws)[0])
+                ssim_names.append(name)
+        except ValueError as exc:
+            raise ValueError(f"{name}: {exc}") from exc
+        names.append(name)
+        has_depth.append(depth is not None)
+        if on_progress is not None:
+            on_progress(k + 1, max(total, k + 1))
+    return FrameSet(tuple(names), tuple(stats), tuple(has_depth), tuple(ssim_names),
+                    np.asarray(rows, np.float64).reshape(-1, draws))
+
+
+class SourceFrames(Sequence):
+    """Frames ``indices`` of a :class:`hazebench.sources.Source`, read when asked for: a sized,
+    lazy sequence for :func:`measure_frames` and :func:`realism_report`."""
+
+    def __init__(self, source, indices: Sequence[int]):
+        self.source, self.indices = source, tuple(int(i) for i in indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return SourceFrames(self.source, self.indices[k])
+        return self.source.read(self.indices[k])
+
+    def __iter__(self):
+        # Sequence's own __iter__ stops at the first IndexError, which would end the set
+        # silently at a source that raised one
+        for i in self.indices:
+            yield self.source.read(i)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RealismReport:
+    """A candidate set of frames beside the reference set, under one protocol's haze.
+
+    ``haze`` holds the (airlight RGB, beta) draws every dense frame of both sets met.
+    :meth:`rows` gives the comparison, row by row; :meth:`as_dict` all of it for JSON.
+    """
+
+    reference: FrameSet
+    candidate: FrameSet
+    protocol: str
+    protocol_version: int
+    haze: tuple[tuple[tuple[float, float, float], float], ...]
+    widen: float = WIDEN
+    ssim_tolerance: float = SSIM_TOLERANCE
+
+    @property
+    def draws(self) -> int:
+        return len(self.haze)
+
+    def rows(self) -> list[dict]:
+        """One dict per row of :data:`ROWS`: ``name``, ``label``, ``reference`` and
+        ``candidate`` summaries (mean, min, max, median, n), ``rule`` ("range" for the widened
+        reference range, "mean" for within a tolerance of the reference mean), ``bounds`` (the
+        accepted interval, None without reference values) and ``inside`` (bool, or None when
+        either set has no value)."""
+        ref_sum, cand_sum = self.reference.summary(), self.candidate.summary()
+        out = []
+        for row in ROWS:
+            ref = _finite(self.reference.values(row))
+            cand = cand_sum[row]
+            bounds = inside = None
+            if ref.size:
+                if row == SSIM_ROW:
+                    bounds = ssim_bounds(ref, self.ssim_tolerance)
+                    inside = close_to_reference(cand["mean"], ref, self.ssim_tolerance) if cand["n"] else None
+                else:
+                    bounds = reference_bounds(ref, self.widen)
+                    inside = within_reference(cand["mean"], ref, self.widen) if cand["n"] else None
+            out.append({"name": row, "label": ROW_LABELS[row], "reference": ref_sum[row], "candidate": cand,
+                        "rule": "mean" if row == SSIM_ROW else "range",
+                        "bounds": list(bounds) if bounds is not None else None, "inside": inside})
+        return out
+
+    def as_dict(self) -> dict:
+        """Everything, JSON-serialisable: NaN becomes None."""
+
+        def frameset(fs: FrameSet) -> dict:
+            return {"frames": [{"name": n, "depth": d, **s} for n, d, s in zip(fs.names, fs.depth, fs.statistics)],
+                    "hazy_input_ssim": [{"name": n, "ssim": list(r)} for n, r in zip(fs.ssim_names, fs.hazy_ssim)]}
+
+        d = {"protocol": {"name": self.protocol, "version": self.protocol_version},
+             "haze": [{"airlight": list(a), "beta": b} for a, b in self.haze],
+             "rules": {"widen": self.widen, "ssim_tolerance": self.ssim_tolerance},
+             "rows": self.rows(), "reference": frameset(self.reference), "candidate": frameset(self.candidate)}
+        return _no_nan(d)
+
+
+def _no_nan(obj):
+    if isinstance(obj, dict):
+        return {k: _no_nan(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_no_nan(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def realism_report(frames: Iterable, reference: Iterable, protocol, *, draws: int = 10,
+                   on_progress: Callable[[int, int], None] | None = None) -> RealismReport:
+    """Measure ``frames`` (the candidate) and ``reference`` alike: the statistics of every
+    frame, and the hazy-input SSIM of the frames with dense depth under the same ``draws``
+    haze draws of ``protocol`` (:func:`measure_frames`).
+
+    Parameters
+    ----------
+    frames, reference : iterable
+        As for :func:`measure_frames`; ``reference`` typically ``reference_frames(root)``.
+    protocol : hazebench.protocol.Protocol
+    draws : int
+        Haze draws per dense frame, >= 1.
+    on_progress : callable, optional
+        ``on_progress(done, total)`` over both sets, the reference first.
+
+    Returns
+    -------
+    RealismReport
+    """
+    params = haze_draws(protocol, draws)
+    n_ref = operator.length_hint(reference, 0)
+    n_cand = operator.length_hint(frames, 0)
+
+    def progress(offset, other):
+        if on_progress is None:
+            return None
+        return lambda done, total: on_progress(offset + done, max(offset + total + other, offset + done))
+
+    ref = measure_frames(reference, protocol, draws=draws, on_progress=progress(0, n_cand))
+    if len(ref) == 0:
+        raise ValueError("the reference set has no frames")
+    cand = measure_frames(frames, protocol, draws=draws, on_progress=progress(len(ref), 0))
+    if len(cand) == 0:
+        raise ValueError("the candidate set has no frames")
+    haze = tuple((tuple(float(a) for a in air), float(beta)) for air, beta in params)
+    return RealismReport(ref, cand, protocol.name, int(protocol.version), haze)
+
+
+# -- text and pictures -----------------------------------------------------------------------
+
+
+def _cell(s: dict[str, float]) -> str:
+    if not s["n"]:
+        return "-"
+    return f"{s['mean']:.4f} [{s['min']:.4f}, {s['max']:.4f}]"
+
+
+def _verdict(row: dict) -> str:
+    if row["inside"] is None:
+        return "n/a"
+    return "yes" if row["inside"] else "NO"
+
+
+def format_table(report: RealismReport) -> str:
+    """A plain-text table: statistic | reference mean [min, max] | n | candidate mean
+    [min, max] | n | inside?, one line per row of :data:`ROWS`, the hazy-input SSIM last,
+    and a line saying the two rules."""
+    ref, cand = report.reference, report.candidate
+    lines = [f"reference: {len(ref)} frames ({ref.n_depth} with depth, {ref.n_dense} dense); "
+             f"candidate: {len(cand)} frames ({cand.n_depth} with depth, {cand.n_dense} dense); "
+             f"protocol {report.protocol} v{report.protocol_version}, {report.draws} haze draws per dense frame"]
+    rows = report.rows()
+    table = [("statistic", "reference mean [min, max]", "n", "candidate mean [min, max]", "n", "inside?")]
+    table += [(r["label"], _cell(r["reference"]), str(r["reference"]["n"]), _cell(r["candidate"]),
+               str(r["candidate"]["n"]), _verdict(r)) for r in rows]
+    widths = [max(len(t[i]) for t in table) for i in range(len(table[0]))]
+    for k, t in enumerate(table):
+        lines.append("  ".join(c.rjust(w) if i in (2, 4) else c.ljust(w) for i, (c, w) in enumerate(zip(t, widths)))
+                     .rstrip())
+        if k == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    inside = [r for r in rows if r["inside"] is not None]
+    lines.append(f"inside: {sum(r['inside'] for r in inside)} of {len(inside)} rows. A statistic is inside when the "
+                 f"candidate mean lies in the reference range widened by {report.widen:.0%} of its width on each "
+                 f"side; hazy-input SSIM when it is within {report.ssim_tolerance} of the reference mean.")
+    return "\n".join(lines)
+
+
+_SHORT = {"local_std_mean": "std_mean", "local_std_median": "std_med", "low_contrast_share": "low_c",
+          "gradient_mean": "grad", "intensity_mean": "intens", "saturation_mean": "sat",
+          "dark_channel_mean": "dark", "dark_share": "dark_sh", "depth_mean_over_max": "d/dmax",
+          SSIM_ROW: "hazy_ssim"}
+
+
+def format_frames(report: RealismReport) -> str:
+    """Every frame of both sets, one line each: set, frame name, each statistic and its
+    hazy-input SSIM (mean over the draws; "-" where not measured). The column names are the
+    short forms of :data:`ROWS` listed under the table."""
+    table = [("set", "frame") + tuple(_SHORT[r] for r in ROWS)]
+    for label, fs in (("reference", report.reference), ("candidate", report.candidate)):
+        ssim_of = dict(zip(fs.ssim_names, fs.values(SSIM_ROW)))
+        for name, stats in zip(fs.names, fs.statistics):
+            vals = [stats[r] for r in STATISTICS] + [ssim_of.get(name, float("nan"))]
+            table.append((label, name) + tuple(f"{v:.4f}" if np.isfinite(v) else "-" for v in vals))
+    widths = [max(len(t[i]) for t in table) for i in range(len(table[0]))]
+    lines = ["  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(t, widths))).rstrip()
+             for t in table]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines.append("; ".join(f"{_SHORT[r]} = {r}" for r in ROWS))
+    return "\n".join(lines)
+
+
+def write_histograms(report: RealismReport, path: str | Path, *, bins: int = 12) -> Path:
+    """One panel per row of :data:`ROWS`: histograms of the candidate's and the reference's
+    per-frame values (as shares of each set's frames, so sets of different sizes compare), the
+    reference range shaded, the accepted interval dashed and each set's mean marked. Written as
+    PNG to ``path`` (atomically). Needs matplotlib (the ``plots`` extra).
+
+    Raises
+    ------
+    ImportError
+        matplotlib is not installed.
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
+    from hazebench import _io
+
+    rows = report.rows()
+    ncols = 4
+    nrows = -(-len(rows) // ncols)
+    # fixed margins: constrained layout would double the drawing time of these 12 panels
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4 * ncols, 2.9 * nrows))
+    fig.subplots_adjust(left=0.04, right=0.99, bottom=0.07, top=0.92, wspace=0.22, hspace=0.5)
+    axes = axes.ravel()
+    ref_colour, cand_colour = "tab:blue", "tab:orange"
+    for ax, row in zip(axes, rows):
+        ref, cand = _finite(report.reference.values(row["name"])), _finite(report.candidate.values(row["name"]))
+        every = np.concatenate([ref, cand] + ([np.asarray(row["bounds"])] if row["bounds"] else []))
+        if every.size:
+            lo, hi = float(every.min()), float(every.max())
+            if hi - lo < 1e-9:
+                lo, hi = lo - 0.5e-3, hi + 0.5e-3
+            edges = np.linspace(lo, hi, bins + 1)
+            if ref.size:
+                ax.axvspan(ref.min(), ref.max(), color=ref_colour, alpha=0.12, label="reference range")
+                ax.hist(ref, edges, weights=np.full(ref.size, 1 / ref.size), color=ref_colour, alpha=0.55,
+                        label=f"reference ({ref.size})")
+                ax.axvline(ref.mean(), color=ref_colour, lw=1.5)
+            if cand.size:
+                ax.hist(cand, edges, weights=np.full(cand.size, 1 / cand.size), color=cand_colour, alpha=0.55,
+                        label=f"candidate ({cand.size})")
+                ax.axvline(cand.mean(), color=cand_colour, lw=1.5)
+            if row["bounds"]:
+                for b in row["bounds"]:
+                    ax.axvline(b, color="0.3", ls="--", lw=0.8)
+        verdict = {True: "inside", False: "OUTSIDE", None: "n/a"}[row["inside"]]
+        ax.set_title(f"{row['name']}: {verdict}", fontsize=9,
+                     color={True: "tab:green", False: "tab:red", None: "0.4"}[row["inside"]])
+        ax.set_xlabel(row["label"], fontsize=7)
+        ax.set_ylabel("share of frames", fontsize=7)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axes[len(rows):]:
+        ax.axis("off")
+    axes[0].legend(loc="best", fontsize=7)
+    fig.suptitle(f"candidate ({len(report.candidate)} frames) against the reference ({len(report.reference)} real "
+                 f"frames): protocol {report.protocol} v{report.protocol_version}, {report.draws} haze draws; "
+                 "shaded: reference range, dashed: accepted interval, lines: means", fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with _io.atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=100)
+    finally:
+        plt.close(fig)
+    return path
