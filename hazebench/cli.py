@@ -482,6 +482,117 @@ def demo(out, limit) -> None:
         click.echo(f"(no plot: {exc})")
 
 
+# -- realism --------------------------------------------------------------------------------
+
+
+def _realism_frames(protocol, source_kind: str, n_source: int, start: int | None, limit: int):
+    """The frames to measure and how they were chosen: ``limit`` frames from ``start``, or
+    else the first ``limit`` of the protocol's test split where the protocol indexes this kind
+    of source (rooms: frames 160..199), or else from frame 0."""
+    if start is not None:
+        if start >= n_source:
+            raise click.UsageError(f"--start {start} is beyond the source's {n_source} frames (0-based 0..{n_source - 1})")
+        return tuple(range(start, min(start + limit, n_source))), f"from frame {start}"
+    if protocol.source == source_kind and "test" in protocol.splits:
+        return protocol.frames("test", n_source)[:limit], f"protocol {protocol.name}'s test split"
+    return tuple(range(min(limit, n_source))), "from frame 0"
+
+
+@main.command()
+@click.option("--source", "source_kind", type=click.Choice(["rooms", "folder", "nyu"]),
+              help="Where the frames come from [default: rooms, or nyu with --nyu, folder with --folder].")
+@click.option("--protocol", "protocol_name", metavar="NAME|PATH",
+              help="Whose haze and scoring [default: rooms, or lee2020 with --nyu, folder with --folder].")
+@click.option("--nyu", type=click.Path(dir_okay=False, path_type=str), help="nyu_depth_v2_labeled.mat.")
+@click.option("--folder", type=click.Path(file_okay=False, path_type=str), help="A folder of RGB + depth files.")
+@click.option("--depth-scale", type=float, help="Folder source: 16-bit PNG depth units per metre (1000 = mm).")
+@click.option("--depth-suffix", default="_depth", show_default=True, help="Folder source: depth file suffix after NAME.")
+@click.option("--pattern", default="*", show_default=True, help="Folder source: glob on RGB file names.")
+@click.option("--limit", type=click.IntRange(min=1), default=40, show_default=True, help="Frames to measure.")
+@click.option("--start", type=click.IntRange(min=0), metavar="INDEX",
+              help="First frame (0-based) [default: the protocol's test split where it indexes this source, else 0].")
+@click.option("--reference", "reference_dir", type=click.Path(file_okay=False, path_type=str), metavar="DIR",
+              help="The real frames (a shared/data folder) [default: $HAZEBENCH_SHARED_DATA, else ../shared/data].")
+@click.option("--draws", type=click.IntRange(min=1), default=10, show_default=True,
+              help="Haze draws per frame with dense depth, the same for both sets.")
+@click.option("--out", default="realism", show_default=True, type=click.Path(file_okay=False, path_type=str),
+              help="Folder for realism.json and realism.png.")
+@click.option("--per-frame", is_flag=True, help="Also list every frame's statistics.")
+def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, pattern, limit, start, reference_dir,
+            draws, out, per_frame) -> None:
+    """How much a source's clear frames look like real indoor photographs, as haze sees them:
+    local contrast, gradients, brightness, saturation, dark channel, depth layout and the SSIM
+    of the hazy input, side by side with the real frames of the shared data folder
+    (docs/realism.md). Prints the table; writes realism.json and realism.png into --out.
+
+    \b
+      hazebench realism                                   # the built-in rooms' test frames
+      hazebench realism --source folder --folder my-rgbd --depth-scale 1000
+      hazebench realism --nyu nyu_depth_v2_labeled.mat --reference ../shared/data
+    """
+    import datetime
+
+    from hazebench import _io
+    from hazebench.harness import _git_commit
+    from hazebench.progress import Progress
+    from hazebench.protocol import load_protocol
+    from hazebench.realism import (SourceFrames, format_frames, format_table, realism_report, reference_frames,
+                                   write_histograms)
+
+    if source_kind is None:
+        source_kind = "nyu" if nyu else "folder" if folder else "rooms"
+    protocol = load_protocol(protocol_name or _DEFAULT_PROTOCOL[source_kind])
+    if source_kind == "rooms" and protocol.rooms is None:
+        raise click.UsageError(f"protocol {protocol.name!r} has no [rooms] table: use --protocol rooms")
+    if reference_dir is None:
+        reference_dir = os.environ.get("HAZEBENCH_SHARED_DATA") or str(Path("..") / "shared" / "data")
+    ref_root = Path(reference_dir)
+    if not ref_root.is_dir():
+        raise FileNotFoundError(f"reference folder not found: {ref_root} (the shared/data folder of real indoor "
+                                "frames: pass --reference DIR or set HAZEBENCH_SHARED_DATA)")
+    source = _open_source(source_kind, protocol, nyu, folder, depth_scale, depth_suffix, pattern)
+    indices, chosen = _realism_frames(protocol, source_kind, len(source), start, limit)
+    reference = list(reference_frames(ref_root))
+
+    bar = Progress(f"realism {source_kind}", "frames")
+    try:
+        report = realism_report(SourceFrames(source, indices), reference, protocol, draws=draws,
+                                on_progress=bar.update)
+    except KeyboardInterrupt:
+        bar.close()
+        click.echo("hazebench: interrupted; nothing was written", err=True)
+        sys.exit(130)
+    finally:
+        source.close()
+    bar.close()
+    click.echo(f"{len(indices)} frames of the {source_kind} source ({chosen}: {indices[0]}..{indices[-1]}) "
+               f"against {ref_root}")
+    click.echo(format_table(report))
+    if per_frame:
+        click.echo()
+        click.echo(format_frames(report))
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    record = {
+        "hazebench_realism": 1,
+        "source": source.describe(),
+        "frames": list(indices),
+        "frames_chosen": chosen,
+        "reference_root": str(ref_root.resolve()),
+        **report.as_dict(),
+        "hazebench_version": __version__,
+        "git_commit": _git_commit(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+    _io.atomic_write_json(out_dir / "realism.json", record)
+    written = [str(out_dir / "realism.json")]
+    try:
+        written.append(str(write_histograms(report, out_dir / "realism.png")))
+    except ImportError as exc:
+        click.echo(f"(no picture: {exc})")
+    click.echo("wrote " + ", ".join(written))
+
+
 # -- dehaze ---------------------------------------------------------------------------------
 
 

@@ -37,6 +37,22 @@ def require_shared() -> Path:
     return NYU_DENSE
 
 
+def require_shared_root() -> Path:
+    """The whole ``../shared/data`` folder (every real frame under ``nyu/`` and the SOTS ground
+    truth, as :func:`hazebench.realism.reference_frames` reads them); skips or fails as
+    :func:`require_shared` does."""
+    needed = [SHARED_DATA / "nyu", SHARED_DATA / "synthetic_pairs" / "sots_indoor" / "gt"]
+    missing = [str(p) for p in needed if not p.is_dir()]
+    if missing:
+        if os.environ.get("HAZEBENCH_REQUIRE_DATA"):
+            pytest.fail(f"HAZEBENCH_REQUIRE_DATA is set but {', '.join(missing)} does not exist")
+        pytest.skip(
+            f"real frames not found at {', '.join(missing)} (the ../shared/data folder beside the "
+            "repository; set HAZEBENCH_SHARED_DATA to point elsewhere)"
+        )
+    return SHARED_DATA
+
+
 def load_nyu_frame(index: int) -> tuple[np.ndarray, np.ndarray]:
     """Labeled frame ``index`` (1-based, as in SOURCES.md): RGB uint8 H x W x 3, depth float32 metres."""
     folder = require_shared()
