@@ -218,25 +218,26 @@ def test_rooms_are_deterministic_and_distinct():
     assert not np.array_equal(render_room(4, 5)[1], a_depth)
 
 
-# sha256 prefixes of (rgb bytes, depth bytes), recorded with renderer version 1 as first released
-RENDERER_1_PIXELS = {
-    (1, 0, (480, 640)): ("18b20d63becbb736", "e0e85d703f5a8b6e"),
-    (1, 1, (480, 640)): ("02e57a419cb2016e", "3399f7b31041e7f8"),
-    (2, 7, (480, 640)): ("efd8ea5fa69e6608", "b20f1bce10100a59"),
-    (5, 9, (17, 23)): ("f6b5cac7973e0dc8", "cc9df224bebace46"),
+# sha256 prefixes of (rgb bytes, depth bytes), recorded with renderer version 2 as first released
+# (version 1's frames were retired with it: they live on only in datasets made with rooms v1)
+RENDERER_2_PIXELS = {
+    (1, 0, (480, 640)): ("639187cc645d6229", "8b814931af89766c"),
+    (1, 1, (480, 640)): ("4a2e122fce11409c", "8b6d34b4b73e39be"),
+    (2, 7, (480, 640)): ("349316ceb950677d", "5679e1b918076830"),
+    (5, 9, (17, 23)): ("d4300d51e8eb9d87", "99626f29ab6c6735"),
 }
 
 
-@pytest.mark.parametrize("key", sorted(RENDERER_1_PIXELS))
+@pytest.mark.parametrize("key", sorted(RENDERER_2_PIXELS))
 def test_rooms_pixels_are_pinned_to_the_renderer_version(key):
     """Frames are part of every rooms dataset's fingerprint: a renderer change that moves a
     pixel must bump RENDERER_VERSION (and the rooms protocol's version), not slip through."""
-    assert RENDERER_VERSION == 1, "renderer version bumped: record this version's pixels here"
+    assert RENDERER_VERSION == 2, "renderer version bumped: record this version's pixels here"
     rgb, depth = render_room(*key)
     got = (hashlib.sha256(rgb.tobytes()).hexdigest()[:16], hashlib.sha256(depth.tobytes()).hexdigest()[:16])
-    assert got[1] == RENDERER_1_PIXELS[key][1], "depth changed without a RENDERER_VERSION bump"
-    assert got[0] == RENDERER_1_PIXELS[key][0], (
-        "colours changed without a RENDERER_VERSION bump (or this platform's OpenCV pow rounds differently)")
+    assert got[1] == RENDERER_2_PIXELS[key][1], "depth changed without a RENDERER_VERSION bump"
+    assert got[0] == RENDERER_2_PIXELS[key][0], (
+        "colours changed without a RENDERER_VERSION bump (or this platform's OpenCV or FFT rounds differently)")
 
 
 @pytest.mark.parametrize("band_rows", [1, 7, 48, 480])
@@ -262,12 +263,14 @@ def test_rooms_depth_is_exact(index):
     points = np.stack([u[None, :] * d, v[:, None] * d, d], axis=-1) @ scene.rotation.T + np.array(scene.camera)
     size = np.array(scene.room_size)
     assert np.all(points > -1e-4) and np.all(points < size + 1e-4), "every point lies inside the room"
+    points = points.reshape(-1, 3)
     dist = np.min(np.concatenate([np.abs(points), np.abs(points - size)], axis=-1), axis=-1)
     for lo, hi in scene.boxes:
         lo, hi = np.array(lo), np.array(hi)
-        on_box = np.all((points >= lo - 1e-4) & (points <= hi + 1e-4), axis=-1)
-        to_face = np.min(np.concatenate([np.abs(points - lo), np.abs(points - hi)], axis=-1), axis=-1)
-        dist = np.where(on_box, np.minimum(dist, to_face), dist)
+        on_box = np.flatnonzero(np.all((points >= lo - 1e-4) & (points <= hi + 1e-4), axis=-1))
+        p = points[on_box]
+        to_face = np.min(np.concatenate([np.abs(p - lo), np.abs(p - hi)], axis=-1), axis=-1)
+        dist[on_box] = np.minimum(dist[on_box], to_face)
     assert dist.max() < 1e-5 * float(depth.max())
 
 

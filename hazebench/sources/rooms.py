@@ -1,22 +1,33 @@
 """Built-in procedural rooms with exact metric depth: the default source, no download needed.
 
-Each frame is a box-shaped room (walls, floor, ceiling) with furniture-like boxes, textured
-(plaster walls, wooden or tiled floors, painted furniture), lit by a ceiling lamp and ambient
-light, seen through a pinhole camera with the NYU Kinect's colour intrinsics
-(fx 518.86, fy 519.47, cx 325.58, cy 253.74 at 640 x 480, scaled for other sizes). Depth is
-the camera z-distance of the first surface each pixel's ray meets, as Kinect depth is, so it
-is exact: the renderer casts rays (vectorised numpy), it does not rasterise.
+Each frame is a furnished room seen from near one of its walls, as NYU-Depth V2's frames are:
+bookshelves full of books, cabinets, desks with monitors, tables with chairs and objects,
+sofas, beds, plants, bins, rugs, posters and pictures, doors, skirting, windows and lamps that
+are the brightest things in view. Every object is an axis-aligned box with a material: one of
+a set of colour textures with natural-image statistics (1/f fractal noise, wood grain, planks,
+tiles with grout, carpet, woven stripes and checks, book spines, paintings, leaves, drawers),
+a tint and a scale. Light comes from a ceiling lamp, with shadows cast by the furniture (shadow
+rays to the lamp, traced at a quarter of the resolution and blended up into soft shadows), an
+ambient term that darkens the room's corners, vignetting, and a camera response: auto
+exposure, display gamma, a black level, sensor noise and a slight optical blur. The camera is
+a pinhole with the NYU Kinect's colour intrinsics (fx 518.86, fy 519.47, cx 325.58, cy 253.74
+at 640 x 480, scaled for other sizes). Depth is the camera z-distance of the first surface
+each pixel's ray meets, as Kinect depth is, so it is exact: the renderer casts rays
+(vectorised numpy), it does not rasterise; the blur and noise touch the colours only.
 
 Frame ``i`` is a pure function of ``(seed, i)``; rendering one 640 x 480 frame takes about
-12 ms on one core, in bands of rows that stay in the cache (``benchmarks/rooms.py``).
+20-30 ms on one core, in bands of rows that stay in the cache (``benchmarks/rooms.py``).
 :data:`RENDERER_VERSION` changes whenever the pictures would; ``tests/test_sources.py`` pins
-pixels of each version.
+pixels of each version. Version 2 replaced version 1 (smooth, bright, untextured rooms under
+which doing nothing won the dehazing leaderboard; see ``docs/realism.md``); version 1 is not
+kept: its frames live on only in datasets made with the ``rooms`` protocol v1.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from typing import Any
 
 import cv2
@@ -24,12 +35,15 @@ import numpy as np
 
 from hazebench.sources.base import Frame, Source, SourceError
 
-__all__ = ["RoomsSource", "RoomScene", "room_scene", "render_room", "camera_intrinsics", "RENDERER_VERSION", "NYU_INTRINSICS"]
+__all__ = ["RoomsSource", "RoomScene", "Material", "room_scene", "render_room", "camera_intrinsics",
+           "RENDERER_VERSION", "NYU_INTRINSICS"]
 
-RENDERER_VERSION = 1
+RENDERER_VERSION = 2
 NYU_INTRINSICS = (518.86, 519.47, 325.58, 253.74)  # fx, fy, cx, cy at 640 x 480
-_TEX_BITS = 7
+_TEX_BITS = 8
 _TEX = 1 << _TEX_BITS  # texture tile size in texels
+_SHADOW_STEP = 4  # shadow rays are traced on every 4th pixel in each direction
+_MAX_BOXES = 200  # surface ids are uint8: 6 room planes, the boxes and their front faces
 
 
 class RoomsSource(Source):
@@ -90,66 +104,410 @@ def _rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
     return r_yaw @ r_pitch @ flip @ r_roll
 
 
-_TEXTURE_NAMES = ("plaster", "grain", "tiles", "fabric")
+# -- textures ----------------------------------------------------------------------------------
+# Each is a tileable T x T RGB albedo pattern in [0, 1], indexed [v, u] with v = 0 at the bottom
+# (u runs along a wall or a floor's x, v up a wall or along a floor's z), packed as RGBA8 in one
+# uint32 per texel so a pixel's texel is one gather.
+
+_TEXTURE_NAMES = ("paint", "planks", "wood", "tiles", "carpet", "stripes", "checks", "books", "art",
+                  "photo", "window", "screen", "leaves", "cabinet", "plain", "door")
+_T = {name: i for i, name in enumerate(_TEXTURE_NAMES)}
 _texture_cache: dict[int, np.ndarray] = {}
 
 
-def _texture_stack() -> np.ndarray:
-    """The detail textures, (n, T, T) float32, built once per process from a fixed seed
-    (frames differ by colours, offsets and geometry)."""
+def _texture_atlas() -> np.ndarray:
+    """The textures, flat uint32 (n * T * T,), built once per process from a fixed seed (frames
+    differ by tints, scales, offsets and geometry)."""
     if RENDERER_VERSION not in _texture_cache:
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([RENDERER_VERSION, 0xC0FFEE])))
         tex = _textures(rng)
-        _texture_cache[RENDERER_VERSION] = np.stack([tex[n] for n in _TEXTURE_NAMES])
+        stack = np.stack([tex[n] for n in _TEXTURE_NAMES])  # (n, T, T, 3) float
+        rgba = np.zeros(stack.shape[:3] + (4,), np.uint8)
+        rgba[..., :3] = np.rint(np.clip(stack, 0.0, 1.0) * 255)
+        _texture_cache[RENDERER_VERSION] = np.ascontiguousarray(rgba).view(np.uint32).reshape(-1)
     return _texture_cache[RENDERER_VERSION]
 
 
+def _fractal(rng: np.random.Generator, alpha: float = 1.0, shape=(_TEX, _TEX), fmin: float = 1.0,
+             stretch: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+    """Tileable noise with a 1 / f^alpha amplitude spectrum (natural images: alpha about 1),
+    zero mean, unit standard deviation; ``stretch`` elongates it along (v, u)."""
+    fv = np.fft.fftfreq(shape[0]) * shape[0] * stretch[0]
+    fu = np.fft.fftfreq(shape[1]) * shape[1] * stretch[1]
+    r = np.hypot(fv[:, None], fu[None, :])
+    amp = np.where(r >= fmin, np.maximum(r, 1e-9) ** -alpha, 0.0)
+    spec = np.fft.fft2(rng.standard_normal(shape)) * amp
+    out = np.fft.ifft2(spec).real
+    return out / out.std()
+
+
+def _grey(x: np.ndarray) -> np.ndarray:
+    return np.repeat(x[..., None], 3, axis=2)
+
+
+def _framed(img: np.ndarray, border: int, colour, mat: int = 0, mat_colour=(0.8, 0.8, 0.78)) -> np.ndarray:
+    out = img.copy()
+    if mat:
+        out[: border + mat], out[-border - mat:], out[:, : border + mat], out[:, -border - mat:] = (mat_colour,) * 4
+    out[:border], out[-border:], out[:, :border], out[:, -border:] = (colour,) * 4
+    return out
+
+
+# colours of book spines, fabrics and objects: many dark, many saturated (linear albedo)
+_VIVID = np.array([
+    [0.55, 0.05, 0.04], [0.05, 0.12, 0.45], [0.06, 0.30, 0.08], [0.65, 0.45, 0.03], [0.02, 0.02, 0.02],
+    [0.70, 0.68, 0.62], [0.30, 0.05, 0.30], [0.60, 0.20, 0.02], [0.03, 0.25, 0.35], [0.25, 0.04, 0.03],
+    [0.10, 0.08, 0.06], [0.45, 0.45, 0.45], [0.02, 0.05, 0.15], [0.70, 0.60, 0.35], [0.50, 0.02, 0.15],
+])
+
+
 def _textures(rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Tileable greyscale detail textures in about [0.8, 1.2]."""
+    T = _TEX
+    vv, uu = np.mgrid[0:T, 0:T]
+    tex = {}
+    tex["paint"] = _grey(np.clip(0.85 + 0.035 * _fractal(rng, 1.3) + 0.02 * _fractal(rng, 0.3), 0, 1))
 
-    def smooth_noise(octaves):
-        out = np.zeros((_TEX, _TEX))
-        for cells, amp in octaves:
-            grid = rng.random((cells, cells))
-            reps = _TEX // cells
-            up = np.kron(grid, np.ones((reps, reps)))
-            # circular box blur to soften cell edges, keeping the tile seamless
-            for axis in (0, 1):
-                up = sum(np.roll(up, s, axis=axis) for s in range(-reps // 2, reps // 2 + 1)) / (reps + 1)
-            out += amp * (up - 0.5)
-        return out
+    def grain(contrast, rings):
+        warp = _fractal(rng, 1.5, fmin=1)
+        fibre = _fractal(rng, 0.8, stretch=(1.0, 0.08))
+        g = 0.5 + 0.5 * np.sin(2 * np.pi * (vv / T * rings + 0.6 * warp))
+        return 0.78 + contrast * (g ** 3 - 0.3) + 0.06 * fibre
 
-    yy, xx = np.mgrid[0:_TEX, 0:_TEX]
-    plaster = 1.0 + smooth_noise([(8, 0.10), (32, 0.06)])
-    grain = 1.0 + 0.12 * np.sin(2 * np.pi * (yy / _TEX * 3 + 0.15 * smooth_noise([(8, 1.0)]))) + smooth_noise([(64, 0.05)])
-    tiles = np.where((xx % 64 < 3) | (yy % 64 < 3), 0.55, 1.0) * (1.0 + smooth_noise([(16, 0.06)]))
-    fabric = 1.0 + 0.06 * np.sign(np.sin(xx * np.pi / 2)) * np.sign(np.sin(yy * np.pi / 2)) + smooth_noise([(16, 0.08)])
-    return {k: np.clip(v, 0.4, 1.6).astype(np.float32) for k, v in
-            {"plaster": plaster, "grain": grain, "tiles": tiles, "fabric": fabric}.items()}
+    planks = grain(0.30, 9)
+    plank = vv // 32  # 8 planks per tile (12.5 cm at the floor's 256 texels per metre)
+    planks = planks * rng.uniform(0.7, 1.15, T // 32)[plank]
+    joints = rng.integers(0, T, T // 32)[plank]
+    planks[(vv % 32 < 2) | (np.abs(uu - joints) < 2)] = 0.18
+    tex["planks"] = _grey(np.clip(planks, 0, 1)) * [1.0, 0.93, 0.85]
+    tex["wood"] = _grey(np.clip(grain(0.40, 6), 0, 1)) * [1.0, 0.92, 0.82]
+
+    tile_id = (vv // 64) * 4 + uu // 64
+    tiles = rng.uniform(0.8, 1.0, 16)[tile_id] + 0.03 * _fractal(rng, 1.0)
+    tiles[(vv % 64 < 3) | (uu % 64 < 3)] = 0.35
+    tex["tiles"] = _grey(np.clip(tiles, 0, 1))
+
+    carpet = 0.7 + 0.12 * _fractal(rng, 1.0) + 0.12 * rng.standard_normal((T, T))
+    tex["carpet"] = _grey(np.clip(carpet, 0, 1))
+
+    weave = 1.0 + 0.07 * np.where((uu + vv) % 4 < 2, 1, -1) + 0.05 * _fractal(rng, 0.5)
+    widths = np.cumsum(rng.integers(6, 28, 40))
+    band = np.searchsorted(widths, uu % T) % 4
+    tones = np.array([[1.0, 1.0, 1.0], [0.35, 0.35, 0.35], [0.9, 0.6, 0.3], [0.3, 0.5, 0.9]])
+    tex["stripes"] = np.clip(tones[band] * 0.8 * weave[..., None], 0, 1)
+    check = ((uu // 32 + vv // 32) % 2) * 0.45 + 0.35 + 0.25 * ((uu % 32 < 4) | (vv % 32 < 4))
+    tex["checks"] = np.clip(_grey(check * weave) * [1.0, 0.9, 0.85], 0, 1)
+
+    # book spines: one shelf row per tile height, a board at the bottom, dark space above
+    books = np.empty((T, T, 3))
+    books[:] = 0.015  # the back of the shelf
+    board = 18
+    books[:board] = 0.45 * np.array([1.0, 0.85, 0.65]) * (1 + 0.08 * _fractal(rng, 1.0)[:board, :, None])
+    u = 0
+    while u < T:
+        bw = int(rng.integers(5, 18))
+        if rng.random() < 0.08:  # a gap
+            u += bw
+            continue
+        top = board + int(rng.uniform(0.45, 0.92) * (T - board))
+        colour = _VIVID[rng.integers(len(_VIVID))] * rng.uniform(0.6, 1.2)
+        spine = np.clip(colour[None, None, :] * (0.85 + 0.3 * np.sin(np.linspace(0.3, 2.8, min(bw, T - u))))[None, :, None], 0, 1)
+        books[board:top, u: u + bw] = spine
+        for _ in range(int(rng.integers(0, 3))):  # title labels
+            y0 = int(rng.integers(board + 10, max(board + 12, top - 10)))
+            books[y0: y0 + int(rng.integers(3, 9)), u + 1: u + bw - 1] = rng.uniform(0.6, 0.9)
+        u += bw
+    books[board: board + 3] = 0.03  # shadow along the board
+    tex["books"] = np.clip(books * (1 + 0.04 * _fractal(rng, 0.5)[..., None]), 0, 1)
+
+    art = np.empty((T, T, 3))
+    art[:] = _VIVID[rng.integers(len(_VIVID))] * 0.8 + 0.1
+    for _ in range(14):
+        cy, cx, ry, rx = rng.uniform(0, T), rng.uniform(0, T), rng.uniform(8, 70), rng.uniform(8, 70)
+        mask = ((vv - cy) / ry) ** 2 + ((uu - cx) / rx) ** 2 < 1
+        art[mask] = _VIVID[rng.integers(len(_VIVID))]
+    art = cv2.GaussianBlur(art.astype(np.float32), (0, 0), 1.5) * (1 + 0.15 * _fractal(rng, 1.0))[..., None]
+    tex["art"] = np.clip(_framed(art, 8, (0.03, 0.025, 0.02), 12), 0, 1)
+
+    horizon = T * 0.45 + 18 * _fractal(rng, 1.5, shape=(1, T))[0]
+    sky = np.array([0.35, 0.5, 0.8]) * (0.7 + 0.3 * (vv / T))[..., None]
+    ground = np.array([0.12, 0.22, 0.06]) * (1 + 0.5 * _fractal(rng, 1.0))[..., None]
+    photo = np.where((vv < horizon[None, :])[..., None], ground, sky)
+    tex["photo"] = np.clip(_framed(photo, 6, (0.6, 0.6, 0.58)), 0, 1)
+
+    # a window: bright sky over trees and buildings, white frame and glazing bars
+    trees = vv < T * 0.35 + 30 * _fractal(rng, 1.8, shape=(1, T))[0][None, :]
+    window = np.array([0.85, 0.92, 1.0]) * (0.9 + 0.1 * vv / T)[..., None]
+    foliage = np.array([0.12, 0.2, 0.08]) * (1 + 0.6 * _fractal(rng, 1.0))[..., None]
+    window = np.where(trees[..., None], foliage, window)
+    window[(np.abs(uu - T // 2) < 4) | (np.abs(vv - T // 2) < 4)] = 0.7
+    tex["window"] = np.clip(_framed(window, 10, (0.75, 0.75, 0.73)), 0, 1)
+
+    screen = 0.02 + 0.04 * np.clip((uu + vv) / (2 * T) - 0.3, 0, 1) + 0.004 * _fractal(rng, 1.0)
+    tex["screen"] = np.clip(_framed(_grey(screen), 8, (0.01, 0.01, 0.01)), 0, 1)
+
+    leaf = _fractal(rng, 1.1)
+    veins = _fractal(rng, 0.7)
+    leaves = np.where((leaf > -0.2)[..., None], np.array([0.08, 0.3, 0.05]) * (1 + 0.35 * veins)[..., None],
+                      np.array([0.005, 0.02, 0.005]))
+    tex["leaves"] = np.clip(leaves, 0, 1)
+
+    cabinet = 0.85 + 0.06 * _fractal(rng, 1.0)
+    cabinet[(vv % 64 < 3) | (uu % 128 < 3)] = 0.12
+    handle = (np.abs(vv % 64 - 40) < 3) & (np.abs(uu % 128 - 64) < 14)
+    cabinet[handle] = 0.06
+    tex["cabinet"] = _grey(np.clip(cabinet, 0, 1))
+    tex["plain"] = _grey(np.clip(0.9 + 0.04 * _fractal(rng, 1.0), 0, 1))
+
+    door = grain(0.3, 4).T * 0.95
+    panel = ((np.abs(uu - T / 2) < T * 0.36) & (((vv % (T // 2)) > 20) & ((vv % (T // 2)) < T // 2 - 20)))
+    edge = panel & ~((np.abs(uu - T / 2) < T * 0.36 - 4) & (((vv % (T // 2)) > 24) & ((vv % (T // 2)) < T // 2 - 24)))
+    door[edge] *= 0.45
+    tex["door"] = _grey(np.clip(door, 0, 1)) * [1.0, 0.9, 0.78]
+    return {k: v.astype(np.float32) for k, v in tex.items()}
 
 
-def _palette(rng: np.random.Generator, kind: str) -> np.ndarray:
-    if kind == "wall":
-        base = np.array([0.82, 0.80, 0.74]) + rng.uniform(-0.12, 0.08, 3)
-    elif kind == "ceiling":
-        base = np.array([0.90, 0.90, 0.88]) + rng.uniform(-0.05, 0.05, 3)
-    elif kind == "floor":
-        base = np.array([0.55, 0.38, 0.22]) * rng.uniform(0.6, 1.4) + rng.uniform(-0.05, 0.05, 3)
-    else:  # furniture: anything from dark wood to bright paint
-        base = rng.uniform(0.1, 0.9, 3)
-    return np.clip(base, 0.03, 0.97)
+# -- scenes ------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Material:
+    """How a surface looks: texture ``texture`` (a name of :data:`_TEXTURE_NAMES`) scaled by
+    ``texels_per_metre`` along its two in-plane axes and shifted by ``offset`` texels, times the
+    linear RGB albedo ``tint``; ``emission`` > 0 makes it a light source of that radiance
+    (windows, lamp shades), lit by nothing."""
+
+    texture: str
+    tint: tuple[float, float, float]
+    texels_per_metre: tuple[float, float] = (256.0, 256.0)
+    offset: tuple[float, float] = (0.0, 0.0)
+    emission: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
 class RoomScene:
-    """The geometry of one room, in metres: the room is the box [0, room_size] (y up), the
-    camera sits at ``camera`` with world-from-camera rotation ``rotation`` (camera x right,
-    y down, z forward), and ``boxes`` are furniture as (low corner, high corner) pairs."""
+    """One room, in metres: the room is the box [0, room_size] (y up), the camera sits at
+    ``camera`` with world-from-camera rotation ``rotation`` (camera x right, y down, z forward),
+    ``boxes`` are the objects as (low corner, high corner) pairs. ``materials`` holds the
+    looks of the six room planes (x = 0 wall, x = max wall, floor, ceiling, z = 0 wall, z = max
+    wall), of each box, then of the boxes' front faces: ``fronts`` holds (box, axis, material
+    index) for boxes whose face normal to ``axis`` looks otherwise (a shelf's books, a
+    monitor's screen); ``casters`` the indices of the boxes that cast shadows. ``lamp``
+    and ``lamp_power`` are the ceiling light, ``ambient`` the indirect light, ``light_colour``
+    its tint; ``exposure`` (mean linear radiance after auto exposure), ``black_level`` and
+    ``noise`` (standard deviation in display units) describe the camera."""
 
     room_size: tuple[float, float, float]
     camera: tuple[float, float, float]
     rotation: np.ndarray
     boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]
+    materials: tuple[Material, ...]
+    casters: tuple[int, ...]
+    fronts: tuple[tuple[int, int, int], ...]
+    lamp: tuple[float, float, float]
+    lamp_power: float
+    ambient: float
+    light_colour: tuple[float, float, float]
+    exposure: float
+    black_level: float
+    noise: float
+    noise_offset: tuple[int, int]
+
+
+_WALL_PAINTS = np.array([
+    [0.75, 0.74, 0.70], [0.62, 0.55, 0.42], [0.48, 0.48, 0.47], [0.42, 0.52, 0.62], [0.47, 0.57, 0.40],
+    [0.72, 0.58, 0.28], [0.70, 0.50, 0.38], [0.16, 0.22, 0.32], [0.42, 0.18, 0.12], [0.80, 0.80, 0.80],
+])
+_WOODS = np.array([[0.10, 0.05, 0.025], [0.40, 0.24, 0.11], [0.60, 0.46, 0.30], [0.22, 0.11, 0.05]])
+
+
+class _Builder:
+    """Collects boxes and materials; ``local`` places a box given in a wall's frame (x along the
+    wall, z out of it into the room, y up)."""
+
+    def __init__(self, rng: np.random.Generator, room: list[float]):
+        self.rng, self.room = rng, room
+        self.boxes: list[tuple[list[float], list[float]]] = []
+        self.materials: list[Material] = []
+        self.casters: list[int] = []
+        self.fronts: dict[int, tuple[int, Material]] = {}  # box -> (axis, material of its face on that axis)
+
+    def add(self, lo, hi, material: Material, casts: bool = True, front: tuple[int, Material] | None = None) -> None:
+        lo = [max(0.0, min(a, b)) for a, b in zip(lo, hi)]
+        hi = [min(r - 1e-3, max(a, b)) for a, b, r in zip(lo, hi, self.room)]
+        if any(h - l <= 1e-3 for l, h in zip(lo, hi)):
+            return
+        if casts:
+            self.casters.append(len(self.boxes))
+        if front is not None:
+            self.fronts[len(self.boxes)] = front
+        self.boxes.append((lo, hi))
+        self.materials.append(material)
+
+    def local(self, wall: str, start: float, lo, hi, material: Material, casts: bool = True,
+              front: Material | None = None) -> None:
+        """Box ``lo``..``hi`` in wall coordinates, the wall's own x starting at ``start``;
+        ``front`` is the look of its face towards the room, if it differs (books, screens)."""
+        W, _, D = self.room
+        (x0, y0, z0), (x1, y1, z1) = lo, hi
+        face = None if front is None else (2 if wall == "far" else 0, front)
+        if wall == "far":  # z = D, x along the wall
+            self.add([start + x0, y0, D - z1], [start + x1, y1, D - z0], material, casts, face)
+        elif wall == "left":  # x = 0, wall x runs along world z
+            self.add([z0, y0, start + x0], [z1, y1, start + x1], material, casts, face)
+        else:  # right: x = W
+            self.add([W - z1, y0, start + x0], [W - z0, y1, start + x1], material, casts, face)
+
+    def colour(self, palette: np.ndarray, jitter: float = 0.15) -> tuple[float, float, float]:
+        c = palette[self.rng.integers(len(palette))].tolist()
+        f = self.rng.uniform(1 - jitter, 1 + jitter)
+        return tuple(min(0.95, max(0.005, v * f)) for v in c)
+
+    def mat(self, texture: str, tint, scale: float = 1.0, **kw) -> Material:
+        """A material with a random offset; ``scale`` texture tiles per metre / 256 texels."""
+        tpm = kw.pop("texels_per_metre", (256.0 * scale, 256.0 * scale))
+        off = kw.pop("offset", tuple(float(x) for x in self.rng.uniform(0, _TEX, 2)))
+        return Material(texture, tuple(float(v) for v in tint), tpm, off, **kw)
+
+    def decal(self, wall: str, start: float, width: float, y0: float, height: float, texture: str, tint,
+              emission: float = 0.0, thickness: float = 0.01) -> None:
+        """A flat picture on a wall, its texture fitted to it exactly (posters, windows, doors)."""
+        W, _, D = self.room
+        x_origin = start if wall != "far" else start
+        tpm = (_TEX / width, _TEX / height)
+        m = Material(texture, tuple(float(v) for v in tint), tpm, (-x_origin * tpm[0], -y0 * tpm[1]), emission)
+        self.local(wall, start, [0, y0, 0], [width, y0 + height, thickness], m, casts=False)
+
+
+_WIDTHS = {"shelf": (0.7, 1.6), "cabinet": (0.6, 1.6), "desk": (1.0, 1.6), "sofa": (1.6, 2.3), "plant": (0.35, 0.6),
+           "bin": (0.25, 0.4), "bed": (1.3, 1.8), "gap": (0.3, 1.0), "tv": (1.0, 1.6)}  # metres along the wall
+
+
+def _furnish_wall(b: _Builder, wall: str, begin: float, end: float, kinds: list[str]) -> float:
+    """Line up furniture along one wall between ``begin`` and ``end`` (wall coordinates);
+    returns the deepest item's depth, so the middle of the room stays clear of it."""
+    rng = b.rng
+    x = begin + rng.uniform(0.0, 0.4)
+    deepest = 0.0
+    while x < end - 0.3:
+        kind = kinds[int(rng.integers(len(kinds)))]
+        width = rng.uniform(*_WIDTHS[kind])
+        if x + width > end:
+            width = end - x
+            if width < 0.4:
+                break
+            kind = "cabinet" if kind in ("bed", "sofa", "desk", "tv") else kind
+        deepest = max(deepest, _place(b, wall, x, width, kind))
+        x += width + rng.uniform(0.02, 0.5)
+    return deepest
+
+
+def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
+    """One piece of furniture of ``kind`` against ``wall`` from ``x``; returns its depth."""
+    rng = b.rng
+    wood = b.mat("wood", b.colour(_WOODS, 0.2), rng.uniform(0.8, 1.6))
+    if kind == "gap":
+        return 0.0
+    if kind == "shelf":
+        h, d = rng.uniform(0.9, 2.1), rng.uniform(0.28, 0.4)
+        row = rng.uniform(0.28, 0.38)
+        books = Material("books", (0.9, 0.9, 0.9), (rng.uniform(200, 320), _TEX / row), (float(rng.uniform(0, _TEX)), 0.0))
+        b.local(wall, x, [0, 0, 0], [width, h, d], wood, front=books)
+        return d
+    if kind == "cabinet":
+        h, d = rng.uniform(0.5, 1.1), rng.uniform(0.4, 0.6)
+        tint = b.colour(_WOODS, 0.2) if rng.random() < 0.6 else b.colour(_VIVID, 0.1)
+        b.local(wall, x, [0, 0, 0], [width, h, d], b.mat("cabinet", tint, rng.uniform(0.9, 1.3)))
+        _clutter(b, wall, x, width, h, d)
+        if rng.random() < 0.3:
+            _monitor(b, wall, x + width * rng.uniform(0.2, 0.5), h, min(1.0, width * 0.6), 0.05)
+        return d
+    if kind == "tv":
+        h, d = rng.uniform(0.4, 0.6), 0.45
+        b.local(wall, x, [0, 0, 0], [width, h, d], b.mat("cabinet", b.colour(_WOODS, 0.2)))
+        _monitor(b, wall, x + 0.1, h, width - 0.2, 0.1)
+        return d
+    if kind == "desk":
+        h, d = rng.uniform(0.72, 0.78), rng.uniform(0.6, 0.8)
+        _table(b, wall, x, width, h, d, wood)
+        _monitor(b, wall, x + width * rng.uniform(0.2, 0.4), h, rng.uniform(0.45, 0.65), 0.1)
+        _chair(b, wall, x + width * 0.5 - 0.23, d + rng.uniform(-0.15, 0.2))
+        _clutter(b, wall, x + width * 0.6, width * 0.4, h, d)
+        return d + 0.6
+    if kind == "sofa":
+        d = rng.uniform(0.8, 0.95)
+        fabric = b.mat(["stripes", "checks", "carpet"][int(rng.integers(3))], b.colour(_VIVID, 0.2), rng.uniform(2, 4))
+        b.local(wall, x, [0, 0, 0], [width, 0.42, d], fabric)
+        b.local(wall, x, [0, 0.42, 0], [width, 0.85, 0.22], fabric)
+        for side in (0.0, width - 0.18):
+            b.local(wall, x, [side, 0.42, 0.22], [side + 0.18, 0.62, d], fabric)
+        cushion = b.mat("stripes", b.colour(_VIVID, 0.2), rng.uniform(3, 6))
+        for _ in range(int(rng.integers(1, 4))):
+            c = rng.uniform(0.2, width - 0.6)
+            b.local(wall, x, [c, 0.42, 0.22], [c + 0.4, 0.8, 0.36], cushion)
+        return d
+    if kind == "bed":
+        length = rng.uniform(1.9, 2.1)
+        b.local(wall, x, [0, 0, 0], [width, 0.35, length], wood)
+        duvet = b.mat(["checks", "stripes"][int(rng.integers(2))], b.colour(_VIVID, 0.2), rng.uniform(1.5, 3))
+        b.local(wall, x, [0.02, 0.35, 0.3], [width - 0.02, 0.58, length + 0.03], duvet)
+        b.local(wall, x, [0, 0, 0], [width, 1.0, 0.06], wood)  # headboard
+        pillow = b.mat("plain", b.colour(_VIVID, 0.1))
+        for p in (0.1, width / 2 + 0.05):
+            b.local(wall, x, [p, 0.35, 0.08], [p + width / 2 - 0.15, 0.5, 0.45], pillow)
+        return length
+    if kind == "plant":
+        pot = b.mat("plain", b.colour(np.array([[0.45, 0.18, 0.08], [0.05, 0.05, 0.05], [0.7, 0.7, 0.68]]), 0.1))
+        s = width
+        b.local(wall, x, [0.05, 0, 0.05], [s - 0.05, 0.35, s - 0.05], pot)
+        b.local(wall, x, [0, 0.35, 0], [s, 0.35 + rng.uniform(0.4, 1.2), s], b.mat("leaves", (1, 1, 1), rng.uniform(1.5, 3)))
+        return s
+    if kind == "bin":
+        b.local(wall, x, [0, 0, 0.05], [width, rng.uniform(0.3, 0.5), 0.05 + width], b.mat("plain", b.colour(_VIVID, 0.1)))
+        return width
+    raise AssertionError(kind)
+
+
+def _monitor(b: _Builder, wall: str, x: float, y: float, width: float, z: float) -> None:
+    """A black screen standing at height ``y``, ``z`` metres from the wall."""
+    rng = b.rng
+    black = b.mat("plain", (0.02, 0.02, 0.02))
+    b.local(wall, x + width / 2 - 0.05, [0, y, z + 0.02], [0.1, y + 0.12, z + 0.08], black)
+    h = width * rng.uniform(0.55, 0.62)
+    tpm = (_TEX / width, _TEX / h)
+    screen = Material("screen", (1, 1, 1), tpm, (-x * tpm[0], -(y + 0.1) * tpm[1]))
+    b.local(wall, x, [0, y + 0.1, z], [width, y + 0.1 + h, z + 0.04], black, front=screen)
+
+
+def _clutter(b: _Builder, wall: str, x: float, width: float, y: float, depth: float) -> None:
+    """Small objects on a surface at height ``y``: book stacks, boxes, bottles, cups."""
+    rng = b.rng
+    for _ in range(int(rng.integers(1, 6))):
+        w, d, h = rng.uniform(0.06, 0.35), rng.uniform(0.06, 0.3), rng.uniform(0.04, 0.35)
+        x0, z0 = rng.uniform(0, max(0.01, width - w)), rng.uniform(0.02, max(0.03, depth - d))
+        tex = ["plain", "books", "stripes", "plain"][int(rng.integers(4))]
+        b.local(wall, x, [x0, y, z0], [x0 + w, y + h, z0 + d], b.mat(tex, b.colour(_VIVID, 0.2), rng.uniform(1, 4)),
+                casts=h > 0.15)
+
+
+def _table(b: _Builder, wall: str, x: float, width: float, h: float, d: float, top: Material, z: float = 0.0) -> None:
+    leg = 0.05
+    b.local(wall, x, [0, h - 0.04, z], [width, h, z + d], top)
+    for lx in (0.02, width - 0.02 - leg):
+        for lz in (z + 0.02, z + d - 0.02 - leg):
+            b.local(wall, x, [lx, 0, lz], [lx + leg, h - 0.04, lz + leg], top, casts=False)
+
+
+def _chair(b: _Builder, wall: str, x: float, z: float, facing_wall: bool = True) -> None:
+    rng = b.rng
+    m = b.mat(["wood", "plain", "stripes"][int(rng.integers(3))],
+              b.colour(np.concatenate([_WOODS, _VIVID[[0, 1, 4, 10]]]), 0.2), rng.uniform(1.5, 3))
+    s, h, leg = 0.46, 0.46, 0.035
+    b.local(wall, x, [0, h - 0.05, z], [s, h, z + s], m)
+    for lx in (0, s - leg):
+        for lz in (z, z + s - leg):
+            b.local(wall, x, [lx, 0, lz], [lx + leg, h - 0.05, lz + leg], m, casts=False)
+    back_z = z + s - 0.04 if facing_wall else z
+    b.local(wall, x, [0, h, back_z], [s, h + rng.uniform(0.35, 0.5), back_z + 0.04], m)
 
 
 def _streams(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -158,63 +516,182 @@ def _streams(seed: int, index: int) -> tuple[np.random.Generator, np.random.Gene
 
 
 def room_scene(seed: int, index: int) -> RoomScene:
-    """The geometry of room ``index`` of scene seed ``seed`` (what :func:`render_room` draws)."""
-    rng, _ = _streams(seed, index)
-    room_hi = [rng.uniform(3.0, 6.0), rng.uniform(2.4, 3.1), rng.uniform(4.0, 8.0)]
-    cam = [rng.uniform(0.3, 0.7) * room_hi[0], rng.uniform(1.0, 1.7), rng.uniform(0.3, 1.0)]
-    # camera y points down, so a positive pitch looks down a little, as a hand-held Kinect does
-    rot = _rotation(rng.uniform(-0.55, 0.55), rng.uniform(-0.05, 0.3), rng.uniform(-0.04, 0.04))
-    boxes = []
-    cam_np = np.array(cam)
-    for _ in range(int(rng.integers(3, 7))):
-        for _attempt in range(10):
-            bw, bd, bh = rng.uniform(0.4, 2.0), rng.uniform(0.4, 1.1), rng.uniform(0.4, 2.0)
-            against = rng.random() < 0.6  # most furniture stands against a side wall
-            x0 = (0.0 if rng.random() < 0.5 else room_hi[0] - bw) if against else rng.uniform(0.0, room_hi[0] - bw)
-            z0 = rng.uniform(1.2, room_hi[2] - bd)
-            shelf = rng.random() < 0.15  # a wall shelf instead of floor-standing furniture
-            y0 = rng.uniform(0.8, 1.6) if shelf else 0.0
-            lo = np.array([x0, y0, z0])
-            hi = np.minimum(lo + [bw, 0.3 if shelf else bh, bd], np.array(room_hi) - 1e-3)
-            if np.all(cam_np > lo - 0.4) and np.all(cam_np < hi + 0.4):
-                continue  # keep the camera out of (and not glued to) furniture
-            boxes.append((tuple(lo.tolist()), tuple(hi.tolist())))
-            break
-    return RoomScene(tuple(room_hi), tuple(cam), rot, tuple(boxes))
+    """Room ``index`` of scene seed ``seed``: what :func:`render_room` draws.
 
+    The draws' order is part of the pictures: changing it needs a RENDERER_VERSION bump."""
+    rng, looks = _streams(seed, index)
+    W, H, D = rng.uniform(3.0, 6.0), rng.uniform(2.4, 3.0), rng.uniform(3.2, 7.0)
+    room = [W, H, D]
+    cam = [rng.uniform(0.3, 0.7) * W, rng.uniform(1.0, 1.6), rng.uniform(0.2, 0.9)]
+    # camera y points down, so a positive pitch looks down, as a hand-held Kinect mostly does
+    rot = _rotation(rng.uniform(-0.6, 0.6), rng.uniform(0.0, 0.4), rng.uniform(-0.04, 0.04))
+    b = _Builder(rng, room)
 
-_BAND = 32  # rows rendered at a time: a band's float32 maps (80 kB each) stay in the L2 cache
+    kinds = ["shelf", "shelf", "cabinet", "desk", "sofa", "plant", "bin", "bed", "tv", "gap"]
+    depth_far = _furnish_wall(b, "far", 0.0, W, kinds)
+    side_begin = cam[2] + rng.uniform(0.3, 1.0)
+    side_end = D - min(depth_far, 1.0) - 0.05
+    depth_left = _furnish_wall(b, "left", side_begin, side_end, kinds) if rng.random() < 0.8 else 0.0
+    depth_right = _furnish_wall(b, "right", side_begin, side_end, kinds) if rng.random() < 0.8 else 0.0
 
+    # wall pictures, windows and a door, drawn in front of whatever stands there
+    for wall, length in (("far", W), ("left", D), ("right", D)):
+        lo_x = 0.0 if wall == "far" else cam[2] + 0.5
+        for _ in range(int(rng.integers(0, 4))):
+            kind = rng.choice(["art", "photo", "window", "door"], p=[0.45, 0.2, 0.25, 0.1])
+            if kind == "window":
+                w, h = rng.uniform(0.8, 1.6), rng.uniform(0.9, 1.4)
+                y0 = rng.uniform(0.8, max(0.81, H - h - 0.2))
+            elif kind == "door":
+                w, h, y0 = 0.9, min(2.05, H - 0.1), 0.0
+            else:
+                w, h = rng.uniform(0.3, 1.2), rng.uniform(0.3, 0.9)
+                y0 = rng.uniform(1.0, max(1.01, H - h - 0.2))
+            if length - w - lo_x < 0.1:
+                continue
+            x0 = rng.uniform(lo_x, length - w)
+            if kind == "window":
+                b.decal(wall, x0, w, y0, h, "window", (1, 1, 1), emission=float(rng.uniform(1.5, 4.0)))
+            elif kind == "door":
+                b.decal(wall, x0, w, y0, h, "door", b.colour(_WOODS, 0.2), thickness=0.03)
+            else:
+                b.decal(wall, x0, w, y0, h, str(kind), (1, 1, 1))
+    skirting = b.mat("plain", b.colour(np.array([[0.75, 0.75, 0.72], [0.05, 0.04, 0.03], [0.3, 0.2, 0.1]]), 0.05))
+    for x0 in np.arange(0.0, W, 1.0):  # along the far wall, in pieces: a long box's screen rectangle is large
+        b.local("far", float(x0), [0, 0, 0], [min(1.0, W - x0), 0.08, 0.015], skirting, casts=False)
 
-@dataclasses.dataclass(frozen=True)
-class _Looks:
-    """Everything about a frame's appearance that is drawn at random (drawn once per frame), as
-    the per-surface lookup tables the band renderer indexes with surface ids."""
+    # the middle of the room: a table with chairs, over a rug
+    mid_lo, mid_hi = max(depth_left, 0.3), W - max(depth_right, 0.3)
+    z_lo, z_hi = cam[2] + 1.0, D - depth_far - 0.3
+    if rng.random() < 0.7 and mid_hi - mid_lo > 1.4 and z_hi - z_lo > 1.2:
+        tw, td = min(rng.uniform(0.8, 1.8), mid_hi - mid_lo - 0.8), min(rng.uniform(0.6, 1.0), z_hi - z_lo - 0.6)
+        tx, tz = rng.uniform(mid_lo + 0.4, max(mid_lo + 0.4, mid_hi - tw - 0.4)), rng.uniform(z_lo + 0.3, max(z_lo + 0.3, z_hi - td - 0.3))
+        th = rng.uniform(0.45, 0.78)
+        if rng.random() < 0.5:
+            rug = b.mat(["checks", "stripes", "carpet"][int(rng.integers(3))], b.colour(_VIVID, 0.2), rng.uniform(1, 2.5))
+            b.add([tx - 0.5, 0.0, tz - 0.5], [tx + tw + 0.5, 0.01, tz + td + 0.5], rug, casts=False)
+        top = b.mat("wood", b.colour(_WOODS, 0.2), rng.uniform(0.8, 1.5))
+        b.add([tx, th - 0.04, tz], [tx + tw, th, tz + td], top)
+        for lx in (tx + 0.03, tx + tw - 0.08):
+            for lz in (tz + 0.03, tz + td - 0.08):
+                b.add([lx, 0, lz], [lx + 0.05, th - 0.04, lz + 0.05], top, casts=False)
+        for _ in range(int(rng.integers(1, 6))):
+            w, d, h = rng.uniform(0.06, 0.3), rng.uniform(0.06, 0.3), rng.uniform(0.03, 0.3)
+            ox, oz = rng.uniform(tx, tx + tw - w), rng.uniform(tz, tz + td - d)
+            b.add([ox, th, oz], [ox + w, th + h, oz + d], b.mat("plain", b.colour(_VIVID, 0.2)), casts=h > 0.15)
+        if th > 0.6:
+            for cz in (tz - 0.35, tz + td - 0.1):
+                if rng.random() < 0.7:
+                    _chair_world(b, tx + rng.uniform(0, max(0.01, tw - 0.46)), cz, facing_far=cz < tz)
 
-    tex_base: np.ndarray  # surface id -> index of its texture's first texel, int32 (256,)
-    albedo: list[np.ndarray]  # per channel: surface id -> linear albedo times the light's tint
-    offset: tuple[int, int]
-    lamp: tuple[float, float, float]
-    power: np.float32
+    # the light: a ceiling lamp with a glowing shade, sometimes a floor lamp too
+    lamp = [rng.uniform(0.3, 0.7) * W, H - 0.35, rng.uniform(0.35, 0.75) * D]
+    b.add([lamp[0] - 0.2, H - 0.3, lamp[2] - 0.2], [lamp[0] + 0.2, H - 0.1, lamp[2] + 0.2],
+          Material("plain", (1.0, 0.95, 0.85), emission=float(rng.uniform(2.0, 5.0))), casts=False)
+    if rng.random() < 0.3:
+        corner_x = 0.25 if rng.random() < 0.5 else W - 0.25
+        fz = D - max(depth_far, 0.3) - 0.3
+        b.add([corner_x - 0.02, 0, fz - 0.02], [corner_x + 0.02, 1.45, fz + 0.02], b.mat("plain", (0.03, 0.03, 0.03)), False)
+        b.add([corner_x - 0.18, 1.45, fz - 0.18], [corner_x + 0.18, 1.75, fz + 0.18],
+              Material("plain", (1.0, 0.9, 0.7), emission=float(rng.uniform(1.5, 3.0))), casts=False)
 
+    # keep the camera out of (and not glued to) any box
+    keep = [k for k, (lo, hi) in enumerate(b.boxes)
+            if not all(l - 0.35 < c < h + 0.35 for l, c, h in zip(lo, cam, hi))]
+    keep = keep[:_MAX_BOXES]
+    boxes = tuple((tuple(b.boxes[k][0]), tuple(b.boxes[k][1])) for k in keep)
+    # only boxes of some size cast shadows (small clutter's would be a few pixels at most)
+    cast = {k for k in b.casters if math.prod(h - l for l, h in zip(*b.boxes[k])) > 0.02}
+    casters = tuple(i for i, k in enumerate(keep) if k in cast)
+    front_of = [(i, b.fronts[k]) for i, k in enumerate(keep) if k in b.fronts]
+    fronts = tuple((i, axis, 6 + len(keep) + j) for j, (i, (axis, _)) in enumerate(front_of))
 
-def _looks(rng: np.random.Generator, room_hi: list[float], n_boxes: int) -> _Looks:
-    # The order of the draws is part of the pictures: changing it needs a RENDERER_VERSION bump.
-    floor_tex = 1 if rng.random() < 0.6 else 2  # grain or tiles
-    tex_lut = np.zeros(256, np.uint8)
-    tex_lut[: 6 + n_boxes] = [0, 0, floor_tex, 0, 0, 0] + [int(rng.integers(0, 4)) for _ in range(n_boxes)]
-    wall = _palette(rng, "wall")
-    colour_lut = np.zeros((256, 1, 3), np.float32)
-    colour_lut[: 6 + n_boxes, 0] = (
-        [wall, wall, _palette(rng, "floor"), _palette(rng, "ceiling"), wall, wall * rng.uniform(0.85, 1.05)]
-        + [_palette(rng, "furniture") for _ in range(n_boxes)]
+    # room surfaces: walls (an accent wall now and then), floor, ceiling
+    paint = b.colour(_WALL_PAINTS, 0.1)
+    accent = b.colour(_WALL_PAINTS, 0.1) if rng.random() < 0.35 else paint
+    floor_kind = rng.choice(["planks", "tiles", "carpet"], p=[0.5, 0.25, 0.25])
+    floor_tint = b.colour(_WOODS, 0.2) if floor_kind == "planks" else b.colour(
+        np.array([[0.5, 0.48, 0.44], [0.3, 0.28, 0.25], [0.15, 0.15, 0.18], [0.45, 0.3, 0.2], [0.2, 0.25, 0.4]]), 0.15)
+    floor_scale = {"planks": 1.0, "tiles": rng.uniform(0.4, 1.0), "carpet": rng.uniform(2.0, 4.0)}[str(floor_kind)]
+    ceiling = b.mat("paint", (0.8, 0.8, 0.78), 0.5)
+    room_mats = (b.mat("paint", paint, 0.6), b.mat("paint", paint, 0.6), b.mat(str(floor_kind), floor_tint, floor_scale),
+                 ceiling, b.mat("paint", paint, 0.6), b.mat("paint", accent, 0.6))
+    materials = room_mats + tuple(b.materials[k] for k in keep) + tuple(m for _, (_, m) in front_of)
+
+    warm = looks.uniform(0.0, 1.0)  # tungsten to daylight
+    light_colour = (1.0, 0.93 + 0.05 * warm, 0.78 + 0.2 * warm)
+    return RoomScene(
+        room_size=(W, H, D), camera=tuple(cam), rotation=rot, boxes=boxes, materials=materials, casters=casters, fronts=fronts,
+        lamp=tuple(lamp), lamp_power=float(looks.uniform(3.0, 8.0)), ambient=float(looks.uniform(0.08, 0.2)),
+        light_colour=tuple(float(c) for c in light_colour), exposure=float(looks.uniform(0.28, 0.48)),
+        black_level=float(looks.uniform(0.01, 0.05)), noise=float(looks.uniform(0.004, 0.012)),
+        noise_offset=tuple(int(x) for x in looks.integers(0, 32, 2)),
     )
-    offset = tuple(int(x) for x in rng.integers(0, _TEX, 2))
-    lamp = (room_hi[0] * rng.uniform(0.3, 0.7), room_hi[1] - 0.05, room_hi[2] * rng.uniform(0.3, 0.7))
-    power = np.float32(rng.uniform(5.0, 10.0))
-    colour_lut *= (np.array([1.0, 0.96, 0.88]) * rng.uniform(0.95, 1.05)).astype(np.float32)  # warm light
-    tex_base = tex_lut.astype(np.int32) << (2 * _TEX_BITS)
-    return _Looks(tex_base, [np.ascontiguousarray(colour_lut[:, 0, c]) for c in range(3)], offset, lamp, power)
+
+
+def _chair_world(b: _Builder, x: float, z: float, facing_far: bool) -> None:
+    """A chair in the middle of the room (world coordinates), its back away from the table."""
+    W, _, D = b.room
+    # the far wall's frame has wall z = D - world z: place it there
+    wz = D - z - 0.46
+    _chair(b, "far", x, wz, facing_wall=facing_far)
+
+
+# -- rendering ---------------------------------------------------------------------------------
+
+
+_BAND = 48  # rows shaded at a time: a band's float32 maps (120 kB each) stay in the L2 cache
+
+
+def _screen_windows(boxes, cam, rot, size) -> list[tuple[int, int, int, int]]:
+    """The rows and columns of the screen each box can cover: the bounding rectangle of the
+    projection of the part of the box in front of the camera's near plane (z = 0.05 m), whose
+    vertices are the box's corners in front and the crossings of its edges with that plane;
+    (0, 0, 0, 0) for a box wholly behind. Plain Python: a few dozen boxes of 8 corners."""
+    h, w = size
+    fx, fy, cx, cy = camera_intrinsics(size)
+    r = rot.tolist()
+    near = 0.05
+    windows = []
+    for lo, hi in boxes:
+        pts = []
+        for i in range(8):
+            x = (hi if i & 4 else lo)[0] - cam[0]
+            y = (hi if i & 2 else lo)[1] - cam[1]
+            z = (hi if i & 1 else lo)[2] - cam[2]
+            pts.append([x * r[0][a] + y * r[1][a] + z * r[2][a] for a in range(3)])  # camera coordinates
+        front = [p for p in pts if p[2] >= near]
+        if len(front) < 8:  # the 12 edges join corners whose indices differ in one bit
+            for i in range(8):
+                for bit in (1, 2, 4):
+                    j = i ^ bit
+                    if i < j and (pts[i][2] - near) * (pts[j][2] - near) < 0:
+                        f = (near - pts[i][2]) / (pts[j][2] - pts[i][2])
+                        front.append([pts[i][a] + f * (pts[j][a] - pts[i][a]) for a in range(3)])
+        if not front:
+            windows.append((0, 0, 0, 0))
+            continue
+        px = [p[0] / p[2] * fx + cx for p in front]
+        py = [p[1] / p[2] * fy + cy for p in front]
+        windows.append((min(h, max(0, math.floor(min(py)) - 1)), min(h, max(0, math.ceil(max(py)) + 2)),
+                        min(w, max(0, math.floor(min(px)) - 1)), min(w, max(0, math.ceil(max(px)) + 2))))
+    return windows
+
+
+def _rays(rot: np.ndarray, size: tuple[int, int]):
+    """Ray directions with camera z = 1 (so a hit's parameter is its z-depth): component a of
+    pixel (row, col)'s direction is rays[a][0][col] + rays[a][1][row] + rays[a][2]; with the
+    (min, max) of the per-column term."""
+    h, w = size
+    fx, fy, cx, cy = camera_intrinsics(size)
+    u = (np.arange(w, dtype=np.float32) + np.float32(0.5 - cx)) / np.float32(fx)
+    v = (np.arange(h, dtype=np.float32) + np.float32(0.5 - cy)) / np.float32(fy)
+    r = rot.tolist()
+    out = []
+    for a in range(3):
+        ru = np.float32(r[a][0]) * u
+        out.append((ru, np.float32(r[a][1]) * v, np.float32(r[a][2]), (float(ru.min()), float(ru.max()))))
+    return out
 
 
 def render_room(seed: int, index: int, size: tuple[int, int] = (480, 640)) -> tuple[np.ndarray, np.ndarray]:
@@ -223,171 +700,377 @@ def render_room(seed: int, index: int, size: tuple[int, int] = (480, 640)) -> tu
 
 
 def _render(seed: int, index: int, size: tuple[int, int], band_rows: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`render_room`, ``band_rows`` rows at a time.
+    """:func:`render_room`, shading ``band_rows`` rows at a time.
 
-    Every pixel is computed on its own (a ray, its first hit, the shading there), so the
-    pixels do not depend on ``band_rows``. Bands that keep the working maps in the cache are
-    faster than whole-frame arrays (``benchmarks/rooms.py``).
+    Every pixel's ray, hit and shading are computed on their own, and the steps that look at
+    other pixels (the shadow map, the exposure, the blur) run on whole frames, so the pixels do
+    not depend on ``band_rows``. Bands that keep the working maps in the cache are faster than
+    whole-frame arrays (``benchmarks/rooms.py``).
     """
     scene = room_scene(seed, index)
-    _, rng = _streams(seed, index)
     h, w = size
-    fx, fy, cx, cy = camera_intrinsics(size)
-    # python floats: numpy float64 scalars would promote the float32 arrays
     room_hi, cam, rot = list(scene.room_size), list(scene.camera), scene.rotation
     boxes = [(list(lo), list(hi)) for lo, hi in scene.boxes]
-    looks = _looks(rng, room_hi, len(boxes))
-
-    # the rows and columns of the screen each box can cover (all of it when it reaches behind the camera)
-    cam_np = np.array(cam)
-    windows = []
-    for lo, hi in boxes:
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        cam_pts = (corners - cam_np) @ rot  # camera coordinates
-        if np.all(cam_pts[:, 2] > 0.05):
-            px = cam_pts[:, 0] / cam_pts[:, 2] * fx + cx
-            py = cam_pts[:, 1] / cam_pts[:, 2] * fy + cy
-            windows.append((max(0, int(py.min()) - 1), min(h, int(py.max()) + 2),
-                            max(0, int(px.min()) - 1), min(w, int(px.max()) + 2)))
-        else:
-            windows.append((0, h, 0, w))
-
-    # rays: world direction with camera z = 1, so the hit parameter is the z-depth; component a
-    # of pixel (row, col)'s direction is rays[a][0][col] + rays[a][1][row] + rays[a][2]
-    u = (np.arange(w, dtype=np.float32) + np.float32(0.5 - cx)) / np.float32(fx)
-    v = (np.arange(h, dtype=np.float32) + np.float32(0.5 - cy)) / np.float32(fy)
-    r = rot.tolist()
-    rays = [(np.float32(r[a][0]) * u, np.float32(r[a][1]) * v, np.float32(r[a][2])) for a in range(3)]
-    col_range = [(float(ru.min()), float(ru.max())) for ru, _, _ in rays]  # for the bands' 1 / 0 test
-    texels = _texture_stack().reshape(-1)
-    # a 3-channel float map reused across bands: a fresh one per band costs more in page faults
-    rgb_buffer = np.empty(min(band_rows, h) * w * 3, np.float32)
-    rgb = np.empty((h, w, 3), np.uint8)
+    ws = _workspace(size)
+    d, inv = _directions(_rays(rot, size), ws["d"], ws["inv"])
     depth = np.empty((h, w), np.float32)
-    for r0 in range(0, h, band_rows):
-        r1 = min(h, r0 + band_rows)
-        band = [(ru, rv[r0:r1], rc, cr) for (ru, rv, rc), cr in zip(rays, col_range)]
-        _render_band(rgb[r0:r1], depth[r0:r1], band, r0, room_hi, cam, boxes, windows, looks, texels, rgb_buffer)
+    surf, normal_axis = _cast(depth, d, inv, room_hi, cam, boxes, _screen_windows(scene.boxes, cam, rot, size),
+                              scene.fronts, ws)
     if not np.all(np.isfinite(depth)):
         raise SourceError(f"rooms renderer produced an infinite depth (seed {seed}, frame {index})")
-    return rgb, depth
+    tables = _tables(scene)
+    direct, ambient = _light_maps(scene, depth, d, surf, normal_axis, tables, _vignette(size), ws["light"])
+    texels = _texture_atlas()
+    linear = ws["linear"]  # planes: every later step is per value
+    for r0 in range(0, h, band_rows):
+        band = np.s_[r0: min(h, r0 + band_rows)]
+        _shade(linear[:, band], depth[band], [da[band] for da in d], surf[band], normal_axis[band], direct[band],
+               ambient[band], scene, tables, texels)
+    return _camera_response(linear, scene, ws), depth
 
 
-def _render_band(rgb_out, depth_out, rays, row0, room_hi, cam, boxes, windows, looks: _Looks, texels, rgb_buffer):
-    """Render the pixel rows ``row0 : row0 + len(rgb_out)`` into ``rgb_out`` and ``depth_out``.
+class _Workspaces(threading.local):
+    """Whole-frame scratch maps kept per frame size: fresh multi-megabyte arrays for every frame
+    cost more in page faults than the arithmetic done in them."""
 
-    ``rays[a] = (per column, per row, constant, (min, max) of per column)`` terms of the rays'
-    world direction along axis a; ``texels`` the texture stack, flat; ``rgb_buffer`` scratch.
-    The arithmetic is that of renderer version 1, operation for operation, so the pixels are too.
-    """
-    n_rows, w = depth_out.shape
+    def __init__(self):
+        self.by_size: dict[tuple[int, int], dict[str, Any]] = {}
+
+
+_workspaces = _Workspaces()
+
+
+def _workspace(size: tuple[int, int]) -> dict[str, Any]:
+    if size not in _workspaces.by_size:
+        h, w = size
+        _workspaces.by_size.clear()  # one size at a time is the common case
+        _workspaces.by_size[size] = {
+            "d": [np.empty((h, w), np.float32) for _ in range(3)],
+            "inv": [np.empty((h, w), np.float32) for _ in range(3)],
+            "planes": [np.empty((h, w), np.float32) for _ in range(3)],
+            "f32": [np.empty(h * w, np.float32) for _ in range(5)],
+            "u8": [np.empty((h, w), np.uint8) for _ in range(4)],
+            "bool": [np.empty((h, w), bool) for _ in range(6)],
+            "light": [np.empty((h, w), np.float32) for _ in range(2)],
+            "linear": np.empty((3, h, w), np.float32),
+            "codes": [np.empty((3 * h, w), np.uint8) for _ in range(2)],
+            "rgb": np.empty((h, w, 3), np.uint8),
+        }
+    return _workspaces.by_size[size]
+
+
+def _directions(rays, out_d=None, out_inv=None):
+    """Per-pixel ray directions and their reciprocals (rays kept off 1 / 0), into ``out_d``
+    and ``out_inv`` (lists of three maps) when given."""
     d = []
-    for ru, rv, rc, (ru_min, ru_max) in rays:
-        da = np.add(ru[None, :], rv[:, None])
+    for a, (ru, rv, rc, (ru_min, ru_max)) in enumerate(rays):
+        da = np.add(ru[None, :], rv[:, None], out=None if out_d is None else out_d[a])
         da += rc
-        # keep rays off 1 / 0; skipped where the band's rays all point well away from 0 on
-        # this axis (bounds from the 1-d terms, with a margin far above float32 rounding)
+        # keep rays off 1 / 0; skipped where the rays all point well away from 0 on this axis
+        # (bounds from the 1-d terms, with a margin far above float32 rounding)
         low, high = ru_min + float(rv.min()) + float(rc), ru_max + float(rv.max()) + float(rc)
         if low < 1e-5 and high > -1e-5:
             np.copyto(da, np.float32(1e-7), where=np.abs(da) < 1e-7)
         d.append(da)
-    inv = [np.divide(np.float32(1.0), da) for da in d]
+    return d, [np.divide(np.float32(1.0), da, out=None if out_inv is None else out_inv[a]) for a, da in enumerate(d)]
 
+
+def _cast(t_out, d, inv, room_hi, cam, boxes, windows, fronts, ws):
+    """First hits of the rays: writes the z-depth into ``t_out``; returns the surface id (0-5
+    room planes: x lo/hi walls, floor, ceiling, z lo/hi walls; 6 + k box k; then the boxes'
+    front faces, ``fronts`` as in :class:`RoomScene`) and the hit plane's normal axis, as
+    uint8 maps of the workspace ``ws`` (every map here is one of its buffers: no page faults)."""
+    planes, f32, u8, b8 = ws["planes"], ws["f32"], ws["u8"], ws["bool"]
     # Room: the ray starts inside, so it leaves through the nearest of the three far planes;
     # along each axis that is the plane ahead (the positive one of the two plane distances).
-    ts = [np.maximum((room_hi[a] - cam[a]) * inv[a], (-cam[a]) * inv[a]) for a in range(3)]
-    t = np.minimum(ts[0], ts[1], out=depth_out)  # the depth: boxes below lower it where they are hit
-    np.minimum(t, ts[2], out=t)
-    on0, on1 = ts[0] == t, ts[1] == t  # the hit plane is normal to axis 0, else 1, else 2
-    on1 &= ~on0
-    ahead = (d[2] > 0) & ~(on0 | on1)  # whether the ray runs in +axis: the high wall of that axis
-    ahead |= on0 & (d[0] > 0)
-    ahead |= on1 & (d[1] > 0)
-    normal_axis = np.full((n_rows, w), 2, np.uint8)
-    normal_axis -= on1
-    normal_axis -= on0.view(np.uint8) * np.uint8(2)
-    # 0/1 x lo/hi walls, 2/3 floor/ceiling, 4/5 z lo/hi walls, 6 + k box k
-    surf = normal_axis * np.uint8(2)
-    surf += ahead
+    for a in range(3):
+        np.multiply(inv[a], np.float32(room_hi[a] - cam[a]), out=planes[a])
+        np.multiply(inv[a], np.float32(-cam[a]), out=t_out)
+        np.maximum(planes[a], t_out, out=planes[a])
+    t = np.minimum(planes[0], planes[1], out=t_out)
+    np.minimum(t, planes[2], out=t)
+    on0, on1, ahead, other = (np.equal(planes[0], t, out=b8[0]), np.equal(planes[1], t, out=b8[1]),
+                              np.greater(d[2], 0, out=b8[2]), b8[3])
+    np.greater(on1, on0, out=on1)  # on1 and not on0 (bools: a > b is a and not b)
+    np.logical_or(on0, on1, out=other)
+    np.greater(ahead, other, out=ahead)  # the ray runs in +axis: the high wall of that axis
+    for on, a in ((on0, 0), (on1, 1)):
+        np.greater(d[a], 0, out=other)
+        other &= on
+        ahead |= other
+    normal_axis = u8[0]
+    normal_axis.fill(2)
+    normal_axis -= on1.view(np.uint8)
+    normal_axis -= on0.view(np.uint8)
+    normal_axis -= on0.view(np.uint8)
+    surf = np.add(normal_axis, normal_axis, out=u8[1])
+    surf += ahead.view(np.uint8)
 
-    # Boxes: slab test, only over the part of the box's screen rectangle inside this band.
-    for k, ((lo, hi), (y0, y1, c0, c1)) in enumerate(zip(boxes, windows)):
-        r0, r1 = max(y0 - row0, 0), min(y1 - row0, n_rows)
+    # Boxes: slab test, only over the box's screen rectangle, in views of flat scratch buffers.
+    front_of = {k: (axis, sid) for k, axis, sid in fronts}
+    for k, ((lo, hi), (r0, r1, c0, c1)) in enumerate(zip(boxes, windows)):
         if r0 >= r1 or c0 >= c1:
             continue
         win = np.s_[r0:r1, c0:c1]
-        tmin = np.zeros((r1 - r0, c1 - c0), np.float32)
-        tmax = np.full((r1 - r0, c1 - c0), np.inf, np.float32)
-        axis = np.zeros((r1 - r0, c1 - c0), np.uint8)
-        positive = np.zeros((r1 - r0, c1 - c0), bool)  # the ray runs in +axis on the entry plane's axis
+        shape = (r1 - r0, c1 - c0)
+        n = shape[0] * shape[1]
+        tmin, tmax, t1, t2, near = (f32[i][:n].reshape(shape) for i in range(5))
+        axis, ids = (u8[i].reshape(-1)[:n].reshape(shape) for i in (2, 3))
+        later, hit = (b8[i].reshape(-1)[:n].reshape(shape) for i in (4, 5))
         for a in range(3):
-            t1 = (lo[a] - cam[a]) * inv[a][win]
-            t2 = (hi[a] - cam[a]) * inv[a][win]
-            near = np.minimum(t1, t2)
-            np.minimum(tmax, np.maximum(t1, t2), out=tmax)
-            later = near > tmin
-            np.copyto(tmin, near, where=later)
+            ia = inv[a][win]
+            np.multiply(ia, np.float32(lo[a] - cam[a]), out=t1)
+            np.multiply(ia, np.float32(hi[a] - cam[a]), out=t2)
+            if a == 0:
+                np.minimum(t1, t2, out=tmin)
+                np.maximum(t1, t2, out=tmax)
+                axis.fill(0)
+                continue
+            np.minimum(t1, t2, out=near)
+            np.maximum(t1, t2, out=t1)
+            np.minimum(tmax, t1, out=tmax)
+            np.greater(near, tmin, out=later)
+            np.maximum(tmin, near, out=tmin)
             np.copyto(axis, np.uint8(a), where=later)
-            np.copyto(positive, d[a][win] > 0, where=later)
-        hit = tmin <= tmax
-        hit &= tmin > 0
-        hit &= tmin < t[win]
+        np.less_equal(tmin, tmax, out=hit)
+        np.greater(tmin, 0, out=later)
+        hit &= later
+        np.less(tmin, t[win], out=later)
+        hit &= later
         np.copyto(t[win], tmin, where=hit)
-        np.copyto(surf[win], np.uint8(6 + k), where=hit)
         np.copyto(normal_axis[win], axis, where=hit)
-        np.copyto(ahead[win], positive, where=hit)
-    depth = t
+        if k in front_of:
+            f_axis, f_id = front_of[k]
+            np.equal(axis, f_axis, out=later)
+            ids.fill(6 + k)
+            np.copyto(ids, np.uint8(f_id), where=later)
+            np.copyto(surf[win], ids, where=hit)
+        else:
+            np.copyto(surf[win], np.uint8(6 + k), where=hit)
+    return surf, normal_axis
 
-    # -- shading, vectorised over all surfaces through per-surface lookup tables ------------
+
+def _light_maps(scene: RoomScene, depth: np.ndarray, d, surf: np.ndarray, normal_axis: np.ndarray,
+                tables: "_Tables", vignette: np.ndarray, out: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The smooth parts of the light, worked out on every 4th pixel in each direction and
+    blended up to full size, (H, W) float32 each, into ``out``: the lamp's light that reaches a
+    pixel but for the cosine's numerator (shadow, fall-off, the lens's vignetting), and the
+    indirect light (with the vignetting).
+
+    Shadow rays from the hits to the lamp are tested against the boxes that cast shadows;
+    blending the 0/1 result up softens the shadows' edges as a lamp of some size does. The
+    indirect light is ``ambient`` times the occlusion of the room's corners and edges (it
+    falls to 40 % at an edge: min(1, 0.4 + 2 e) at e metres from it, along both in-plane
+    axes), halved in the furniture's shadow."""
+    h, w = depth.shape
+    sub = np.s_[_SHADOW_STEP // 2:: _SHADOW_STEP, _SHADOW_STEP // 2:: _SHADOW_STEP]
+    cam, lamp = scene.camera, scene.lamp
+    t = depth[sub] * np.float32(0.999)  # pulled a hair towards the camera: no surface shadows itself
+    origin = [t * d[a][sub] + np.float32(cam[a]) for a in range(3)]
+    inv_l = []
+    to_lamp = []
+    for a in range(3):
+        ta = np.float32(lamp[a]) - origin[a]
+        to_lamp.append(ta.copy())
+        np.copyto(ta, np.float32(1e-7), where=np.abs(ta) < 1e-7)
+        inv_l.append(np.float32(1.0) / ta)
+    blocked = np.zeros(t.shape, bool)
+    for k in scene.casters:
+        lo, hi = scene.boxes[k]
+        tmin = np.zeros(t.shape, np.float32)
+        tmax = np.ones(t.shape, np.float32)  # the segment ends at the lamp
+        for a in range(3):
+            t1 = (np.float32(lo[a]) - origin[a]) * inv_l[a]
+            t2 = (np.float32(hi[a]) - origin[a]) * inv_l[a]
+            np.maximum(tmin, np.minimum(t1, t2), out=tmin)
+            np.minimum(tmax, np.maximum(t1, t2, out=t1), out=tmax)
+        blocked |= tmin < tmax
+    lit = np.where(blocked, np.float32(0.0), np.float32(1.0))
+    # the lamp's light at distance r falls off as 1 / (r^2 + 1) (a lamp of some size), and the
+    # cosine's 1 / r: power cos / (r^2 + 1) = power (n . (lamp - p)) / (r (r^2 + 1)), whose
+    # n . (lamp - p) is a constant of each face (:func:`_face_light`)
+    r = cv2.magnitude(cv2.magnitude(to_lamp[0], to_lamp[1]), to_lamp[2])
+    direct = lit / (r * (r * r + np.float32(1.0)))
+
+    s_surf, s_axis = surf[sub], normal_axis[sub]
+    first = np.where(s_axis == 0, origin[2], origin[0])
+    second = np.where(s_axis == 1, origin[2], origin[1])
+    ambient = _edge_light(first, np.take(tables.extent_u, s_surf))
+    ambient *= _edge_light(second, np.take(tables.extent_v, s_surf))
+    ambient *= lit * np.float32(0.5 * scene.ambient) + np.float32(0.5 * scene.ambient)
+    for m, dst in zip((direct, ambient), out):
+        cv2.resize(m, (w, h), dst=dst, interpolation=cv2.INTER_LINEAR)
+        dst *= vignette
+    return out[0], out[1]
+
+
+_vignette_cache: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _vignette(size: tuple[int, int]) -> np.ndarray:
+    """cos^4 falloff of a lens with the NYU camera's field of view, (H, W) float32."""
+    if size not in _vignette_cache:
+        h, w = size
+        fx, fy, cx, cy = camera_intrinsics(size)
+        x = (np.arange(w) + 0.5 - cx) / fx
+        y = (np.arange(h) + 0.5 - cy) / fy
+        r2 = x[None, :] ** 2 + y[:, None] ** 2
+        _vignette_cache[size] = (1.0 / (1.0 + r2) ** 2).astype(np.float32)
+    return _vignette_cache[size]
+
+
+@dataclasses.dataclass(frozen=True)
+class _Tables:
+    """A scene's materials as per-surface lookup tables (index: surface id, uint8)."""
+
+    tex_base: np.ndarray  # intp: index of the texture's first texel
+    tpm_u: np.ndarray
+    tpm_v: np.ndarray
+    off_u: np.ndarray
+    off_v: np.ndarray
+    extent_u: np.ndarray  # the room's size along the surface's first and second in-plane axes
+    extent_v: np.ndarray
+    emission: np.ndarray  # radiance of lights (0 elsewhere)
+    face_light: np.ndarray  # index 3 surface + normal axis: power max(0, n . (lamp - p)) of that face
+    albedo: list[np.ndarray]  # per channel: linear albedo times the light's colour / 255 (texels are 0..255)
+
+
+def _tables(scene: RoomScene) -> _Tables:
+    f = [np.zeros(256, np.float32) for _ in range(7)]
+    tex = np.zeros(256, np.intp)
+    alb = [np.zeros(256, np.float32) for _ in range(3)]
+    W, H, D = scene.room_size
+    for k, m in enumerate(scene.materials):
+        tex[k] = _T[m.texture] << (2 * _TEX_BITS)
+        f[0][k], f[1][k] = m.texels_per_metre
+        f[2][k], f[3][k] = m.offset
+        f[6][k] = m.emission
+        for c in range(3):
+            alb[c][k] = m.tint[c] * (1.0 if m.emission > 0 else scene.light_colour[c]) / 255.0
+    # the room planes' extents along their in-plane axes (x walls: z, y; floor and ceiling:
+    # x, z; z walls: x, y); boxes get a far one, so only the room's own planes darken them
+    f[4][:] = f[5][:] = 1e3
+    f[4][:6] = [D, D, W, W, W, W]
+    f[5][:6] = [H, H, D, D, H, H]
+    return _Tables(tex, *f, _face_light(scene), alb)
+
+
+def _face_light(scene: RoomScene) -> np.ndarray:
+    """Per face (index 3 surface + normal axis) the lamp's power times n . (lamp - p), which is
+    the same all over a face: p's coordinate on the face's axis is the face's plane, and n
+    points from it towards the camera (a box shows the camera only the faces on its side; the
+    room its inner sides). Faces turned away from the lamp get 0."""
+    out = np.zeros(256 * 3, np.float32)
+    lamp, cam = scene.lamp, scene.camera
+    planes = [(0.0, 1.0), (scene.room_size[0], -1.0), (0.0, 1.0), (scene.room_size[1], -1.0), (0.0, 1.0),
+              (scene.room_size[2], -1.0)]  # the room's planes, normals inwards
+    for k, (c, n) in enumerate(planes):
+        out[3 * k + k // 2] = scene.lamp_power * max(0.0, n * (lamp[k // 2] - c))
+    for k, (lo, hi) in enumerate(scene.boxes):
+        for a in range(3):
+            if cam[a] < lo[a]:
+                value = lo[a] - lamp[a]  # the lo face, normal -e_a
+            elif cam[a] > hi[a]:
+                value = lamp[a] - hi[a]
+            else:
+                continue  # the camera sees neither face on this axis
+            out[3 * (6 + k) + a] = scene.lamp_power * max(0.0, value)
+    for k, axis, sid in scene.fronts:  # a front face lit as its box's face on that axis
+        out[3 * sid + axis] = out[3 * (6 + k) + axis]
+    return out
+
+
+def _shade(out, depth, d, surf, normal_axis, direct, ambient, scene: RoomScene, tables: _Tables, texels):
+    """Linear RGB radiance of a band's hits into ``out`` (3, rows, W), given the band's lamp
+    light but for each face's constant and its indirect light (:func:`_light_maps`)."""
+    n_rows, w = depth.shape
+    cam = scene.camera
     on0 = normal_axis == 0
     on1 = normal_axis == 1
     p = []
     for a in range(3):
         pa = np.multiply(depth, d[a])
-        pa += cam[a]
+        pa += np.float32(cam[a])
         p.append(pa)
-    lamp = looks.lamp
-    to_lamp = [np.subtract(lamp[a], p[a]) for a in range(3)]
-    # texture coordinates: the two world axes that lie in the hit surface's plane
+    # texture coordinates: the two world axes that lie in the hit surface's plane, scaled and
+    # shifted per surface
     first = p[0]
     np.copyto(first, p[2], where=on0)
     second = p[1]
     np.copyto(second, p[2], where=on1)
-    texels_per_metre = np.float32(96.0)
-    first *= texels_per_metre
-    second *= texels_per_metre
-    iu = first.astype(np.int32)
-    iu += looks.offset[0]
-    iu &= _TEX - 1
-    iv = second.astype(np.int32)
-    iv += looks.offset[1]
-    iv &= _TEX - 1
-    iv <<= _TEX_BITS
-    iv |= iu
-    iv |= cv2.LUT(surf, looks.tex_base)
-    detail = np.take(texels, iv)
+    first *= cv2.LUT(surf, tables.tpm_u)
+    first += cv2.LUT(surf, tables.off_u)
+    second *= cv2.LUT(surf, tables.tpm_v)
+    second += cv2.LUT(surf, tables.off_v)
+    ju = first.astype(np.intp)  # intp: np.take would convert other index types, a copy per call
+    ju &= _TEX - 1
+    jv = second.astype(np.intp)
+    jv &= _TEX - 1
+    jv <<= _TEX_BITS
+    jv |= ju
+    jv |= cv2.LUT(surf, tables.tex_base)
+    texel = cv2.split(np.take(texels, jv).view(np.uint8).reshape(n_rows, w, 4))
 
-    dist2 = np.multiply(to_lamp[0], to_lamp[0])
-    dist2 += np.multiply(to_lamp[1], to_lamp[1], out=first)
-    dist2 += np.multiply(to_lamp[2], to_lamp[2], out=second)
-    # Lambert term with the surface normal facing the camera (against the ray on its axis)
-    toward = to_lamp[2]
-    np.copyto(toward, to_lamp[1], where=on1)
-    np.copyto(toward, to_lamp[0], where=on0)
-    cos = np.divide(toward, np.sqrt(dist2), out=toward)
-    np.negative(cos, out=cos, where=ahead)
-    np.clip(cos, 0.0, 1.0, out=cos)
-    light = np.multiply(looks.power, cos, out=cos)
-    dist2 += np.float32(1.0)
-    light /= dist2
-    light += np.float32(0.30)
-    light *= detail
-    channels = [cv2.LUT(surf, albedo) for albedo in looks.albedo]
-    for c in channels:
-        c *= light
-    rgb = cv2.merge(channels, dst=rgb_buffer[: n_rows * w * 3].reshape(n_rows, w, 3))
-    np.clip(rgb, 0.0, 1.0, out=rgb)
-    cv2.pow(rgb, 1 / 2.2, dst=rgb)  # display gamma
-    rgb *= 255
-    np.rint(rgb, out=rgb)
-    rgb_out[...] = rgb
+    # the lamp's light: the face's n . (lamp - p) (:func:`_face_light`) times the rest
+    face = surf.astype(np.intp)
+    face *= 3
+    face += normal_axis
+    light = np.take(tables.face_light, face)
+    light *= direct
+    light += ambient
+    np.maximum(light, cv2.LUT(surf, tables.emission), out=light)  # lights glow, unlit
+    for c in range(3):
+        shade = cv2.LUT(surf, tables.albedo[c])
+        shade *= light
+        np.multiply(texel[c], shade, out=out[c])
+
+
+def _edge_light(x: np.ndarray, extent: np.ndarray) -> np.ndarray:
+    """min(1, 0.4 + 2 e) for the distance e from ``x`` to the nearer end of [0, extent]."""
+    e = np.subtract(extent, x)
+    np.minimum(e, x, out=e)
+    e *= np.float32(2.0)
+    e += np.float32(0.4)
+    np.clip(e, 0.4, 1.0, out=e)
+    return e
+
+
+_noise_cache: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _noise_field(size: tuple[int, int]) -> np.ndarray:
+    """Unit Gaussian noise, flat float32 of 3 * (H + 32) * W values, fixed per size; a frame
+    reads 3 * H * W of them from an offset."""
+    if size not in _noise_cache:
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([RENDERER_VERSION, 0xBEEF, *size])))
+        _noise_cache[size] = rng.standard_normal(3 * (size[0] + 32) * size[1], dtype=np.float32)
+    return _noise_cache[size]
+
+
+def _tone_curve(black_level: float) -> np.ndarray:
+    """uint8 -> uint8: a value encoded with gamma 2 (the square root of linear radiance) to
+    display gamma 2.2 with ``black_level`` cut off and the rest stretched to 0..255."""
+    v = np.arange(256) / 255.0
+    out = (v ** (2 / 2.2) - black_level) / (1.0 - black_level)
+    return np.rint(np.clip(out, 0.0, 1.0) * 255).astype(np.uint8)
+
+
+def _camera_response(linear: np.ndarray, scene: RoomScene, ws) -> np.ndarray:
+    """Auto exposure, gamma, sensor noise, 8 bits, black level and a slight optical blur, on
+    the whole frame: (3, H, W) linear planes -> (H, W, 3) uint8.
+
+    The square root (gamma 2, cheap) carries the noise and the rounding to 8 bits; an 8-bit
+    table then brings it to display gamma 2.2 and cuts the black level."""
+    _, h, w = linear.shape
+    planes = linear.reshape(3 * h, w)
+    gain = scene.exposure / max(float(cv2.mean(planes)[0]), 1e-6)
+    cv2.sqrt(planes, dst=planes)
+    planes *= np.float32(math.sqrt(gain))  # sqrt(gain x) = sqrt(gain) sqrt(x)
+    oy, ox = scene.noise_offset
+    start = (oy * w + ox) * 3
+    noise = _noise_field((h, w))[start: start + 3 * h * w].reshape(3 * h, w)
+    cv2.scaleAdd(noise, scene.noise, planes, dst=planes)
+    # (convertScaleAbs mirrors the few noisy values below 0; the black level sends them to 0)
+    cv2.convertScaleAbs(planes, dst=ws["codes"][0], alpha=255.0)
+    code = cv2.LUT(ws["codes"][0], _tone_curve(scene.black_level), dst=ws["codes"][1]).reshape(3, h, w)
+    return cv2.GaussianBlur(cv2.merge([code[0], code[1], code[2]], dst=ws["rgb"]), (3, 3), 0.6)
