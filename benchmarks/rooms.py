@@ -1,26 +1,31 @@
-"""Time the built-in rooms renderer: cache-sized bands of rows against whole-frame arrays.
+"""Time the built-in rooms renderer (v2), and show how its frames compare with real ones.
 
-    python benchmarks/rooms.py [--frames 40] [--repeat 5] [--size 480x640]
+    python benchmarks/rooms.py [--frames 40] [--repeat 5] [--size 480x640] [--reference DIR] [--draws 8]
 
-Both variants run the same vectorised numpy ray casting and shading, operation for
-operation; the obvious way to write it works on whole-frame arrays (one 640 x 480 float32 map
-is 1.2 MB, so each of the ~70 passes streams through memory), hazebench renders 48 rows at a
-time so the working maps stay in the L2 cache. The two must give identical pixels, which is
-checked before timing. OpenCV runs on one thread, as in `hazebench generate`'s workers.
+Timing: the renderer shades in cache-sized bands of rows; the obvious way to write it works
+on whole-frame arrays (one 640 x 480 float32 map is 1.2 MB, so each of the ~50 shading passes
+streams through memory). Both give identical pixels, checked before timing. OpenCV runs on
+one thread, as in `hazebench generate`'s workers. Prints milliseconds per frame for each (the
+median over repeats of the mean over frames; the variants are interleaved so a noisy machine
+slows both alike) and the ratio. The target is under 50 ms per 640 x 480 frame on one core.
 
-Prints milliseconds per frame for each (the median over repeats of the mean over frames; the
-variants are interleaved so a noisy machine slows both alike) and the ratio. The target is a
-few milliseconds per 640 x 480 frame on one core.
+Realism: then prints `hazebench realism`'s table for the rooms protocol's first test frames
+against the real indoor frames of ../shared/data (skipped, saying so, where that is absent),
+under lee2020's haze.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from _timing import median_ms
+from hazebench import realism
+from hazebench.protocol import load_protocol
 from hazebench.sources import rooms
 
 
@@ -29,6 +34,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--size", default="480x640", help="HEIGHTxWIDTH")
+    default_ref = os.environ.get("HAZEBENCH_SHARED_DATA", str(Path(__file__).resolve().parents[2] / "shared" / "data"))
+    ap.add_argument("--reference", default=default_ref, help="the shared/data folder of real frames")
+    ap.add_argument("--draws", type=int, default=8, help="haze draws per frame for the hazy-input SSIM")
     args = ap.parse_args()
     h, w = (int(x) for x in args.size.split("x"))
     cv2.setNumThreads(1)
@@ -45,10 +53,21 @@ def main() -> None:
         times["bands"].append(median_ms(run(rooms._BAND), 1) / args.frames)
         times["whole"].append(median_ms(run(h), 1) / args.frames)
     bands, whole = float(np.median(times["bands"])), float(np.median(times["whole"]))
-    print(f"rooms renderer, {w} x {h}, {args.frames} frames x {args.repeat} repeats, one thread")
-    print(f"  hazebench ({rooms._BAND}-row bands)  {bands:6.1f} ms/frame")
+    print(f"rooms renderer v{rooms.RENDERER_VERSION}, {w} x {h}, {args.frames} frames x {args.repeat} repeats, one thread")
+    print(f"  hazebench ({rooms._BAND}-row bands)  {bands:6.1f} ms/frame   (target: under 50)")
     print(f"  whole-frame arrays        {whole:6.1f} ms/frame")
     print(f"  ratio                     {whole / bands:6.2f}x")
+
+    ref = Path(args.reference)
+    if not (ref / "nyu").is_dir():
+        print(f"\nrealism: skipped, no real frames at {ref} (pass --reference DIR)")
+        return
+    protocol = load_protocol("rooms")
+    src = rooms.RoomsSource(seed=protocol.rooms.seed, size=protocol.rooms.size)
+    frames = realism.SourceFrames(src, protocol.frames("test")[: args.frames])
+    report = realism.realism_report(frames, realism.reference_frames(ref), load_protocol("lee2020"), draws=args.draws)
+    print(f"\nrealism: {len(frames)} rooms test frames against the real frames of {ref}, lee2020 haze")
+    print(realism.format_table(report))
 
 
 if __name__ == "__main__":
