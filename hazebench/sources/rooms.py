@@ -363,7 +363,7 @@ class _Builder:
         return tuple(min(0.95, max(0.005, v * f)) for v in c)
 
     def mat(self, texture: str, tint, scale: float = 1.0, **kw) -> Material:
-        """A material with a random offset; ``scale`` texture tiles per metre / 256 texels."""
+        """A material with a random offset, ``scale`` texture tiles per metre."""
         tpm = kw.pop("texels_per_metre", (256.0 * scale, 256.0 * scale))
         off = kw.pop("offset", tuple(float(x) for x in self.rng.uniform(0, _TEX, 2)))
         return Material(texture, tuple(float(v) for v in tint), tpm, off, **kw)
@@ -371,10 +371,8 @@ class _Builder:
     def decal(self, wall: str, start: float, width: float, y0: float, height: float, texture: str, tint,
               emission: float = 0.0, thickness: float = 0.01) -> None:
         """A flat picture on a wall, its texture fitted to it exactly (posters, windows, doors)."""
-        W, _, D = self.room
-        x_origin = start if wall != "far" else start
-        tpm = (_TEX / width, _TEX / height)
-        m = Material(texture, tuple(float(v) for v in tint), tpm, (-x_origin * tpm[0], -y0 * tpm[1]), emission)
+        tpm = (_TEX / width, _TEX / height)  # along the wall both ways: start is the world x or z it starts at
+        m = Material(texture, tuple(float(v) for v in tint), tpm, (-start * tpm[0], -y0 * tpm[1]), emission)
         self.local(wall, start, [0, y0, 0], [width, y0 + height, thickness], m, casts=False)
 
 
@@ -617,6 +615,8 @@ def room_scene(seed: int, index: int) -> RoomScene:
     room_mats = (b.mat("paint", paint, 0.6), b.mat("paint", paint, 0.6), b.mat(str(floor_kind), floor_tint, floor_scale),
                  ceiling, b.mat("paint", paint, 0.6), b.mat("paint", accent, 0.6))
     materials = room_mats + tuple(b.materials[k] for k in keep) + tuple(m for _, (_, m) in front_of)
+    if len(materials) > 256:  # surface ids are uint8
+        raise SourceError(f"rooms scene (seed {seed}, frame {index}) has {len(materials)} surfaces, more than 256")
 
     warm = looks.uniform(0.0, 1.0)  # tungsten to daylight
     light_colour = (1.0, 0.93 + 0.05 * warm, 0.78 + 0.2 * warm)
