@@ -146,7 +146,7 @@ def hazy_input_ssim(frames: Iterable[tuple[np.ndarray, np.ndarray]], protocol, *
     numpy.ndarray
         (n_frames, draws) SSIM values.
     """
-    from hazebench.harness import _resize
+    from hazebench.dataset import INTERPOLATION
 
     params = haze_draws(protocol, draws)
     sc = protocol.scoring
@@ -154,11 +154,14 @@ def hazy_input_ssim(frames: Iterable[tuple[np.ndarray, np.ndarray]], protocol, *
     for k, (rgb, depth) in enumerate(frames):
         if not np.all(np.asarray(depth) > 0):
             raise ValueError(f"frame {k}: depth has missing pixels; hazy-input SSIM needs dense depth")
-        clear = _resize(rgb.astype(np.float32) / np.float32(255), sc.image_score_size, sc.image_resize)
+        how = INTERPOLATION[sc.image_resize]
+        clear = resize_unit(rgb.astype(np.float32) / np.float32(255), sc.image_score_size, how)
         row = []
         for air, beta in params:
             hazy8, _ = physics.quantised_haze(rgb, depth, airlight=air, beta=beta)
-            hazy = _resize(hazy8.astype(np.float32) / np.float32(255), sc.image_score_size, sc.image_resize)
+            # as the hazy baseline is fed (input_size) and scored (image_score_size)
+            hazy = resize_unit(resize_unit(hazy8.astype(np.float32) / np.float32(255), sc.input_size, how),
+                               sc.image_score_size, how)
             row.append(ssim(hazy, clear, data_range=1.0, flavour=sc.ssim_flavour))
         out.append(row)
     return np.asarray(out, np.float64).reshape(-1, draws)
