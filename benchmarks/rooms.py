@@ -25,6 +25,7 @@ import numpy as np
 
 from _timing import median_ms
 from hazebench import realism
+from hazebench.metrics.image import ssim
 from hazebench.protocol import load_protocol
 from hazebench.sources import rooms
 
@@ -53,10 +54,16 @@ def main() -> None:
         times["bands"].append(median_ms(run(rooms._BAND), 1) / args.frames)
         times["whole"].append(median_ms(run(h), 1) / args.frames)
     bands, whole = float(np.median(times["bands"])), float(np.median(times["whole"]))
+    # how fast this machine is right now: shared machines drift by 2x and more
+    x = np.random.default_rng(0).random((512, 512, 3), dtype=np.float32)
+    y = np.random.default_rng(1).random((512, 512, 3), dtype=np.float32)
+    ssim_ms = median_ms(lambda: ssim(x, y, data_range=1.0), 20)
     print(f"rooms renderer v{rooms.RENDERER_VERSION}, {w} x {h}, {args.frames} frames x {args.repeat} repeats, one thread")
     print(f"  hazebench ({rooms._BAND}-row bands)  {bands:6.1f} ms/frame   (target: under 50)")
     print(f"  whole-frame arrays        {whole:6.1f} ms/frame")
     print(f"  ratio                     {whole / bands:6.2f}x")
+    print(f"  (machine check, same run: one 512 x 512 x 3 SSIM on one thread takes {ssim_ms:.1f} ms; "
+          f"one frame costs {bands / ssim_ms:.2f} of those)")
 
     ref = Path(args.reference)
     if not (ref / "nyu").is_dir():

@@ -15,8 +15,10 @@ at 640 x 480, scaled for other sizes). Depth is the camera z-distance of the fir
 each pixel's ray meets, as Kinect depth is, so it is exact: the renderer casts rays
 (vectorised numpy), it does not rasterise; the blur and noise touch the colours only.
 
-Frame ``i`` is a pure function of ``(seed, i)``; rendering one 640 x 480 frame takes about
-20-30 ms on one core, in bands of rows that stay in the cache (``benchmarks/rooms.py``).
+Frame ``i`` is a pure function of ``(seed, i)``. Rendering one 640 x 480 frame on one core
+costs about 1.5 times one 512 x 512 colour SSIM: 45-65 ms on our shared 2-core machines,
+whose speed drifts with their load (``benchmarks/rooms.py`` prints both). Shading runs in
+bands of rows that stay in the cache; whole-frame scratch maps are kept between frames.
 :data:`RENDERER_VERSION` changes whenever the pictures would; ``tests/test_sources.py`` pins
 pixels of each version. Version 2 replaced version 1 (smooth, bright, untextured rooms under
 which doing nothing won the dehazing leaderboard; see ``docs/realism.md``); version 1 is not
@@ -716,7 +718,7 @@ def _render(seed: int, index: int, size: tuple[int, int], band_rows: int) -> tup
     depth = np.empty((h, w), np.float32)
     surf, normal_axis = _cast(depth, d, inv, room_hi, cam, boxes, _screen_windows(scene.boxes, cam, rot, size),
                               scene.fronts, ws)
-    if not np.all(np.isfinite(depth)):
+    if not np.isfinite(depth.max()):  # max is inf or NaN where any value is
         raise SourceError(f"rooms renderer produced an infinite depth (seed {seed}, frame {index})")
     tables = _tables(scene)
     direct, ambient = _light_maps(scene, depth, d, surf, normal_axis, tables, _vignette(size), ws["light"])
