@@ -102,6 +102,20 @@ def protocols_show(name: str, as_json: bool) -> None:
 _DEFAULT_PROTOCOL = {"rooms": "rooms", "nyu": "lee2020", "folder": "folder"}
 
 
+def _source_files(f):
+    """The options that say where a source's files are (generate and realism share them)."""
+    for opt in reversed([
+        click.option("--nyu", type=click.Path(dir_okay=False, path_type=str), help="nyu_depth_v2_labeled.mat."),
+        click.option("--folder", type=click.Path(file_okay=False, path_type=str), help="A folder of RGB + depth files."),
+        click.option("--depth-scale", type=float, help="Folder source: 16-bit PNG depth units per metre (1000 = mm)."),
+        click.option("--depth-suffix", default="_depth", show_default=True,
+                     help="Folder source: depth file suffix after NAME."),
+        click.option("--pattern", default="*", show_default=True, help="Folder source: glob on RGB file names."),
+    ]):
+        f = opt(f)
+    return f
+
+
 def _open_source(kind: str, protocol, nyu, folder, depth_scale, depth_suffix, pattern):
     from hazebench.sources import FolderSource, NYUSource, RoomsSource
 
@@ -123,11 +137,7 @@ def _open_source(kind: str, protocol, nyu, folder, depth_scale, depth_suffix, pa
               help="Protocol name or .toml path [default: rooms, or lee2020 with --nyu, folder with --folder].")
 @click.option("--source", "source_kind", type=click.Choice(["nyu", "folder", "rooms"]),
               help="Where frames come from [default: the protocol's].")
-@click.option("--nyu", type=click.Path(dir_okay=False, path_type=str), help="nyu_depth_v2_labeled.mat.")
-@click.option("--folder", type=click.Path(file_okay=False, path_type=str), help="A folder of RGB + depth files.")
-@click.option("--depth-scale", type=float, help="Folder source: 16-bit PNG depth units per metre (1000 = mm).")
-@click.option("--depth-suffix", default="_depth", show_default=True, help="Folder source: depth file suffix after NAME.")
-@click.option("--pattern", default="*", show_default=True, help="Folder source: glob on RGB file names.")
+@_source_files
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str), help="Dataset folder to write.")
 @click.option("--split", "split_names", metavar="A,B", help="Comma-separated splits to make [default: all].")
 @click.option("--workers", type=click.IntRange(min=1), default=min(4, os.cpu_count() or 1), show_default=True,
@@ -503,11 +513,7 @@ def _realism_frames(protocol, source_kind: str, n_source: int, start: int | None
               help="Where the frames come from [default: rooms, or nyu with --nyu, folder with --folder].")
 @click.option("--protocol", "protocol_name", metavar="NAME|PATH",
               help="Whose haze and scoring [default: rooms, or lee2020 with --nyu, folder with --folder].")
-@click.option("--nyu", type=click.Path(dir_okay=False, path_type=str), help="nyu_depth_v2_labeled.mat.")
-@click.option("--folder", type=click.Path(file_okay=False, path_type=str), help="A folder of RGB + depth files.")
-@click.option("--depth-scale", type=float, help="Folder source: 16-bit PNG depth units per metre (1000 = mm).")
-@click.option("--depth-suffix", default="_depth", show_default=True, help="Folder source: depth file suffix after NAME.")
-@click.option("--pattern", default="*", show_default=True, help="Folder source: glob on RGB file names.")
+@_source_files
 @click.option("--limit", type=click.IntRange(min=1), default=40, show_default=True, help="Frames to measure.")
 @click.option("--start", type=click.IntRange(min=0), metavar="INDEX",
               help="First frame (0-based) [default: the protocol's test split where it indexes this source, else 0].")

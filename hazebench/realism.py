@@ -206,26 +206,25 @@ def _depth_scale(name: str) -> float:
     raise ValueError(f"{name}: no depth unit in the file name (one of {[t for t, _ in _DEPTH_UNITS]})")
 
 
-def _read_rgb(path: Path) -> np.ndarray:
+def _load(path: Path, flags: int) -> np.ndarray:
+    """A ``.npy`` array, or an image read by OpenCV with ``flags`` (BGR for colour)."""
     if path.suffix == ".npy":
-        rgb = np.load(path, allow_pickle=False)
-    else:
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise ValueError(f"{path}: not a readable image")
-        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        return np.load(path, allow_pickle=False)
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise ValueError(f"{path}: not a readable image")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if flags == cv2.IMREAD_COLOR else img
+
+
+def _read_rgb(path: Path) -> np.ndarray:
+    rgb = _load(path, cv2.IMREAD_COLOR)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"{path}: expected an H x W x 3 uint8 image, got {rgb.shape} {rgb.dtype}")
     return rgb
 
 
 def _read_depth(path: Path) -> np.ndarray:
-    if path.suffix == ".npy":
-        raw = np.load(path, allow_pickle=False)
-    else:
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if raw is None:
-            raise ValueError(f"{path}: not a readable depth image")
+    raw = _load(path, cv2.IMREAD_UNCHANGED)
     return (raw.astype(np.float64) / _depth_scale(path.name)).astype(np.float32)
 
 
@@ -292,6 +291,16 @@ def _finite(values) -> np.ndarray:
     return v[np.isfinite(v)]
 
 
+def _checked_reference(ref_values, name: str, margin: float) -> np.ndarray:
+    """The finite reference values, after checking the rule's ``margin`` (called ``name``)."""
+    if not (np.isfinite(margin) and margin >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {margin!r}")
+    v = _finite(ref_values)
+    if v.size == 0:
+        raise ValueError("no finite reference values to compare against")
+    return v
+
+
 def reference_bounds(ref_values, widen: float = WIDEN) -> tuple[float, float]:
     """The accepted interval for a statistic: the range of the reference per-frame values widened
     on each side by ``widen`` times its width.
@@ -305,11 +314,7 @@ def reference_bounds(ref_values, widen: float = WIDEN) -> tuple[float, float]:
     ValueError
         ``widen`` negative or not finite; no finite reference value.
     """
-    if not (np.isfinite(widen) and widen >= 0):
-        raise ValueError(f"widen must be a finite number >= 0, got {widen!r}")
-    v = _finite(ref_values)
-    if v.size == 0:
-        raise ValueError("no finite reference values to compare against")
+    v = _checked_reference(ref_values, "widen", widen)
     lo, hi = float(v.min()), float(v.max())
     pad = widen * (hi - lo)
     return lo - pad, hi + pad
@@ -331,11 +336,7 @@ def ssim_bounds(ref_values, tol: float = SSIM_TOLERANCE) -> tuple[float, float]:
     ValueError
         ``tol`` negative or not finite; no finite reference value.
     """
-    if not (np.isfinite(tol) and tol >= 0):
-        raise ValueError(f"tol must be a finite number >= 0, got {tol!r}")
-    v = _finite(ref_values)
-    if v.size == 0:
-        raise ValueError("no finite reference values to compare against")
+    v = _checked_reference(ref_values, "tol", tol)
     m = float(v.mean())
     return m - tol, m + tol
 
