@@ -16,7 +16,7 @@ each pixel's ray meets, as Kinect depth is, so it is exact: the renderer casts r
 (vectorised numpy), it does not rasterise; the blur and noise touch the colours only.
 
 Frame ``i`` is a pure function of ``(seed, i)``. Rendering one 640 x 480 frame on one core
-costs about 1.5 times one 512 x 512 colour SSIM: 45-65 ms on our shared 2-core machines,
+costs 1.5-2 times one 512 x 512 colour SSIM: 45-67 ms on our shared 2-core machines,
 whose speed drifts with their load (``benchmarks/rooms.py`` prints both). Shading runs in
 bands of rows that stay in the cache; whole-frame scratch maps are kept between frames.
 :data:`RENDERER_VERSION` changes whenever the pictures would; ``tests/test_sources.py`` pins
