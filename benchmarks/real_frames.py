@@ -15,8 +15,6 @@ realistic ranks the models on it as on the real frames; this prints both, and th
 from __future__ import annotations
 
 import argparse
-import os
-from pathlib import Path
 
 import numpy as np
 
@@ -47,8 +45,7 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=25)
     ap.add_argument("--rooms", type=int, default=40)
     ap.add_argument("--models", default="hazy,dcp,cap,aodnet")
-    default_ref = os.environ.get("HAZEBENCH_SHARED_DATA", str(Path(__file__).resolve().parents[2] / "shared" / "data"))
-    ap.add_argument("--reference", default=default_ref)
+    ap.add_argument("--reference", default=str(realism.default_reference_root()))
     args = ap.parse_args()
 
     lee = load_protocol("lee2020")

@@ -15,9 +15,7 @@ indoor photographs show (docs/realism.md).
 from __future__ import annotations
 
 import argparse
-import os
 import time
-from pathlib import Path
 
 from hazebench import realism
 from hazebench.protocol import load_protocol
@@ -28,8 +26,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--draws", type=int, default=10)
-    ap.add_argument("--reference", default=os.environ.get("HAZEBENCH_SHARED_DATA")
-                    or str(Path(__file__).resolve().parents[2] / "shared" / "data"))
+    ap.add_argument("--reference", default=str(realism.default_reference_root()))
     ap.add_argument("--per-frame", action="store_true", help="Also list every frame.")
     args = ap.parse_args()
 

@@ -17,7 +17,6 @@ under lee2020's haze.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import cv2
@@ -35,8 +34,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--size", default="480x640", help="HEIGHTxWIDTH")
-    default_ref = os.environ.get("HAZEBENCH_SHARED_DATA", str(Path(__file__).resolve().parents[2] / "shared" / "data"))
-    ap.add_argument("--reference", default=default_ref, help="the shared/data folder of real frames")
+    ap.add_argument("--reference", default=str(realism.default_reference_root()), help="the shared/data folder of real frames")
     ap.add_argument("--draws", type=int, default=8, help="haze draws per frame for the hazy-input SSIM")
     args = ap.parse_args()
     h, w = (int(x) for x in args.size.split("x"))

@@ -539,20 +539,18 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
     import datetime
 
     from hazebench import _io
-    from hazebench.harness import _git_commit
+    from hazebench.harness import git_commit
     from hazebench.progress import Progress
     from hazebench.protocol import load_protocol
-    from hazebench.realism import (SourceFrames, format_frames, format_table, realism_report, reference_frames,
-                                   write_histograms)
+    from hazebench.realism import (SourceFrames, default_reference_root, format_frames, format_table,
+                                   realism_report, reference_frames, write_histograms)
 
     if source_kind is None:
         source_kind = "nyu" if nyu else "folder" if folder else "rooms"
     protocol = load_protocol(protocol_name or _DEFAULT_PROTOCOL[source_kind])
     if source_kind == "rooms" and protocol.rooms is None:
         raise click.UsageError(f"protocol {protocol.name!r} has no [rooms] table: use --protocol rooms")
-    if reference_dir is None:
-        reference_dir = os.environ.get("HAZEBENCH_SHARED_DATA") or str(Path("..") / "shared" / "data")
-    ref_root = Path(reference_dir)
+    ref_root = Path(reference_dir) if reference_dir else default_reference_root()
     if not ref_root.is_dir():
         raise FileNotFoundError(f"reference folder not found: {ref_root} (the shared/data folder of real indoor "
                                 "frames: pass --reference DIR or set HAZEBENCH_SHARED_DATA)")
@@ -587,7 +585,7 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
         "reference_root": str(ref_root.resolve()),
         **report.as_dict(),
         "hazebench_version": __version__,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }
     _io.atomic_write_json(out_dir / "realism.json", record)

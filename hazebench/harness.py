@@ -257,7 +257,7 @@ def score_tuple(sample, pred: Prediction, scoring: dict[str, Any]) -> dict[str, 
 # -- provenance ----------------------------------------------------------------------------------
 
 
-def _git_commit() -> str | None:
+def git_commit() -> str | None:
     """The commit of hazebench's own checkout (an editable install), or None: a package
     installed into some other repository's folder must not report that repository."""
     here = Path(__file__).resolve().parent
@@ -475,7 +475,7 @@ def evaluate(
         "seconds_per_image": model_seconds / n,
         "harness_seconds_per_image": (total_seconds - model_seconds) / n,
         "hazebench_version": __version__,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_description(),
         "tuples_sha256": _io.sha256_file(out / "tuples.parquet"),

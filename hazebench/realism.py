@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import operator
+import os
 import re
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
@@ -44,7 +45,7 @@ from hazebench.metrics.image import ssim
 
 __all__ = [
     "STATISTICS", "STATISTIC_LABELS", "RealFrame", "frame_statistics", "hazy_input_ssim",
-    "reference_frames", "trim_black_border", "summarise", "haze_draws",
+    "reference_frames", "default_reference_root", "trim_black_border", "summarise", "haze_draws",
     "ROWS", "ROW_LABELS", "WIDEN", "SSIM_TOLERANCE", "FrameSet", "RealismReport", "SourceFrames",
     "measure_frames", "realism_report", "reference_bounds", "within_reference", "ssim_bounds",
     "close_to_reference", "format_table", "format_frames", "write_histograms",
@@ -251,6 +252,17 @@ def trim_black_border(rgb: np.ndarray, depth: np.ndarray | None, *, level: int =
         return rgb, depth
     win = np.s_[rows[0]: rows[-1] + 1, cols[0]: cols[-1] + 1]
     return rgb[win], (depth[win] if depth is not None else None)
+
+
+def default_reference_root() -> Path:
+    """Where the real frames are unless told: ``$HAZEBENCH_SHARED_DATA``, else ``../shared/data``
+    from the current folder, else the ``shared/data`` folder beside this checkout (the first of
+    the last two that exists; the first of them when neither does, for the error to name)."""
+    env = os.environ.get("HAZEBENCH_SHARED_DATA")
+    if env:
+        return Path(env)
+    candidates = [Path("..") / "shared" / "data", Path(__file__).resolve().parents[2] / "shared" / "data"]
+    return next((c for c in candidates if c.is_dir()), candidates[0])
 
 
 def reference_frames(root: str | Path) -> Iterator[RealFrame]:
@@ -566,7 +578,6 @@ def realism_report(frames: Iterable, reference: Iterable, protocol, *, draws: in
     RealismReport
     """
     params = haze_draws(protocol, draws)
-    n_ref = operator.length_hint(reference, 0)
     n_cand = operator.length_hint(frames, 0)
 
     def progress(offset, other):

@@ -26,14 +26,20 @@ TOL_SSIM_F32_MAP = 2e-4
 TOL_F32 = 2e-6
 
 
+def _require_dirs(paths, what: str) -> None:
+    """Skip, saying why, where a folder of ``../shared/data`` is missing; fail instead where
+    HAZEBENCH_REQUIRE_DATA is set (CI sets it: a missing folder is a failure there)."""
+    missing = [str(p) for p in paths if not p.is_dir()]
+    if not missing:
+        return
+    if os.environ.get("HAZEBENCH_REQUIRE_DATA"):
+        pytest.fail(f"HAZEBENCH_REQUIRE_DATA is set but {', '.join(missing)} does not exist")
+    pytest.skip(f"{what} not found at {', '.join(missing)} (the ../shared/data folder beside the "
+                "repository; set HAZEBENCH_SHARED_DATA to point elsewhere)")
+
+
 def require_shared() -> Path:
-    if not NYU_DENSE.is_dir():
-        if os.environ.get("HAZEBENCH_REQUIRE_DATA"):  # CI sets it: a missing folder is a failure there
-            pytest.fail(f"HAZEBENCH_REQUIRE_DATA is set but {NYU_DENSE} does not exist")
-        pytest.skip(
-            f"real NYU frames not found at {NYU_DENSE} (the ../shared/data folder beside the "
-            "repository; set HAZEBENCH_SHARED_DATA to point elsewhere)"
-        )
+    _require_dirs([NYU_DENSE], "real NYU frames")
     return NYU_DENSE
 
 
@@ -41,15 +47,7 @@ def require_shared_root() -> Path:
     """The whole ``../shared/data`` folder (every real frame under ``nyu/`` and the SOTS ground
     truth, as :func:`hazebench.realism.reference_frames` reads them); skips or fails as
     :func:`require_shared` does."""
-    needed = [SHARED_DATA / "nyu", SHARED_DATA / "synthetic_pairs" / "sots_indoor" / "gt"]
-    missing = [str(p) for p in needed if not p.is_dir()]
-    if missing:
-        if os.environ.get("HAZEBENCH_REQUIRE_DATA"):
-            pytest.fail(f"HAZEBENCH_REQUIRE_DATA is set but {', '.join(missing)} does not exist")
-        pytest.skip(
-            f"real frames not found at {', '.join(missing)} (the ../shared/data folder beside the "
-            "repository; set HAZEBENCH_SHARED_DATA to point elsewhere)"
-        )
+    _require_dirs([SHARED_DATA / "nyu", SHARED_DATA / "synthetic_pairs" / "sots_indoor" / "gt"], "real frames")
     return SHARED_DATA
 
 

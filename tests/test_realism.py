@@ -374,3 +374,22 @@ def test_cli_errors(tmp_path, monkeypatch):
     r = run(main, ["realism", "--source", "rooms", "--protocol", "lee2020", "--reference", str(ref)])
     assert r.exit_code == 2 and "protocol 'lee2020' has no [rooms] table" in r.output
     assert not (tmp_path / "o").exists()
+
+
+def test_hazy_input_ssim_is_what_evaluate_gives_the_hazy_baseline(tmp_path):
+    """Differential: the realism report's hazy-input SSIM of frame 0 under the protocol's first
+    draw equals the per-tuple ``ssim_dehazed`` that ``evaluate`` records for the ``hazy`` model
+    on tuple 00000_0 of a generated dataset (same haze, same resizes, same SSIM)."""
+    import pandas as pd
+
+    from hazebench.harness import evaluate
+    from hazebench.sources import RoomsSource
+    from tests.test_generate import small_rooms_dataset, small_rooms_protocol
+
+    data = small_rooms_dataset(tmp_path, train=2, test=1)
+    proto = load_protocol(small_rooms_protocol(tmp_path, train=2, test=1))
+    res = evaluate("hazy", data, split="train", out=tmp_path / "hazy")
+    tuples = pd.read_parquet(res.out / "tuples.parquet").set_index("tuple_id")
+    frame = RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size).read(0)
+    ours = realism.hazy_input_ssim([(frame.rgb, frame.depth)], proto, draws=1)[0, 0]
+    assert ours == pytest.approx(tuples.loc["00000_0", "ssim_dehazed"], abs=1e-7)

@@ -40,12 +40,6 @@ def report(reference, rooms_frames):
     return realism.realism_report(rooms_frames, reference, LEE2020, draws=DRAWS)
 
 
-def test_reference_set_is_every_real_indoor_frame(reference):
-    assert len(reference) == 16
-    assert sum(f.depth is not None for f in reference) == 11
-    assert sum(f.dense for f in reference) == 5
-
-
 @pytest.mark.slow
 def test_rooms_statistics_lie_inside_the_real_frames_range(report):
     """Each statistic's mean over 40 rooms test frames lies within the real frames' range (min

@@ -711,17 +711,16 @@ def _render(seed: int, index: int, size: tuple[int, int], band_rows: int) -> tup
     """
     scene = room_scene(seed, index)
     h, w = size
-    room_hi, cam, rot = list(scene.room_size), list(scene.camera), scene.rotation
-    boxes = [(list(lo), list(hi)) for lo, hi in scene.boxes]
+    cam, rot = scene.camera, scene.rotation
     ws = _workspace(size)
     d, inv = _directions(_rays(rot, size), ws["d"], ws["inv"])
     depth = np.empty((h, w), np.float32)
-    surf, normal_axis = _cast(depth, d, inv, room_hi, cam, boxes, _screen_windows(scene.boxes, cam, rot, size),
-                              scene.fronts, ws)
+    surf, normal_axis = _cast(depth, d, inv, scene.room_size, cam, scene.boxes,
+                              _screen_windows(scene.boxes, cam, rot, size), scene.fronts, ws)
     if not np.isfinite(depth.max()):  # max is inf or NaN where any value is
         raise SourceError(f"rooms renderer produced an infinite depth (seed {seed}, frame {index})")
     tables = _tables(scene)
-    direct, ambient = _light_maps(scene, depth, d, surf, normal_axis, tables, _vignette(size), ws["light"])
+    direct, ambient = _light_maps(scene, depth, d, surf, normal_axis, tables, ws["vignette"], ws["light"])
     texels = _texture_atlas()
     linear = ws["linear"]  # planes: every later step is per value
     for r0 in range(0, h, band_rows):
@@ -732,8 +731,9 @@ def _render(seed: int, index: int, size: tuple[int, int], band_rows: int) -> tup
 
 
 class _Workspaces(threading.local):
-    """Whole-frame scratch maps kept per frame size: fresh multi-megabyte arrays for every frame
-    cost more in page faults than the arithmetic done in them."""
+    """Whole-frame scratch maps kept per frame size, with the maps that depend on the size only
+    (vignetting, the noise field): fresh multi-megabyte arrays for every frame cost more in page
+    faults than the arithmetic done in them."""
 
     def __init__(self):
         self.by_size: dict[tuple[int, int], dict[str, Any]] = {}
@@ -757,6 +757,8 @@ def _workspace(size: tuple[int, int]) -> dict[str, Any]:
             "linear": np.empty((3, h, w), np.float32),
             "codes": [np.empty((3 * h, w), np.uint8) for _ in range(2)],
             "rgb": np.empty((h, w, 3), np.uint8),
+            "vignette": _vignette(size),
+            "noise": _noise_field(size),
         }
     return _workspaces.by_size[size]
 
@@ -906,19 +908,14 @@ def _light_maps(scene: RoomScene, depth: np.ndarray, d, surf: np.ndarray, normal
     return out[0], out[1]
 
 
-_vignette_cache: dict[tuple[int, int], np.ndarray] = {}
-
-
 def _vignette(size: tuple[int, int]) -> np.ndarray:
     """cos^4 falloff of a lens with the NYU camera's field of view, (H, W) float32."""
-    if size not in _vignette_cache:
-        h, w = size
-        fx, fy, cx, cy = camera_intrinsics(size)
-        x = (np.arange(w) + 0.5 - cx) / fx
-        y = (np.arange(h) + 0.5 - cy) / fy
-        r2 = x[None, :] ** 2 + y[:, None] ** 2
-        _vignette_cache[size] = (1.0 / (1.0 + r2) ** 2).astype(np.float32)
-    return _vignette_cache[size]
+    h, w = size
+    fx, fy, cx, cy = camera_intrinsics(size)
+    x = (np.arange(w) + 0.5 - cx) / fx
+    y = (np.arange(h) + 0.5 - cy) / fy
+    r2 = x[None, :] ** 2 + y[:, None] ** 2
+    return (1.0 / (1.0 + r2) ** 2).astype(np.float32)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -938,23 +935,29 @@ class _Tables:
 
 
 def _tables(scene: RoomScene) -> _Tables:
-    f = [np.zeros(256, np.float32) for _ in range(7)]
-    tex = np.zeros(256, np.intp)
-    alb = [np.zeros(256, np.float32) for _ in range(3)]
+    n = len(scene.materials)
     W, H, D = scene.room_size
-    for k, m in enumerate(scene.materials):
-        tex[k] = _T[m.texture] << (2 * _TEX_BITS)
-        f[0][k], f[1][k] = m.texels_per_metre
-        f[2][k], f[3][k] = m.offset
-        f[6][k] = m.emission
-        for c in range(3):
-            alb[c][k] = m.tint[c] * (1.0 if m.emission > 0 else scene.light_colour[c]) / 255.0
+    mats = scene.materials
+
+    def table(values, dtype=np.float32):
+        out = np.zeros(256, dtype)
+        out[:n] = values
+        return out
+
     # the room planes' extents along their in-plane axes (x walls: z, y; floor and ceiling:
     # x, z; z walls: x, y); boxes get a far one, so only the room's own planes darken them
-    f[4][:] = f[5][:] = 1e3
-    f[4][:6] = [D, D, W, W, W, W]
-    f[5][:6] = [H, H, D, D, H, H]
-    return _Tables(tex, *f, _face_light(scene), alb)
+    extent_u, extent_v = np.full(256, 1e3, np.float32), np.full(256, 1e3, np.float32)
+    extent_u[:6], extent_v[:6] = [D, D, W, W, W, W], [H, H, D, D, H, H]
+    return _Tables(
+        tex_base=table([_T[m.texture] << (2 * _TEX_BITS) for m in mats], np.intp),
+        tpm_u=table([m.texels_per_metre[0] for m in mats]), tpm_v=table([m.texels_per_metre[1] for m in mats]),
+        off_u=table([m.offset[0] for m in mats]), off_v=table([m.offset[1] for m in mats]),
+        extent_u=extent_u, extent_v=extent_v,
+        emission=table([m.emission for m in mats]),
+        face_light=_face_light(scene),
+        albedo=[table([m.tint[c] * (1.0 if m.emission > 0 else scene.light_colour[c]) / 255.0 for m in mats])
+                for c in range(3)],
+    )
 
 
 def _face_light(scene: RoomScene) -> np.ndarray:
@@ -1037,16 +1040,11 @@ def _edge_light(x: np.ndarray, extent: np.ndarray) -> np.ndarray:
     return e
 
 
-_noise_cache: dict[tuple[int, int], np.ndarray] = {}
-
-
 def _noise_field(size: tuple[int, int]) -> np.ndarray:
     """Unit Gaussian noise, flat float32 of 3 * (H + 32) * W values, fixed per size; a frame
     reads 3 * H * W of them from an offset."""
-    if size not in _noise_cache:
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([RENDERER_VERSION, 0xBEEF, *size])))
-        _noise_cache[size] = rng.standard_normal(3 * (size[0] + 32) * size[1], dtype=np.float32)
-    return _noise_cache[size]
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([RENDERER_VERSION, 0xBEEF, *size])))
+    return rng.standard_normal(3 * (size[0] + 32) * size[1], dtype=np.float32)
 
 
 def _tone_curve(black_level: float) -> np.ndarray:
@@ -1070,7 +1068,7 @@ def _camera_response(linear: np.ndarray, scene: RoomScene, ws) -> np.ndarray:
     planes *= np.float32(math.sqrt(gain))  # sqrt(gain x) = sqrt(gain) sqrt(x)
     oy, ox = scene.noise_offset
     start = (oy * w + ox) * 3
-    noise = _noise_field((h, w))[start: start + 3 * h * w].reshape(3 * h, w)
+    noise = ws["noise"][start: start + 3 * h * w].reshape(3 * h, w)
     cv2.scaleAdd(noise, scene.noise, planes, dst=planes)
     # (convertScaleAbs mirrors the few noisy values below 0; the black level sends them to 0)
     cv2.convertScaleAbs(planes, dst=ws["codes"][0], alpha=255.0)
