@@ -713,10 +713,12 @@ def _render(seed: int, index: int, size: tuple[int, int], band_rows: int) -> tup
     h, w = size
     cam, rot = scene.camera, scene.rotation
     ws = _workspace(size)
-    d, inv = _directions(_rays(rot, size), ws["d"], ws["inv"])
+    rays = _rays(rot, size)
+    d, inv = _directions(rays, ws["d"], ws["inv"])
     depth = np.empty((h, w), np.float32)
-    surf, normal_axis = _cast(depth, d, inv, scene.room_size, cam, scene.boxes,
-                              _screen_windows(scene.boxes, cam, rot, size), scene.fronts, ws)
+    windows = _screen_windows(scene.boxes, cam, rot, size)
+    surf, normal_axis = _cast(depth, d, inv, scene.room_size, cam, scene.boxes, windows,
+                              [_window_signs(rays, win) for win in windows], scene.fronts, ws)
     if not np.isfinite(depth.max()):  # max is inf or NaN where any value is
         raise SourceError(f"rooms renderer produced an infinite depth (seed {seed}, frame {index})")
     tables = _tables(scene)
@@ -763,6 +765,23 @@ def _workspace(size: tuple[int, int]) -> dict[str, Any]:
     return _workspaces.by_size[size]
 
 
+def _window_signs(rays, window) -> tuple[int, int, int]:
+    """Per axis, the sign every ray direction in the screen rectangle ``window`` has (+1, -1),
+    or 0 where they may differ. From the 1-d terms of :func:`_rays`, which are monotonic in
+    the column and the row (a rotation's coefficient times an increasing coordinate), so their
+    bounds over the rectangle are at its edges; with a margin far above float32 rounding, and
+    above the 1e-7 that :func:`_directions` puts in for directions near 0."""
+    r0, r1, c0, c1 = window
+    if r0 >= r1 or c0 >= c1:
+        return (0, 0, 0)
+    signs = []
+    for ru, rv, rc, _ in rays:
+        u0, u1, v0, v1 = float(ru[c0]), float(ru[c1 - 1]), float(rv[r0]), float(rv[r1 - 1])
+        low, high = min(u0, u1) + min(v0, v1) + float(rc), max(u0, u1) + max(v0, v1) + float(rc)
+        signs.append(1 if low > 1e-5 else -1 if high < -1e-5 else 0)
+    return tuple(signs)
+
+
 def _directions(rays, out_d=None, out_inv=None):
     """Per-pixel ray directions and their reciprocals (rays kept off 1 / 0), into ``out_d``
     and ``out_inv`` (lists of three maps) when given."""
@@ -779,11 +798,16 @@ def _directions(rays, out_d=None, out_inv=None):
     return d, [np.divide(np.float32(1.0), da, out=None if out_inv is None else out_inv[a]) for a, da in enumerate(d)]
 
 
-def _cast(t_out, d, inv, room_hi, cam, boxes, windows, fronts, ws):
+def _cast(t_out, d, inv, room_hi, cam, boxes, windows, signs, fronts, ws):
     """First hits of the rays: writes the z-depth into ``t_out``; returns the surface id (0-5
     room planes: x lo/hi walls, floor, ceiling, z lo/hi walls; 6 + k box k; then the boxes'
     front faces, ``fronts`` as in :class:`RoomScene`) and the hit plane's normal axis, as
-    uint8 maps of the workspace ``ws`` (every map here is one of its buffers: no page faults)."""
+    uint8 maps of the workspace ``ws`` (every map here is one of its buffers: no page faults).
+
+    ``windows`` are the boxes' screen rectangles, ``signs`` the signs of the rays' directions
+    there (:func:`_window_signs`): where a sign is known, the slab's near plane along that axis
+    is known too, and the two products need no min and max (a product with a positive number
+    keeps the order of its operands even after rounding, so the values are the same)."""
     planes, f32, u8, b8 = ws["planes"], ws["f32"], ws["u8"], ws["bool"]
     # Room: the ray starts inside, so it leaves through the nearest of the three far planes;
     # along each axis that is the plane ahead (the positive one of the two plane distances).
@@ -812,7 +836,7 @@ def _cast(t_out, d, inv, room_hi, cam, boxes, windows, fronts, ws):
 
     # Boxes: slab test, only over the box's screen rectangle, in views of flat scratch buffers.
     front_of = {k: (axis, sid) for k, axis, sid in fronts}
-    for k, ((lo, hi), (r0, r1, c0, c1)) in enumerate(zip(boxes, windows)):
+    for k, ((lo, hi), (r0, r1, c0, c1), sign) in enumerate(zip(boxes, windows, signs)):
         if r0 >= r1 or c0 >= c1:
             continue
         win = np.s_[r0:r1, c0:c1]
@@ -823,15 +847,19 @@ def _cast(t_out, d, inv, room_hi, cam, boxes, windows, fronts, ws):
         later, hit = (b8[i].reshape(-1)[:n].reshape(shape) for i in (4, 5))
         for a in range(3):
             ia = inv[a][win]
-            np.multiply(ia, np.float32(lo[a] - cam[a]), out=t1)
-            np.multiply(ia, np.float32(hi[a] - cam[a]), out=t2)
+            lo_a, hi_a = np.float32(lo[a] - cam[a]), np.float32(hi[a] - cam[a])
+            entry, leave = (tmin, tmax) if a == 0 else (near, t1)
+            if sign[a]:  # the near plane is lo for rays running in +a, else hi
+                np.multiply(ia, lo_a if sign[a] > 0 else hi_a, out=entry)
+                np.multiply(ia, hi_a if sign[a] > 0 else lo_a, out=leave)
+            else:
+                np.multiply(ia, lo_a, out=t1)
+                np.multiply(ia, hi_a, out=t2)
+                np.minimum(t1, t2, out=entry)
+                np.maximum(t1, t2, out=leave)
             if a == 0:
-                np.minimum(t1, t2, out=tmin)
-                np.maximum(t1, t2, out=tmax)
                 axis.fill(0)
                 continue
-            np.minimum(t1, t2, out=near)
-            np.maximum(t1, t2, out=t1)
             np.minimum(tmax, t1, out=tmax)
             np.greater(near, tmin, out=later)
             np.maximum(tmin, near, out=tmin)
@@ -930,7 +958,7 @@ class _Tables:
     extent_u: np.ndarray  # the room's size along the surface's first and second in-plane axes
     extent_v: np.ndarray
     emission: np.ndarray  # radiance of lights (0 elsewhere)
-    face_light: np.ndarray  # index 3 surface + normal axis: power max(0, n . (lamp - p)) of that face
+    face_light: list[np.ndarray]  # per normal axis: power max(0, n . (lamp - p)) of each surface's face
     albedo: list[np.ndarray]  # per channel: linear albedo times the light's colour / 255 (texels are 0..255)
 
 
@@ -954,7 +982,7 @@ def _tables(scene: RoomScene) -> _Tables:
         off_u=table([m.offset[0] for m in mats]), off_v=table([m.offset[1] for m in mats]),
         extent_u=extent_u, extent_v=extent_v,
         emission=table([m.emission for m in mats]),
-        face_light=_face_light(scene),
+        face_light=[np.ascontiguousarray(_face_light(scene)[a::3]) for a in range(3)],
         albedo=[table([m.tint[c] * (1.0 if m.emission > 0 else scene.light_colour[c]) / 255.0 for m in mats])
                 for c in range(3)],
     )
@@ -1007,9 +1035,9 @@ def _shade(out, depth, d, surf, normal_axis, direct, ambient, scene: RoomScene, 
     first += cv2.LUT(surf, tables.off_u)
     second *= cv2.LUT(surf, tables.tpm_v)
     second += cv2.LUT(surf, tables.off_v)
-    ju = first.astype(np.intp)  # intp: np.take would convert other index types, a copy per call
+    ju = first.astype(np.int32)  # |coordinate| < 2^31: texels per metre and offsets are far below 2^20
     ju &= _TEX - 1
-    jv = second.astype(np.intp)
+    jv = second.astype(np.int32)
     jv &= _TEX - 1
     jv <<= _TEX_BITS
     jv |= ju
@@ -1017,10 +1045,9 @@ def _shade(out, depth, d, surf, normal_axis, direct, ambient, scene: RoomScene, 
     texel = cv2.split(np.take(texels, jv).view(np.uint8).reshape(n_rows, w, 4))
 
     # the lamp's light: the face's n . (lamp - p) (:func:`_face_light`) times the rest
-    face = surf.astype(np.intp)
-    face *= 3
-    face += normal_axis
-    light = np.take(tables.face_light, face)
+    light = cv2.LUT(surf, tables.face_light[2])
+    np.copyto(light, cv2.LUT(surf, tables.face_light[0]), where=on0)
+    np.copyto(light, cv2.LUT(surf, tables.face_light[1]), where=on1)
     light *= direct
     light += ambient
     np.maximum(light, cv2.LUT(surf, tables.emission), out=light)  # lights glow, unlit
