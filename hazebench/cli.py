@@ -466,13 +466,11 @@ def demo(out, limit) -> None:
         bar.close()
     ready = [r["name"] for r in describe_registered() if not r["error"] and r["name"] not in ("joint", "rgbdepth")]
     board = out_dir / "leaderboard.csv"
-    result_dirs = []
-    for name in ready:
-        bar = Progress(f"demo: evaluate {name}", "tuples")
-        res = run_evaluate(name, data, out=out_dir / "results" / name, on_progress=bar.update)
-        bar.close()
+    results = _evaluate_side_by_side(run_evaluate, ready, data, out_dir / "results",
+                                     Progress(f"demo: evaluate {', '.join(ready)}", "tuples"))
+    for res in results:
         update_leaderboard(board, leaderboard_row(res.record))
-        result_dirs.append(res.out)
+    result_dirs = [res.out for res in results]
     from hazebench.report import comparison_grid
 
     grid = comparison_grid(result_dirs, out_dir / "grid.png", random=3, seed=0)
@@ -490,6 +488,35 @@ def demo(out, limit) -> None:
         click.echo("plot: " + ", ".join(map(str, plots)))
     except ImportError as exc:
         click.echo(f"(no plot: {exc})")
+
+
+def _evaluate_side_by_side(run_evaluate, names, data, out_dir, bar):
+    """Evaluate the models ``names`` on ``data``, two at a time on two cores or more (threads:
+    NumPy, OpenCV, zlib, hashing and torch let go of the interpreter while they work), with one
+    progress bar over all of them; their results in the order of ``names``."""
+    import concurrent.futures
+    import threading
+
+    from hazebench.dataset import open_dataset
+
+    total = len(names) * len(open_dataset(data, check_pixels=False).split("test"))
+    done, lock = dict.fromkeys(names, 0), threading.Lock()
+    bar.update(0, total)
+
+    def progress(name):
+        def update(k, _n):
+            with lock:
+                done[name] = k
+                bar.update(sum(done.values()), total)
+        return update
+
+    try:
+        with concurrent.futures.ThreadPoolExecutor(min(2, os.cpu_count() or 1)) as pool:
+            futures = [pool.submit(run_evaluate, name, data, out=out_dir / name, on_progress=progress(name))
+                       for name in names]
+            return [f.result() for f in futures]
+    finally:
+        bar.close()
 
 
 # -- realism --------------------------------------------------------------------------------

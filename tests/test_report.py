@@ -75,6 +75,15 @@ def test_demo_end_to_end(tmp_path):
     for name in ("leaderboard.csv", "leaderboard.parquet", "grid.png", "grid_depth.png", "ssim_vs_haze.png"):
         assert (tmp_path / "demo" / name).exists(), name
     assert "dcp" in result.output and "hazy" in result.output and "ssim_dehazed" in result.output
+    # the demo scores its models two at a time, in threads: each one's scores must be what a
+    # run of its own gives
+    import pandas as pd
+
+    for name in ("dcp", "aodnet"):
+        alone = evaluate(name, tmp_path / "demo" / "rooms", out=tmp_path / f"alone-{name}").out
+        side_by_side = tmp_path / "demo" / "results" / name
+        pd.testing.assert_frame_equal(pd.read_parquet(side_by_side / "tuples.parquet"),
+                                      pd.read_parquet(alone / "tuples.parquet"))
 
 
 # -- found in review: what is drawn must be what was scored -----------------------------------
