@@ -17,6 +17,7 @@ from pathlib import Path
 import click
 
 from hazebench import __version__
+from hazebench.store import FORMATS
 
 
 class _Group(click.Group):
@@ -143,7 +144,7 @@ def _open_source(kind: str, protocol, nyu, folder, depth_scale, depth_suffix, pa
 @click.option("--workers", type=click.IntRange(min=1), default=min(4, os.cpu_count() or 1), show_default=True,
               help="Processes making shards in parallel; the output does not depend on it.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run in --out (same arguments).")
-@click.option("--format", "fmt", type=click.Choice(["hdf5", "png"]), default="hdf5", show_default=True)
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default="hdf5", show_default=True)
 @click.option("--limit", type=click.IntRange(min=1), help="Only the first N frames of each split.")
 @click.option("--skip-bad", is_flag=True, help="Skip and list bad frames instead of stopping at the first.")
 @click.option("--frames-per-shard", type=click.IntRange(min=1), default=32, show_default=True,
@@ -439,7 +440,7 @@ def demo(out, limit) -> None:
     """The whole tool in one command: generate the built-in rooms test split, evaluate every
     model that needs no download or training, write a leaderboard, a comparison grid and a
     haze-density plot into OUT, and print the table and the paths."""
-    from hazebench.generate import PLAN_FILE, GenerateError
+    from hazebench.generate import GenerateError
     from hazebench.generate import generate as run_generate
     from hazebench.harness import evaluate as run_evaluate
     from hazebench.leaderboard import format_table, leaderboard_row, read_leaderboard, update_leaderboard
@@ -447,6 +448,7 @@ def demo(out, limit) -> None:
     from hazebench.progress import Progress
     from hazebench.protocol import load_protocol
     from hazebench.sources import RoomsSource
+    from hazebench.store import PLAN_FILE
 
     out_dir = Path(out)
     proto = load_protocol("rooms")

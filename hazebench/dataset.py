@@ -22,10 +22,9 @@ from typing import Any
 import cv2
 import h5py
 import numpy as np
-from isal import isal_zlib
 
-from hazebench import _io, physics
-from hazebench.generate import DATASET_FORMAT_VERSION, PLAN_FILE
+from hazebench import _io, physics, store
+from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
 
 __all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION", "resize_depth", "resize_unit"]
 
@@ -100,7 +99,9 @@ class HazyDataset:
         version = self.info.get("hazebench_dataset")
         if version != DATASET_FORMAT_VERSION:
             raise DatasetError(
-                f"{path}: dataset format version {version!r}; this hazebench reads version {DATASET_FORMAT_VERSION}"
+                f"{path}: dataset format version {version!r}; this hazebench reads version {DATASET_FORMAT_VERSION} "
+                "only: regenerate the dataset with `hazebench generate` (the same protocol and source give the same "
+                "tuples and the same fingerprint)"
             )
         m = self.info["manifest"]
         manifest_path = path / m["path"]
@@ -184,31 +185,6 @@ def resize_depth(depth: np.ndarray, size: tuple[int, int], interpolation: int) -
     return out
 
 
-# uint8 -> float32 in [0, 1]: the 256 values of ``v.astype(float32) / float32(255)``, applied
-# in one pass (the same bits, about 3x faster than converting and dividing)
-_UNIT_LUT = np.arange(256, dtype=np.float32) / np.float32(255.0)
-
-
-def _read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
-    """Row ``row`` of a one-image-per-chunk dataset, inflated with ISA-L (several times faster
-    than HDF5's zlib); falls back to h5py for any other layout. A damaged chunk raises
-    :class:`DatasetError` naming the file, the dataset and the row."""
-    shape = ds.shape[1:]
-    try:
-        if ds.chunks == (1, *shape) and ds.compression == "gzip" and ds.scaleoffset is None and not ds.fletcher32:
-            mask, raw = ds.id.read_direct_chunk((int(row),) + (0,) * len(shape))
-            if mask == 0:
-                data = isal_zlib.decompress(raw)
-                if ds.shuffle:
-                    size = ds.dtype.itemsize
-                    data = np.frombuffer(data, np.uint8).reshape(size, -1).T.tobytes()
-                return np.frombuffer(data, ds.dtype).reshape(shape).copy()
-        return ds[int(row)]
-    except (isal_zlib.error, ValueError, OSError) as exc:  # bad deflate stream or checksum, wrong length
-        raise DatasetError(f"{ds.file.filename}: {ds.name.lstrip('/')} row {row} cannot be read, the file is "
-                           f"damaged ({exc}); regenerate the dataset or restore the file") from None
-
-
 class SplitView(Sequence):
     """Indexable tuples of one split; ``view[i]`` is a :class:`Sample`."""
 
@@ -224,12 +200,10 @@ class SplitView(Sequence):
     def __len__(self) -> int:
         return len(self.rows)
 
-    def _check_frame(self, r, clear: np.ndarray, depth: np.ndarray) -> None:
-        if not self.ds.check_pixels:
-            return
-        for what, arr, expected in (("clear image", clear, r.clear_sha256), ("depth", depth, r.depth_sha256)):
-            if _io.sha256_array(arr) != expected:
-                raise DatasetError(f"{self.ds.path}: {what} of frame {r.frame} does not match its checksum")
+    def _check(self, what: str, arr: np.ndarray, expected: str) -> None:
+        """An array read back against its checksum in the manifest (when checking pixels)."""
+        if self.ds.check_pixels and _io.sha256_array(arr) != expected:
+            raise DatasetError(f"{self.ds.path}: {what} does not match its checksum")
 
     def __getstate__(self):
         # open HDF5 files cannot be pickled (DataLoader workers started by spawn): reopen there
@@ -246,30 +220,31 @@ class SplitView(Sequence):
 
     def _read(self, r) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         if self.ds.format == "hdf5":
-            f = self._h5(r.file)
-            key = (r.file, int(r.frame_row))
-            if self._frame_cache[0] != key:  # the draws of a frame are consecutive: read it once
-                clear, depth = _read_chunk(f["clear"], r.frame_row), _read_chunk(f["depth"], r.frame_row)
-                self._check_frame(r, clear, depth)
-                self._frame_cache = (key, (clear, depth))
-            clear, depth = self._frame_cache[1]
-            # clear is converted (copied) by the caller; depth is handed out, so copy it
-            return _read_chunk(f["hazy"], r.row), clear, depth.copy(), None
-        base = self.ds.path / self.name
-
-        def png(sub, name):
-            img = cv2.imread(str(base / sub / name), cv2.IMREAD_UNCHANGED)
-            if img is None:
-                raise DatasetError(f"{base / sub / name} cannot be read")
-            return img
-
-        hazy = cv2.cvtColor(png("hazy", f"{r.frame}_{r.draw}.png"), cv2.COLOR_BGR2RGB)
-        clear = cv2.cvtColor(png("clear", f"{r.frame}.png"), cv2.COLOR_BGR2RGB)
-        if self.ds.check_pixels and _io.sha256_array(clear) != r.clear_sha256:
-            raise DatasetError(f"{self.ds.path}: clear image of frame {r.frame} does not match its checksum")
-        depth = png("depth", f"{r.frame}.png").astype(np.float32) / np.float32(1000.0)
-        t = png("transmission", f"{r.frame}_{r.draw}.png").astype(np.float32) / np.float32(65535.0)
-        return hazy, clear, depth, t
+            try:
+                key = (r.clear_file, int(r.frame_row))
+                if self._frame_cache[0] != key:  # the draws of a frame are consecutive: read it once
+                    clear = store.read_chunk(self._h5(r.clear_file)["clear"], r.frame_row)
+                    depth = store.read_chunk(self._h5(r.depth_file)["depth"], r.frame_row)
+                    self._check(f"clear image of frame {r.frame}", clear, r.clear_sha256)
+                    self._check(f"depth of frame {r.frame}", depth, r.stored_depth_sha256)
+                    self._frame_cache = (key, (clear, depth))
+                clear, depth = self._frame_cache[1]
+                # clear is converted (copied) by the caller; depth is handed out, so copy it
+                return store.read_chunk(self._h5(r.file)["hazy"], r.row), clear, depth.copy(), None
+            except store.StoreError as exc:
+                raise DatasetError(str(exc)) from None
+        root = self.ds.path
+        try:
+            hazy = store.read_png(root / r.file, colour=True)
+            clear = store.read_png(root / r.clear_file, colour=True)
+            depth_mm = store.read_png(root / r.depth_file, colour=False)
+            t16 = store.read_png(root / r.transmission_file, colour=False)
+        except store.StoreError as exc:
+            raise DatasetError(str(exc)) from None
+        self._check(f"clear image of frame {r.frame}", clear, r.clear_sha256)
+        self._check(f"depth of frame {r.frame}", depth_mm, r.stored_depth_sha256)
+        self._check(f"transmission of tuple {r.tuple_id}", t16, r.transmission_sha256)
+        return hazy, clear, store.depth_from_png(depth_mm), store.transmission_from_png(t16)
 
     def __getitem__(self, i):
         if isinstance(i, slice):
@@ -278,12 +253,11 @@ class SplitView(Sequence):
             raise IndexError(f"split {self.name!r} has {len(self)} tuples, index {i} is out of range")
         r = self.rows.iloc[i]
         hazy8, clear8, depth, t = self._read(r)
-        if self.ds.check_pixels and _io.sha256_array(hazy8) != r.hazy_sha256:
-            raise DatasetError(f"{self.ds.path}: hazy image of tuple {r.tuple_id} does not match its checksum")
+        self._check(f"hazy image of tuple {r.tuple_id}", hazy8, r.hazy_sha256)
         if t is None:  # HDF5: recomputed exactly as the generator made it
             t = physics.transmission(depth, beta=float(r.beta), dtype=np.float64).astype(np.float32)
-        hazy = cv2.LUT(hazy8, _UNIT_LUT)
-        clear = cv2.LUT(clear8, _UNIT_LUT)
+        hazy = store.unit_from_uint8(hazy8)
+        clear = store.unit_from_uint8(clear8)
         if self.size is not None:
             hazy = resize_unit(hazy, self.size, self._image_interp)
             clear = resize_unit(clear, self.size, self._image_interp)

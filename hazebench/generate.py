@@ -37,9 +37,10 @@ import h5py
 import numpy as np
 from isal import isal_zlib
 
-from hazebench import __version__, _io, physics
+from hazebench import __version__, _io, physics, store
 from hazebench.protocol import Protocol
 from hazebench.sources.base import Frame, Source, SourceError
+from hazebench.store import DATASET_FORMAT_VERSION, FORMATS, PLAN_FILE, file_entry, shard_stem
 
 __all__ = [
     "generate",
@@ -47,15 +48,9 @@ __all__ = [
     "GenerateError",
     "BadFrameError",
     "GenerateSummary",
-    "FORMATS",
-    "DATASET_FORMAT_VERSION",
 ]
 
-DATASET_FORMAT_VERSION = 1
-FORMATS = ("hdf5", "png")
-PLAN_FILE = ".hazebench-generate.json"
 DEFAULT_FRAMES_PER_SHARD = 32
-GZIP_LEVEL = 1  # ISA-L's fastest useful level; 8-bit hazy images shrink to about three quarters
 
 
 class GenerateError(ValueError):
@@ -110,10 +105,6 @@ class _ShardTask:
     source: Source
 
 
-def shard_stem(split: str, shard: int) -> str:
-    return f"{split}/shard-{shard:04d}"
-
-
 def _check_frame(frame: Frame) -> None:
     rgb, depth = frame.rgb, frame.depth
     label = f"frame {frame.index} ({frame.name})"
@@ -127,80 +118,6 @@ def _check_frame(frame: Frame) -> None:
         raise BadFrameError(f"{label}: {exc}") from None
 
 
-def _deflate(data) -> bytes:
-    # ISA-L's deflate writes standard zlib streams (what HDF5's gzip filter reads) about 8x
-    # faster than zlib at level 1, for files about 7% larger.
-    return isal_zlib.compress(data, GZIP_LEVEL)
-
-
-def _byte_shuffle(arr: np.ndarray) -> bytes:
-    """HDF5's shuffle filter: byte k of every element together, for k = 0 .. itemsize - 1."""
-    return np.ascontiguousarray(arr.view(np.uint8).reshape(-1, arr.dtype.itemsize).T).tobytes()
-
-
-class _HDF5Writer:
-    """One shard file: frames' clear and depth once, every tuple's hazy image.
-
-    Images are chunked one per chunk with HDF5's gzip filter (and shuffle for depth), so
-    plain h5py reads them; the chunks are compressed here, in the worker, and written with
-    ``write_direct_chunk``. Arrays are resizable so that skipped bad frames leave no rows.
-    """
-
-    def __init__(self, path: Path, n_frames: int, n_tuples: int, shape: tuple[int, int], task: _ShardTask):
-        h, w = shape
-        self.f = h5py.File(path, "w", libver="earliest", track_order=False)
-        self.f.attrs["hazebench_format"] = DATASET_FORMAT_VERSION
-        self.f.attrs["protocol"] = task.protocol.name
-        self.f.attrs["protocol_version"] = task.protocol.version
-        self.f.attrs["split"] = task.split
-        self.f.attrs["shard"] = task.shard
-        gz = dict(compression="gzip", compression_opts=GZIP_LEVEL, track_times=False)
-        self.clear = self.f.create_dataset("clear", (n_frames, h, w, 3), np.uint8, chunks=(1, h, w, 3),
-                                           maxshape=(None, h, w, 3), **gz)
-        self.depth = self.f.create_dataset("depth", (n_frames, h, w), np.float32, chunks=(1, h, w),
-                                           maxshape=(None, h, w), shuffle=True, **gz)
-        self.hazy = self.f.create_dataset("hazy", (n_tuples, h, w, 3), np.uint8, chunks=(1, h, w, 3),
-                                          maxshape=(None, h, w, 3), **gz)
-        self.frame = np.zeros(n_frames, np.int64)
-        self.t_frame = np.zeros(n_tuples, np.int64)
-        self.t_row = np.zeros(n_tuples, np.int64)
-        self.t_draw = np.zeros(n_tuples, np.int64)
-        self.t_air = np.zeros((n_tuples, 3), np.float64)
-        self.t_beta = np.zeros(n_tuples, np.float64)
-
-    def add_frame(self, row: int, frame: Frame) -> None:
-        self.clear.id.write_direct_chunk((row, 0, 0, 0), _deflate(np.ascontiguousarray(frame.rgb)))
-        depth = np.ascontiguousarray(frame.depth, dtype=np.float32)
-        self.depth.id.write_direct_chunk((row, 0, 0), _deflate(_byte_shuffle(depth)))
-        self.frame[row] = frame.index
-
-    def add_tuple(self, i: int, row: int, frame: Frame, draw: int, air, beta, hazy8) -> None:
-        self.hazy.id.write_direct_chunk((i, 0, 0, 0), _deflate(hazy8))
-        self.t_frame[i], self.t_row[i], self.t_draw[i] = frame.index, row, draw
-        self.t_air[i], self.t_beta[i] = air, beta
-
-    def close(self, n_frames: int, n_tuples: int) -> None:
-        if n_frames < self.clear.shape[0]:  # bad frames were skipped
-            self.clear.resize(n_frames, axis=0)
-            self.depth.resize(n_frames, axis=0)
-            self.hazy.resize(n_tuples, axis=0)
-        kw = dict(track_times=False)
-        self.f.create_dataset("frame", data=self.frame[:n_frames], **kw)
-        self.f.create_dataset("tuple_frame", data=self.t_frame[:n_tuples], **kw)
-        self.f.create_dataset("tuple_row", data=self.t_row[:n_tuples], **kw)
-        self.f.create_dataset("draw", data=self.t_draw[:n_tuples], **kw)
-        self.f.create_dataset("airlight", data=self.t_air[:n_tuples], **kw)
-        self.f.create_dataset("beta", data=self.t_beta[:n_tuples], **kw)
-        self.f.close()
-
-
-def _png_bytes(img: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:  # pragma: no cover - OpenCV failure
-        raise GenerateError("PNG encoding failed")
-    return buf.tobytes()
-
-
 def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Make one shard and its record; returns the record."""
     out = Path(task.out)
@@ -209,7 +126,7 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
     (out / task.split).mkdir(parents=True, exist_ok=True)
     record: dict[str, Any] = {"split": task.split, "shard": task.shard, "frames": [], "skipped": [],
                               "tuples": [], "frame_info": [], "files": {}}
-    writer: _HDF5Writer | None = None
+    writer: store.HDF5Writer | None = None
     h5_final = out / f"{stem}.h5"
     h5_tmp = _io.temp_path_for(h5_final)
     shape = None
@@ -225,10 +142,10 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
                 if frame is None:
                     raise BadFrameError(f"frame {index}: {unreadable}")
                 _check_frame(frame)
-                if task.fmt == "png" and float(frame.depth.max()) * 1000 > 65535:
+                if task.fmt == "png" and float(frame.depth.max()) > store.PNG_DEPTH_LIMIT:
                     raise BadFrameError(
                         f"frame {frame.index} ({frame.name}) has depth up to {float(frame.depth.max()):.1f} m, beyond "
-                        "the 65.535 m a 16-bit millimetre PNG can hold: use --format hdf5"
+                        f"the {store.PNG_DEPTH_LIMIT} m a 16-bit millimetre PNG can hold: use --format hdf5"
                     )
             except BadFrameError as exc:
                 if not task.skip_bad:
@@ -239,15 +156,20 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
                 continue
             shape = frame.depth.shape
             if task.fmt == "hdf5" and writer is None:
-                writer = _HDF5Writer(h5_tmp, len(task.frames), len(task.frames) * draws, shape, task)
+                attrs = {"protocol": task.protocol.name, "protocol_version": task.protocol.version,
+                         "split": task.split, "shard": task.shard}
+                writer = store.HDF5Writer(h5_tmp, len(task.frames), len(task.frames) * draws, shape, attrs)
             depth_max = float(frame.depth.max())
             info = {"frame": frame.index, "name": frame.name, "row": n_frames,
                     "clear_sha256": _io.sha256_array(frame.rgb), "depth_sha256": _io.sha256_array(frame.depth),
                     "height": int(shape[0]), "width": int(shape[1]), "depth_max": depth_max}
             if writer is not None:
-                writer.add_frame(n_frames, frame)
+                writer.add_frame(n_frames, frame.index, frame.rgb, frame.depth)
+                info.update(clear_file=f"{stem}.h5", depth_file=f"{stem}.h5", stored_depth_sha256=info["depth_sha256"])
             else:
-                written_png += _write_png_frame(out, task.split, frame)
+                files, info["stored_depth_sha256"] = _write_png_frame(out, task.split, frame)
+                info.update(clear_file=str(files[0].relative_to(out)), depth_file=str(files[1].relative_to(out)))
+                written_png += files
             for draw in range(draws):
                 air, beta = draw_parameters(task.protocol, frame.index, draw)
                 try:
@@ -258,9 +180,12 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
                        "airlight": [float(a) for a in air], "beta": beta, "row": n_tuples, "frame_row": n_frames,
                        "hazy_sha256": _io.sha256_array(hazy8)}
                 if writer is not None:
-                    writer.add_tuple(n_tuples, n_frames, frame, draw, air, beta, hazy8)
+                    writer.add_tuple(n_tuples, n_frames, frame.index, draw, air, beta, hazy8)
+                    row.update(file=f"{stem}.h5", transmission_file=None, transmission_sha256=None)
                 else:
-                    written_png += _write_png_tuple(out, task.split, frame.index, draw, hazy8, t)
+                    files, row["transmission_sha256"] = _write_png_tuple(out, task.split, frame.index, draw, hazy8, t)
+                    row.update(file=str(files[0].relative_to(out)), transmission_file=str(files[1].relative_to(out)))
+                    written_png += files
                 record["tuples"].append(row)
                 n_tuples += 1
             record["frames"].append(frame.index)
@@ -272,9 +197,9 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
             writer.close(n_frames, n_tuples)
             writer = None
             os.replace(h5_tmp, h5_final)
-            record["files"][f"{stem}.h5"] = _file_entry(h5_final)
+            record["files"][f"{stem}.h5"] = file_entry(h5_final)
         for p in written_png:
-            record["files"][str(p.relative_to(out))] = _file_entry(p)
+            record["files"][str(p.relative_to(out))] = file_entry(p)
         record["format"] = task.fmt
         _io.atomic_write_json(out / f"{stem}.json", record)
         return record
@@ -287,30 +212,30 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
         task.source.close()
 
 
-def _file_entry(path: Path) -> dict[str, Any]:
-    return {"sha256": _io.sha256_file(path), "bytes": path.stat().st_size}
+def _write_png_frame(out: Path, split: str, frame: Frame) -> tuple[list[Path], str]:
+    """The frame's clear image and depth as PNGs; their paths and the stored depth's checksum
+    (depth beyond 65.535 m was refused in _run_shard)."""
+    depth_mm = store.depth_to_png(frame.depth)
+    files = [_write_png(out, store.png_path(split, "clear", frame.index), frame.rgb),
+             _write_png(out, store.png_path(split, "depth", frame.index), depth_mm)]
+    return files, _io.sha256_array(depth_mm)
 
 
-def _write_png_frame(out: Path, split: str, frame: Frame) -> list[Path]:
-    files = []  # depth beyond 65.535 m was refused in _run_shard
-    for sub, img in (("clear", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)),
-                     ("depth", np.rint(frame.depth.astype(np.float64) * 1000).astype(np.uint16))):
-        path = out / split / sub / f"{frame.index}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        _io.atomic_write_bytes(path, _png_bytes(img), durable=False)  # checksummed in the record
-        files.append(path)
-    return files
+def _write_png_tuple(out: Path, split: str, frame: int, draw: int, hazy8: np.ndarray,
+                     t: np.ndarray) -> tuple[list[Path], str]:
+    """A tuple's hazy image and transmission as PNGs; their paths and the stored
+    transmission's checksum."""
+    t16 = store.transmission_to_png(t)
+    files = [_write_png(out, store.png_path(split, "hazy", frame, draw), hazy8),
+             _write_png(out, store.png_path(split, "transmission", frame, draw), t16)]
+    return files, _io.sha256_array(t16)
 
 
-def _write_png_tuple(out: Path, split: str, frame: int, draw: int, hazy8: np.ndarray, t: np.ndarray) -> list[Path]:
-    files = []
-    for sub, img in (("hazy", cv2.cvtColor(hazy8, cv2.COLOR_RGB2BGR)),
-                     ("transmission", np.rint(t * 65535).astype(np.uint16))):
-        path = out / split / sub / f"{frame}_{draw}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        _io.atomic_write_bytes(path, _png_bytes(img), durable=False)  # checksummed in the record
-        files.append(path)
-    return files
+def _write_png(out: Path, rel: str, img: np.ndarray) -> Path:
+    path = out / rel
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _io.atomic_write_bytes(path, store.png_bytes(img), durable=False)  # checksummed in the record
+    return path
 
 
 # -- worker processes ----------------------------------------------------------------------------
@@ -332,12 +257,6 @@ def _worker_run(task: _ShardTask) -> dict[str, Any]:
 # -- the run ------------------------------------------------------------------------------------
 
 
-def _compression_id() -> str:
-    from importlib.metadata import version
-
-    return f"deflate level {GZIP_LEVEL} by isal {version('isal')}"
-
-
 def _plan(protocol: Protocol, source: Source, splits: Sequence[str], fmt: str, limit: int | None,
           skip_bad: bool, frames_per_shard: int) -> dict[str, Any]:
     frames = {}
@@ -352,7 +271,7 @@ def _plan(protocol: Protocol, source: Source, splits: Sequence[str], fmt: str, l
         "frames_per_shard": frames_per_shard,
         "skip_bad": skip_bad,
         "limit": limit,
-        "compression": _compression_id() if fmt == "hdf5" else None,
+        "compression": store.compression_id() if fmt == "hdf5" else None,
         "frames": frames,
     }
 
@@ -562,7 +481,7 @@ def _intact_record(out: Path, rec_path: Path) -> dict | None:
     removed (with any of its files) so that the shard is made again."""
     try:
         rec = json.loads(rec_path.read_text())
-        intact = all((out / rel).exists() and _file_entry(out / rel) == entry for rel, entry in rec["files"].items())
+        intact = all((out / rel).exists() and file_entry(out / rel) == entry for rel, entry in rec["files"].items())
     except (OSError, ValueError, KeyError, TypeError):
         rec, intact = None, False
     if intact:
@@ -619,7 +538,6 @@ def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, r
     split_stats: dict[str, dict[str, Any]] = {}
     for split, k, _ in shards:
         rec = records[(split, k)]
-        stem = shard_stem(split, k)
         info_by_frame = {fi["frame"]: fi for fi in rec["frame_info"]}
         for t in rec["tuples"]:
             fi = info_by_frame[t["frame"]]
@@ -629,9 +547,10 @@ def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, r
                 "draw": t["draw"], "airlight": air[0] if air[0] == air[1] == air[2] else math.fsum(air) / 3, "airlight_r": air[0], "airlight_g": air[1],
                 "airlight_b": air[2], "beta": t["beta"], "depth_max": fi["depth_max"],
                 "height": fi["height"], "width": fi["width"],
-                "file": f"{stem}.h5" if plan["format"] == "hdf5" else f"{split}/hazy/{t['frame']}_{t['draw']}.png",
-                "row": t["row"], "frame_row": t["frame_row"],
+                "file": t["file"], "clear_file": fi["clear_file"], "depth_file": fi["depth_file"],
+                "transmission_file": t["transmission_file"], "row": t["row"], "frame_row": t["frame_row"],
                 "hazy_sha256": t["hazy_sha256"], "clear_sha256": fi["clear_sha256"], "depth_sha256": fi["depth_sha256"],
+                "stored_depth_sha256": fi["stored_depth_sha256"], "transmission_sha256": t["transmission_sha256"],
             })
         frames_info += rec["frame_info"]
         skipped += [dict(s, split=split) for s in rec["skipped"]]
@@ -650,7 +569,7 @@ def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, r
     source_fp = hashlib.sha256(
         json.dumps([[fi["frame"], fi["clear_sha256"], fi["depth_sha256"]] for fi in frames_info]).encode()
     ).hexdigest()
-    fingerprint = dataset_fingerprint(manifest)
+    fingerprint = store.dataset_fingerprint(manifest)
     info = {
         "hazebench_dataset": DATASET_FORMAT_VERSION,
         "format": plan["format"],
@@ -662,21 +581,10 @@ def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, r
         "hazebench_version": __version__,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "plan": plan,
-        "manifest": {"path": "manifest.parquet", **_file_entry(manifest_path)},
+        "manifest": {"path": "manifest.parquet", **file_entry(manifest_path)},
         "files": dict(sorted(files.items())),
     }
     _io.atomic_write_json(out / "dataset.json", info)  # last: its presence means complete
     (out / PLAN_FILE).unlink()
     total_bytes = sum(f["bytes"] for f in files.values()) + info["manifest"]["bytes"]
     return GenerateSummary(out, len(rows), len(frames_info), skipped, time.perf_counter() - t0, total_bytes, False)
-
-
-def dataset_fingerprint(manifest) -> str:
-    """A content checksum of a dataset: every tuple's id, haze parameters and pixel checksums,
-    independent of the storage format and of library versions that write the files."""
-    cols = ["tuple_id", "split", "frame", "draw", "airlight_r", "airlight_g", "airlight_b", "beta",
-            "hazy_sha256", "clear_sha256", "depth_sha256"]
-    ordered = manifest.sort_values("tuple_id")
-    rows = zip(*(ordered[c].tolist() for c in cols))
-    payload = json.dumps([[repr(v) if isinstance(v, float) else v for v in r] for r in rows])
-    return hashlib.sha256(payload.encode()).hexdigest()

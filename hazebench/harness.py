@@ -487,7 +487,7 @@ def evaluate(
 def scored_fingerprint(rows) -> str:
     """sha256 over the scored tuples (id, haze parameters, pixel checksums): equal exactly when
     two runs scored the same tuples of the same data, whatever else their datasets held."""
-    from hazebench.generate import dataset_fingerprint
+    from hazebench.store import dataset_fingerprint
 
     return dataset_fingerprint(rows)
 

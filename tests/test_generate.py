@@ -518,12 +518,52 @@ def test_split_view_pickles_after_reading(tmp_path):
     np.testing.assert_array_equal(clone[0].hazy, first.hazy)
 
 
-def test_reader_checks_each_frames_clear_and_depth(tmp_path):
+@pytest.mark.parametrize("fmt", ["hdf5", "png"])
+def test_reader_checks_every_stored_array(tmp_path, fmt):
+    """Each array a tuple is read from has its checksum in the manifest, the PNG depth (in
+    millimetres) and transmission (16-bit) included, and each is checked on reading."""
+    summary, _ = rooms_run(tmp_path, fmt=fmt)
+    columns = ["clear_sha256", "stored_depth_sha256", "hazy_sha256"] + (["transmission_sha256"] if fmt == "png" else [])
+    for column, what in zip(columns, ["clear image of frame 6", "depth of frame 6", "hazy image of tuple 00006_0",
+                                      "transmission of tuple 00006_0"]):
+        ds = open_dataset(summary.out)
+        assert ds["test"][0].frame == 6
+        ds.manifest.loc[ds.manifest.frame == 6, column] = "0" * 64
+        with pytest.raises(DatasetError, match=rf"{what} does not match its checksum"):
+            ds["test"][0]
+    rows = open_dataset(summary.out).manifest
+    if fmt == "hdf5":  # the float32 depth is what is stored; the transmission is recomputed
+        assert (rows.stored_depth_sha256 == rows.depth_sha256).all() and rows.transmission_sha256.isna().all()
+    else:
+        assert (rows.stored_depth_sha256 != rows.depth_sha256).all() and rows.transmission_sha256.notna().all()
+
+
+def test_reader_reads_where_the_manifest_says(tmp_path):
+    """The manifest's file columns, not a naming convention, say where a tuple's images are."""
+    summary, _ = rooms_run(tmp_path, fmt="png")
+    view = open_dataset(summary.out)["test"]
+    first = view[0]
+    r = view.rows.iloc[0].copy()
+    assert (r.file, r.clear_file, r.depth_file, r.transmission_file) == (
+        "test/hazy/6_0.png", "test/clear/6.png", "test/depth/6.png", "test/transmission/6_0.png")
+    moved = summary.out / "elsewhere"
+    moved.mkdir()
+    for column in ("file", "clear_file", "depth_file", "transmission_file"):
+        (summary.out / r[column]).rename(moved / f"{column}.png")
+        view.rows.loc[0, column] = f"elsewhere/{column}.png"
+    again = view[0]
+    for name in ("hazy", "clear", "depth", "transmission"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
+
+
+def test_a_dataset_of_format_1_is_refused_saying_so(tmp_path):
     summary, _ = rooms_run(tmp_path)
-    ds = open_dataset(summary.out)
-    ds.manifest.loc[ds.manifest.frame == 6, "depth_sha256"] = "0" * 64
-    with pytest.raises(DatasetError, match=r"depth of frame 6 does not match its checksum"):
-        ds["test"][0]
+    info = json.loads((summary.out / "dataset.json").read_text())
+    info["hazebench_dataset"] = 1
+    (summary.out / "dataset.json").write_text(json.dumps(info))
+    with pytest.raises(DatasetError, match=r"dataset format version 1; this hazebench reads version 2 only: "
+                                           r"regenerate the dataset with `hazebench generate`"):
+        open_dataset(summary.out)
 
 
 @pytest.mark.slow

@@ -1,0 +1,237 @@
+"""The on-disk format of a generated dataset, in one place: what ``hazebench generate``
+writes and what :mod:`hazebench.dataset` reads.
+
+A dataset folder holds ``dataset.json`` (written last: its presence means complete), a
+``manifest.parquet`` with one row per hazy tuple, and the data files of one of two formats:
+
+- ``hdf5``: one file per shard of frames, ``SPLIT/shard-NNNN.h5``, with the datasets
+  ``clear`` (N, H, W, 3) uint8, ``depth`` (N, H, W) float32 metres (byte-shuffled) and
+  ``hazy`` (M, H, W, 3) uint8, one image per gzip chunk, plus the per-row index arrays;
+  the transmission is not stored but recomputed from depth and beta exactly as made.
+- ``png``: ``SPLIT/clear/FRAME.png`` (8-bit colour), ``SPLIT/depth/FRAME.png`` (16-bit,
+  millimetres: depth x 1000, so at most 65.535 m), ``SPLIT/hazy/FRAME_DRAW.png`` and
+  ``SPLIT/transmission/FRAME_DRAW.png`` (16-bit, t x 65535).
+
+Every manifest row names the files its arrays are in (``file`` for the hazy image, then
+``clear_file``, ``depth_file``, ``transmission_file``; the reader reads where they say) and
+the SHA-256 of every stored array as decoded (``hazy_sha256``, ``clear_sha256``;
+``depth_sha256`` of the float32 depth the source gave; ``stored_depth_sha256`` and
+``transmission_sha256`` of the arrays as stored, which for HDF5 are the float32 depth and
+none). Format version 1 (hazebench 0.x before this module) had neither the file columns for
+PNG's other images nor the stored checksums; it is refused with a message to regenerate.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import cv2
+import h5py
+import numpy as np
+from isal import isal_zlib
+
+from hazebench import _io
+
+__all__ = ["DATASET_FORMAT_VERSION", "FORMATS", "PLAN_FILE", "GZIP_LEVEL", "DEPTH_PNG_SCALE",
+           "TRANSMISSION_PNG_SCALE", "FINGERPRINT_COLUMNS", "dataset_fingerprint", "StoreError"]
+
+DATASET_FORMAT_VERSION = 2
+FORMATS = ("hdf5", "png")
+PLAN_FILE = ".hazebench-generate.json"  # an unfinished generation's plan, next to its shards
+GZIP_LEVEL = 1  # ISA-L's fastest useful level; 8-bit hazy images shrink to about three quarters
+DEPTH_PNG_SCALE = 1000  # 16-bit PNG depth is in millimetres
+PNG_DEPTH_LIMIT = 65535 / DEPTH_PNG_SCALE  # metres: the deepest a 16-bit millimetre PNG holds
+TRANSMISSION_PNG_SCALE = 65535  # 16-bit PNG transmission: t x 65535, rounded
+# the columns that say what a dataset holds, whatever it is stored in (dataset_fingerprint)
+FINGERPRINT_COLUMNS = ("tuple_id", "split", "frame", "draw", "airlight_r", "airlight_g", "airlight_b", "beta",
+                       "hazy_sha256", "clear_sha256", "depth_sha256")
+
+
+class StoreError(ValueError):
+    """A stored file that cannot be read back: damaged, or not what its name says."""
+
+
+# -- names ----------------------------------------------------------------------------------
+
+
+def shard_stem(split: str, shard: int) -> str:
+    """``SPLIT/shard-NNNN``: the shard's HDF5 file and its record, less the suffix."""
+    return f"{split}/shard-{shard:04d}"
+
+
+def png_path(split: str, kind: str, frame: int, draw: int | None = None) -> str:
+    """Where a PNG dataset keeps an image, relative to the dataset folder: ``kind`` is
+    ``clear`` or ``depth`` (per frame) or ``hazy`` or ``transmission`` (per tuple)."""
+    per_tuple = kind in ("hazy", "transmission")
+    if per_tuple != (draw is not None) or kind not in ("clear", "depth", "hazy", "transmission"):
+        raise ValueError(f"no PNG path for kind {kind!r} with draw {draw!r}")
+    return f"{split}/{kind}/{frame}_{draw}.png" if per_tuple else f"{split}/{kind}/{frame}.png"
+
+
+def file_entry(path: Path) -> dict[str, Any]:
+    """A data file's entry in ``dataset.json``: its SHA-256 and size."""
+    return {"sha256": _io.sha256_file(path), "bytes": path.stat().st_size}
+
+
+def compression_id() -> str:
+    """The HDF5 chunks' compressor and its version, recorded in the plan."""
+    from importlib.metadata import version
+
+    return f"deflate level {GZIP_LEVEL} by isal {version('isal')}"
+
+
+# -- arrays as stored ------------------------------------------------------------------------
+
+
+def depth_to_png(depth: np.ndarray) -> np.ndarray:
+    """Metres -> 16-bit millimetres, rounded (the caller has refused depth beyond 65.535 m)."""
+    return np.rint(depth.astype(np.float64) * DEPTH_PNG_SCALE).astype(np.uint16)
+
+
+def depth_from_png(mm: np.ndarray) -> np.ndarray:
+    return mm.astype(np.float32) / np.float32(DEPTH_PNG_SCALE)
+
+
+def transmission_to_png(t: np.ndarray) -> np.ndarray:
+    return np.rint(t * TRANSMISSION_PNG_SCALE).astype(np.uint16)
+
+
+def transmission_from_png(code: np.ndarray) -> np.ndarray:
+    return code.astype(np.float32) / np.float32(TRANSMISSION_PNG_SCALE)
+
+
+# uint8 -> float32 in [0, 1]: the 256 values of ``v.astype(float32) / float32(255)``, applied
+# in one pass (the same bits, about 3x faster than converting and dividing)
+_UNIT_LUT = np.arange(256, dtype=np.float32) / np.float32(255.0)
+
+
+def unit_from_uint8(img: np.ndarray) -> np.ndarray:
+    """An 8-bit image as float32 in [0, 1]."""
+    return cv2.LUT(img, _UNIT_LUT)
+
+
+def png_bytes(img: np.ndarray) -> bytes:
+    """PNG file bytes of an 8-bit RGB image (H, W, 3; stored as BGR, as PNG readers expect of
+    OpenCV) or a 16-bit map (H, W)."""
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:  # pragma: no cover - OpenCV failure
+        raise StoreError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def read_png(path: Path, colour: bool) -> np.ndarray:
+    """A PNG written by :func:`png_bytes`: RGB uint8 (``colour``) or the 16-bit map."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise StoreError(f"{path} cannot be read")
+    if colour != (img.ndim == 3):
+        raise StoreError(f"{path} holds a {'colour' if img.ndim == 3 else 'one-channel'} image where a "
+                         f"{'colour' if colour else 'one-channel'} one belongs")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if colour else img
+
+
+def deflate(data) -> bytes:
+    # ISA-L's deflate writes standard zlib streams (what HDF5's gzip filter reads) about 8x
+    # faster than zlib at level 1, for files about 7% larger.
+    return isal_zlib.compress(data, GZIP_LEVEL)
+
+
+def byte_shuffle(arr: np.ndarray) -> bytes:
+    """HDF5's shuffle filter: byte k of every element together, for k = 0 .. itemsize - 1."""
+    return np.ascontiguousarray(arr.view(np.uint8).reshape(-1, arr.dtype.itemsize).T).tobytes()
+
+
+def byte_unshuffle(data: bytes, itemsize: int) -> bytes:
+    """The inverse of :func:`byte_shuffle`."""
+    return np.frombuffer(data, np.uint8).reshape(itemsize, -1).T.tobytes()
+
+
+class HDF5Writer:
+    """One shard file: frames' clear and depth once, every tuple's hazy image.
+
+    Images are chunked one per chunk with HDF5's gzip filter (and shuffle for depth), so
+    plain h5py reads them; the chunks are compressed here, in the worker, and written with
+    ``write_direct_chunk``. Arrays are resizable so that skipped bad frames leave no rows.
+    ``attrs`` (protocol, split, shard) go on the file beside the format version.
+    """
+
+    def __init__(self, path: Path, n_frames: int, n_tuples: int, shape: tuple[int, int], attrs: dict[str, Any]):
+        h, w = shape
+        self.f = h5py.File(path, "w", libver="earliest", track_order=False)
+        self.f.attrs["hazebench_format"] = DATASET_FORMAT_VERSION
+        for k, v in attrs.items():
+            self.f.attrs[k] = v
+        gz = dict(compression="gzip", compression_opts=GZIP_LEVEL, track_times=False)
+        self.clear = self.f.create_dataset("clear", (n_frames, h, w, 3), np.uint8, chunks=(1, h, w, 3),
+                                           maxshape=(None, h, w, 3), **gz)
+        self.depth = self.f.create_dataset("depth", (n_frames, h, w), np.float32, chunks=(1, h, w),
+                                           maxshape=(None, h, w), shuffle=True, **gz)
+        self.hazy = self.f.create_dataset("hazy", (n_tuples, h, w, 3), np.uint8, chunks=(1, h, w, 3),
+                                          maxshape=(None, h, w, 3), **gz)
+        self.frame = np.zeros(n_frames, np.int64)
+        self.t_frame = np.zeros(n_tuples, np.int64)
+        self.t_row = np.zeros(n_tuples, np.int64)
+        self.t_draw = np.zeros(n_tuples, np.int64)
+        self.t_air = np.zeros((n_tuples, 3), np.float64)
+        self.t_beta = np.zeros(n_tuples, np.float64)
+
+    def add_frame(self, row: int, index: int, rgb: np.ndarray, depth: np.ndarray) -> None:
+        self.clear.id.write_direct_chunk((row, 0, 0, 0), deflate(np.ascontiguousarray(rgb)))
+        depth = np.ascontiguousarray(depth, dtype=np.float32)
+        self.depth.id.write_direct_chunk((row, 0, 0), deflate(byte_shuffle(depth)))
+        self.frame[row] = index
+
+    def add_tuple(self, i: int, row: int, index: int, draw: int, air, beta, hazy8) -> None:
+        self.hazy.id.write_direct_chunk((i, 0, 0, 0), deflate(hazy8))
+        self.t_frame[i], self.t_row[i], self.t_draw[i] = index, row, draw
+        self.t_air[i], self.t_beta[i] = air, beta
+
+    def close(self, n_frames: int, n_tuples: int) -> None:
+        if n_frames < self.clear.shape[0]:  # bad frames were skipped
+            self.clear.resize(n_frames, axis=0)
+            self.depth.resize(n_frames, axis=0)
+            self.hazy.resize(n_tuples, axis=0)
+        kw = dict(track_times=False)
+        self.f.create_dataset("frame", data=self.frame[:n_frames], **kw)
+        self.f.create_dataset("tuple_frame", data=self.t_frame[:n_tuples], **kw)
+        self.f.create_dataset("tuple_row", data=self.t_row[:n_tuples], **kw)
+        self.f.create_dataset("draw", data=self.t_draw[:n_tuples], **kw)
+        self.f.create_dataset("airlight", data=self.t_air[:n_tuples], **kw)
+        self.f.create_dataset("beta", data=self.t_beta[:n_tuples], **kw)
+        self.f.close()
+
+
+def read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
+    """Row ``row`` of a one-image-per-chunk dataset, inflated with ISA-L (several times faster
+    than HDF5's zlib); falls back to h5py for any other layout. A damaged chunk raises
+    :class:`StoreError` naming the file, the dataset and the row."""
+    shape = ds.shape[1:]
+    try:
+        if ds.chunks == (1, *shape) and ds.compression == "gzip" and ds.scaleoffset is None and not ds.fletcher32:
+            mask, raw = ds.id.read_direct_chunk((int(row),) + (0,) * len(shape))
+            if mask == 0:
+                data = isal_zlib.decompress(raw)
+                if ds.shuffle:
+                    data = byte_unshuffle(data, ds.dtype.itemsize)
+                return np.frombuffer(data, ds.dtype).reshape(shape).copy()
+        return ds[int(row)]
+    except (isal_zlib.error, ValueError, OSError) as exc:  # bad deflate stream or checksum, wrong length
+        raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} row {row} cannot be read, the file is "
+                         f"damaged ({exc}); regenerate the dataset or restore the file") from None
+
+
+# -- the dataset's identity --------------------------------------------------------------------
+
+
+def dataset_fingerprint(manifest) -> str:
+    """A content checksum of a dataset: every tuple's id, haze parameters and pixel checksums,
+    independent of the storage format and of library versions that write the files."""
+    ordered = manifest.sort_values("tuple_id")
+    rows = zip(*(ordered[c].tolist() for c in FINGERPRINT_COLUMNS))
+    payload = json.dumps([[repr(v) if isinstance(v, float) else v for v in r] for r in rows])
+    return hashlib.sha256(payload.encode()).hexdigest()
