@@ -58,3 +58,49 @@ def test_models_list_without_torch_says_what_to_install():
         "assert r.exit_code == 2, r.output\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def _copy_checkout(dest):
+    """The code of this repository (not its data) copied to ``dest``: a second clone."""
+    import shutil
+    from pathlib import Path
+
+    repo = Path(hazebench.__file__).resolve().parents[1]
+    for name in ("hazebench", "protocols", "baselines"):
+        shutil.copytree(repo / name, dest / name, ignore=shutil.ignore_patterns("__pycache__", "*.pt"))
+    return repo
+
+
+def test_a_second_clone_imports_only_its_own_code(tmp_path):
+    """With hazebench installed (editable) from one clone, code run from another clone must
+    get that clone's protocols and baselines too, not the installed clone's."""
+    _copy_checkout(tmp_path)
+    marker = "name = 'marker'\n"
+    (tmp_path / "protocols" / "marker.toml").write_text(marker)
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1])\n"
+        "from pathlib import Path\n"
+        "import hazebench, hazebench.baselines.dcp, hazebench.baselines.joint, hazebench.protocol\n"
+        "root = Path(sys.argv[1]).resolve()\n"
+        "for m in (hazebench, hazebench.baselines.dcp, hazebench.baselines.joint):\n"
+        "    assert Path(m.__file__).resolve().is_relative_to(root), m.__file__\n"
+        "assert hazebench.protocol.PROTOCOL_DIR.resolve() == root / 'protocols', hazebench.protocol.PROTOCOL_DIR\n"
+        "assert (hazebench.protocol.PROTOCOL_DIR / 'marker.toml').exists()\n"
+    )
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True, cwd=tmp_path)
+
+
+def test_a_source_checkout_imports_without_an_install(tmp_path):
+    """A checkout on sys.path, with no install's finder at all, imports the protocols and the
+    baselines from its own top-level folders."""
+    _copy_checkout(tmp_path)
+    code = (
+        "import sys\n"
+        "sys.meta_path[:] = [f for f in sys.meta_path if 'editable' not in type(f).__module__.lower()]\n"
+        "sys.path_hooks[:] = [h for h in sys.path_hooks if 'editable' not in getattr(h, '__module__', '').lower()]\n"
+        "sys.path.insert(0, sys.argv[1])\n"
+        "import hazebench.protocol, hazebench.baselines.cap\n"
+        "assert hazebench.protocol.load_protocol('lee2020').name == 'lee2020'\n"
+        "assert hazebench.baselines.cap.__file__.startswith(sys.argv[1])\n"
+    )
+    subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True, cwd=tmp_path)
