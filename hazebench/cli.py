@@ -17,6 +17,7 @@ from pathlib import Path
 import click
 
 from hazebench import __version__
+from hazebench.protocol import SOURCE_KINDS
 from hazebench.store import FORMATS
 
 
@@ -136,7 +137,7 @@ def _open_source(kind: str, protocol, nyu, folder, depth_scale, depth_suffix, pa
 @main.command()
 @click.option("--protocol", "protocol_name", metavar="NAME|PATH",
               help="Protocol name or .toml path [default: rooms, or lee2020 with --nyu, folder with --folder].")
-@click.option("--source", "source_kind", type=click.Choice(["nyu", "folder", "rooms"]),
+@click.option("--source", "source_kind", type=click.Choice(SOURCE_KINDS),
               help="Where frames come from [default: the protocol's].")
 @_source_files
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str), help="Dataset folder to write.")
@@ -538,7 +539,7 @@ def _realism_frames(protocol, source_kind: str, n_source: int, start: int | None
 
 
 @main.command()
-@click.option("--source", "source_kind", type=click.Choice(["rooms", "folder", "nyu"]),
+@click.option("--source", "source_kind", type=click.Choice(SOURCE_KINDS),
               help="Where the frames come from [default: rooms, or nyu with --nyu, folder with --folder].")
 @click.option("--protocol", "protocol_name", metavar="NAME|PATH",
               help="Whose haze and scoring [default: rooms, or lee2020 with --nyu, folder with --folder].")

@@ -24,16 +24,12 @@ import h5py
 import numpy as np
 
 from hazebench import _io, physics, store
+from hazebench.protocol import RESIZE_METHODS
 from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
 
 __all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION", "resize_depth", "resize_unit"]
 
-INTERPOLATION = {
-    "bilinear": cv2.INTER_LINEAR,
-    "area": cv2.INTER_AREA,
-    "nearest": cv2.INTER_NEAREST,
-    "bicubic": cv2.INTER_CUBIC,
-}
+INTERPOLATION = RESIZE_METHODS  # a resize method's name -> its OpenCV interpolation
 
 
 class DatasetError(ValueError):

@@ -22,7 +22,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import cv2
+
 from hazebench.physics import BETA_MAX
+from hazebench.sources import SOURCES
 
 __all__ = [
     "Protocol",
@@ -37,8 +40,14 @@ __all__ = [
 ]
 
 PROTOCOL_DIR = Path(str(importlib.resources.files("hazebench.protocols")))
-SOURCE_KINDS = ("nyu", "folder", "rooms")
-RESIZE_METHODS = ("bilinear", "area", "nearest", "bicubic")
+SOURCE_KINDS = tuple(SOURCES)  # the kinds of frame source a protocol may name
+# the resize methods a protocol may name, and the OpenCV interpolation each is
+RESIZE_METHODS = {
+    "bilinear": cv2.INTER_LINEAR,
+    "area": cv2.INTER_AREA,
+    "nearest": cv2.INTER_NEAREST,
+    "bicubic": cv2.INTER_CUBIC,
+}
 _SPLIT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 
 
@@ -111,6 +120,28 @@ class Protocol:
         d = {k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in d.items()}
         d["splits"] = {k: (list(v) if v is not None else "all") for k, v in self.splits.items()}
         return json.loads(json.dumps(d))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Protocol:
+        """The protocol that :meth:`as_dict` wrote (into ``dataset.json`` and run records),
+        typed again: ``Protocol.from_dict(p.as_dict()) == p``."""
+        def tuples(spec_cls, table):
+            names = {f.name for f in dataclasses.fields(spec_cls)}
+            if set(table) != names:
+                raise ProtocolError(f"protocol {d.get('name')!r} as recorded: {spec_cls.__name__} has keys "
+                                    f"{sorted(table)}, expected {sorted(names)}")
+            return spec_cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in table.items()})
+
+        try:
+            return cls(
+                name=d["name"], version=d["version"], description=d["description"], source=d["source"], seed=d["seed"],
+                haze=tuples(HazeSpec, d["haze"]), scoring=tuples(ScoringSpec, d["scoring"]),
+                splits={k: None if v == "all" else tuple(v) for k, v in d["splits"].items()},
+                rooms=tuples(RoomsSpec, d["rooms"]) if d.get("rooms") is not None else None,
+                path=d["path"], sha256=d["sha256"],
+            )
+        except KeyError as exc:
+            raise ProtocolError(f"protocol {d.get('name')!r} as recorded has no {exc.args[0]!r}") from None
 
     def frames(self, split: str, n_source: int | None = None) -> tuple[int, ...]:
         """The frame indices of ``split``; ``n_source`` resolves "all" and is checked against."""

@@ -170,3 +170,32 @@ def test_cli_error_is_one_line_and_exit_2():
 def test_cli_debug_shows_the_traceback():
     result = CliRunner().invoke(main, ["--debug", "protocols", "show", "nope"])
     assert result.exit_code != 0 and isinstance(result.exception, ProtocolError)
+
+
+def test_a_recorded_protocol_reads_back_typed():
+    """dataset.json and run records hold ``as_dict()``; ``from_dict`` gives the same Protocol."""
+    import json
+
+    from hazebench.protocol import Protocol
+
+    for name in builtin_protocols():
+        p = load_protocol(name)
+        assert Protocol.from_dict(p.as_dict()) == p
+        assert Protocol.from_dict(json.loads(json.dumps(p.as_dict()))).scoring.input_size == p.scoring.input_size
+    d = load_protocol("lee2020").as_dict()
+    d["scoring"]["extra"] = 1
+    with pytest.raises(ProtocolError, match=r"ScoringSpec has keys .*'extra'"):
+        Protocol.from_dict(d)
+    del d["haze"]
+    with pytest.raises(ProtocolError, match=r"as recorded has no 'haze'"):
+        Protocol.from_dict(d)
+
+
+def test_source_kinds_and_resize_methods_are_listed_once():
+    import cv2
+
+    from hazebench.protocol import RESIZE_METHODS, SOURCE_KINDS
+    from hazebench.sources import SOURCES
+
+    assert SOURCE_KINDS == tuple(SOURCES) == ("nyu", "folder", "rooms")
+    assert RESIZE_METHODS["bilinear"] == cv2.INTER_LINEAR and RESIZE_METHODS["nearest"] == cv2.INTER_NEAREST

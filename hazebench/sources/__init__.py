@@ -12,4 +12,7 @@ from hazebench.sources.folder import FolderSource
 from hazebench.sources.nyu import NYUSource, read_nyu_splits
 from hazebench.sources.rooms import RoomsSource
 
-__all__ = ["Frame", "Source", "SourceError", "FolderSource", "NYUSource", "RoomsSource", "read_nyu_splits"]
+__all__ = ["Frame", "Source", "SourceError", "FolderSource", "NYUSource", "RoomsSource", "read_nyu_splits", "SOURCES"]
+
+# every kind of source a protocol can name, and its class
+SOURCES: dict[str, type[Source]] = {"nyu": NYUSource, "folder": FolderSource, "rooms": RoomsSource}
