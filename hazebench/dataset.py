@@ -27,7 +27,8 @@ from hazebench import _io, physics, store
 from hazebench.protocol import RESIZE_METHODS
 from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
 
-__all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION", "resize_depth", "resize_unit"]
+__all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION", "resize_depth",
+           "resize_unit"]
 
 INTERPOLATION = RESIZE_METHODS  # a resize method's name -> its OpenCV interpolation
 

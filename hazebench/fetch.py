@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import http.client
 import os
-import socket
 import urllib.error
 import urllib.request
 from collections.abc import Callable
@@ -121,7 +120,7 @@ def download(
                         done += len(block)
                         if on_progress:
                             on_progress(done, total or done)
-            except (http.client.IncompleteRead, ConnectionError, socket.timeout, TimeoutError) as exc:
+            except (http.client.IncompleteRead, ConnectionError, TimeoutError) as exc:
                 raise DownloadError(
                     f"{url}: the transfer broke off at {done} of {total or '?'} bytes ({type(exc).__name__}); "
                     "run again to resume"

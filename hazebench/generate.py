@@ -33,9 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import h5py
 import numpy as np
-from isal import isal_zlib
 
 from hazebench import __version__, _io, physics, store
 from hazebench.protocol import Protocol
@@ -381,7 +379,8 @@ def generate(
     unknown = [s for s in splits if s not in protocol.splits]
     if unknown or not splits:
         raise GenerateError(
-            f"protocol {protocol.name!r} has splits {', '.join(protocol.splits)}; asked for {', '.join(unknown) or 'none'}"
+            f"protocol {protocol.name!r} has splits {', '.join(protocol.splits)}; "
+            f"asked for {', '.join(unknown) or 'none'}"
         )
     splits = [s for s in protocol.splits if s in splits]  # the protocol's order, however asked: same bytes
     try:
@@ -544,9 +543,9 @@ def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, r
             air = t["airlight"]
             rows.append({
                 "tuple_id": t["tuple_id"], "split": split, "frame": t["frame"], "frame_name": fi["name"],
-                "draw": t["draw"], "airlight": air[0] if air[0] == air[1] == air[2] else math.fsum(air) / 3, "airlight_r": air[0], "airlight_g": air[1],
-                "airlight_b": air[2], "beta": t["beta"], "depth_max": fi["depth_max"],
-                "height": fi["height"], "width": fi["width"],
+                "draw": t["draw"], "airlight": air[0] if air[0] == air[1] == air[2] else math.fsum(air) / 3,
+                "airlight_r": air[0], "airlight_g": air[1], "airlight_b": air[2], "beta": t["beta"],
+                "depth_max": fi["depth_max"], "height": fi["height"], "width": fi["width"],
                 "file": t["file"], "clear_file": fi["clear_file"], "depth_file": fi["depth_file"],
                 "transmission_file": t["transmission_file"], "row": t["row"], "frame_row": t["frame_row"],
                 "hazy_sha256": t["hazy_sha256"], "clear_sha256": fi["clear_sha256"], "depth_sha256": fi["depth_sha256"],
@@ -579,7 +578,7 @@ def _finish(out: Path, protocol: Protocol, source: Source, plan: dict, shards, r
         "splits": split_stats,
         "skipped": skipped,
         "hazebench_version": __version__,
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "plan": plan,
         "manifest": {"path": "manifest.parquet", **file_entry(manifest_path)},
         "files": dict(sorted(files.items())),

@@ -237,7 +237,8 @@ def _frames(value, path, where) -> tuple[int, ...] | None:
             raise _err(path, where, f"needs 0 <= start < stop, got start={start}, stop={stop}")
         return tuple(range(start, stop))
     if not isinstance(value, list) or not value:
-        raise _err(path, where, f'must be a non-empty list of frame indices, {{ start, stop }}, or "all", got {value!r}')
+        raise _err(path, where,
+                   f'must be a non-empty list of frame indices, {{ start, stop }}, or "all", got {value!r}')
     if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
         bad = next(v for v in value if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0))
         raise _err(path, where, f"frame indices must be integers >= 0, got {bad!r}")

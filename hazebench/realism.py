@@ -237,7 +237,8 @@ def _depth_for(rgb_path: Path) -> Path | None:
     if not m:
         return None
     prefix, rest = m.group(1), m.group(2)
-    cands = sorted(rgb_path.parent.glob(f"{prefix}_depth*")) + sorted(rgb_path.parent.glob(f"{prefix}_sync_depth{rest}_*"))
+    cands = (sorted(rgb_path.parent.glob(f"{prefix}_depth*"))
+             + sorted(rgb_path.parent.glob(f"{prefix}_sync_depth{rest}_*")))
     cands = [c for c in cands if c.suffix in (".png", ".npy")]
     cands.sort(key=lambda p: ("filled" not in p.name, p.suffix != ".npy", p.name))
     return cands[0] if cands else None

@@ -85,7 +85,8 @@ def _check_maps(pred, gt, min_depth, max_depth):
     gt = np.asarray(gt)
     for arr, name in ((pred, "pred"), (gt, "gt")):
         if arr.dtype.kind != "f":
-            hint = " (convert integer depth maps to metres first, e.g. millimetres / 1000)" if arr.dtype.kind in "iu" else ""
+            hint = (" (convert integer depth maps to metres first, e.g. millimetres / 1000)"
+                    if arr.dtype.kind in "iu" else "")
             raise ValueError(f"{name} must be a floating-point depth map in metres, got dtype {arr.dtype}{hint}")
     if pred.shape != gt.shape:
         raise ValueError(f"pred and gt must have the same shape, got pred {pred.shape} and gt {gt.shape}")

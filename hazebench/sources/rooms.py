@@ -212,7 +212,8 @@ def _textures(rng: np.random.Generator) -> dict[str, np.ndarray]:
             continue
         top = board + int(rng.uniform(0.45, 0.92) * (T - board))
         colour = _VIVID[rng.integers(len(_VIVID))] * rng.uniform(0.6, 1.2)
-        spine = np.clip(colour[None, None, :] * (0.85 + 0.3 * np.sin(np.linspace(0.3, 2.8, min(bw, T - u))))[None, :, None], 0, 1)
+        shading = 0.85 + 0.3 * np.sin(np.linspace(0.3, 2.8, min(bw, T - u)))
+        spine = np.clip(colour[None, None, :] * shading[None, :, None], 0, 1)
         books[board:top, u: u + bw] = spine
         for _ in range(int(rng.integers(0, 3))):  # title labels
             y0 = int(rng.integers(board + 10, max(board + 12, top - 10)))
@@ -336,7 +337,7 @@ class _Builder:
     def add(self, lo, hi, material: Material, casts: bool = True, front: tuple[int, Material] | None = None) -> None:
         lo = [max(0.0, min(a, b)) for a, b in zip(lo, hi)]
         hi = [min(r - 1e-3, max(a, b)) for a, b, r in zip(lo, hi, self.room)]
-        if any(h - l <= 1e-3 for l, h in zip(lo, hi)):
+        if any(high - low <= 1e-3 for low, high in zip(lo, hi)):
             return
         if casts:
             self.casters.append(len(self.boxes))
@@ -410,7 +411,8 @@ def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
     if kind == "shelf":
         h, d = rng.uniform(0.9, 2.1), rng.uniform(0.28, 0.4)
         row = rng.uniform(0.28, 0.38)
-        books = Material("books", (0.9, 0.9, 0.9), (rng.uniform(200, 320), _TEX / row), (float(rng.uniform(0, _TEX)), 0.0))
+        books = Material("books", (0.9, 0.9, 0.9), (rng.uniform(200, 320), _TEX / row),
+                         (float(rng.uniform(0, _TEX)), 0.0))
         b.local(wall, x, [0, 0, 0], [width, h, d], wood, front=books)
         return d
     if kind == "cabinet":
@@ -459,10 +461,12 @@ def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
         pot = b.mat("plain", b.colour(np.array([[0.45, 0.18, 0.08], [0.05, 0.05, 0.05], [0.7, 0.7, 0.68]]), 0.1))
         s = width
         b.local(wall, x, [0.05, 0, 0.05], [s - 0.05, 0.35, s - 0.05], pot)
-        b.local(wall, x, [0, 0.35, 0], [s, 0.35 + rng.uniform(0.4, 1.2), s], b.mat("leaves", (1, 1, 1), rng.uniform(1.5, 3)))
+        b.local(wall, x, [0, 0.35, 0], [s, 0.35 + rng.uniform(0.4, 1.2), s],
+                b.mat("leaves", (1, 1, 1), rng.uniform(1.5, 3)))
         return s
     if kind == "bin":
-        b.local(wall, x, [0, 0, 0.05], [width, rng.uniform(0.3, 0.5), 0.05 + width], b.mat("plain", b.colour(_VIVID, 0.1)))
+        b.local(wall, x, [0, 0, 0.05], [width, rng.uniform(0.3, 0.5), 0.05 + width],
+                b.mat("plain", b.colour(_VIVID, 0.1)))
         return width
     raise AssertionError(kind)
 
@@ -565,10 +569,12 @@ def room_scene(seed: int, index: int) -> RoomScene:
     z_lo, z_hi = cam[2] + 1.0, D - depth_far - 0.3
     if rng.random() < 0.7 and mid_hi - mid_lo > 1.4 and z_hi - z_lo > 1.2:
         tw, td = min(rng.uniform(0.8, 1.8), mid_hi - mid_lo - 0.8), min(rng.uniform(0.6, 1.0), z_hi - z_lo - 0.6)
-        tx, tz = rng.uniform(mid_lo + 0.4, max(mid_lo + 0.4, mid_hi - tw - 0.4)), rng.uniform(z_lo + 0.3, max(z_lo + 0.3, z_hi - td - 0.3))
+        tx = rng.uniform(mid_lo + 0.4, max(mid_lo + 0.4, mid_hi - tw - 0.4))
+        tz = rng.uniform(z_lo + 0.3, max(z_lo + 0.3, z_hi - td - 0.3))
         th = rng.uniform(0.45, 0.78)
         if rng.random() < 0.5:
-            rug = b.mat(["checks", "stripes", "carpet"][int(rng.integers(3))], b.colour(_VIVID, 0.2), rng.uniform(1, 2.5))
+            rug = b.mat(["checks", "stripes", "carpet"][int(rng.integers(3))], b.colour(_VIVID, 0.2),
+                        rng.uniform(1, 2.5))
             b.add([tx - 0.5, 0.0, tz - 0.5], [tx + tw + 0.5, 0.01, tz + td + 0.5], rug, casts=False)
         top = b.mat("wood", b.colour(_WOODS, 0.2), rng.uniform(0.8, 1.5))
         b.add([tx, th - 0.04, tz], [tx + tw, th, tz + td], top)
@@ -591,17 +597,18 @@ def room_scene(seed: int, index: int) -> RoomScene:
     if rng.random() < 0.3:
         corner_x = 0.25 if rng.random() < 0.5 else W - 0.25
         fz = D - max(depth_far, 0.3) - 0.3
-        b.add([corner_x - 0.02, 0, fz - 0.02], [corner_x + 0.02, 1.45, fz + 0.02], b.mat("plain", (0.03, 0.03, 0.03)), False)
+        b.add([corner_x - 0.02, 0, fz - 0.02], [corner_x + 0.02, 1.45, fz + 0.02], b.mat("plain", (0.03, 0.03, 0.03)),
+              False)
         b.add([corner_x - 0.18, 1.45, fz - 0.18], [corner_x + 0.18, 1.75, fz + 0.18],
               Material("plain", (1.0, 0.9, 0.7), emission=float(rng.uniform(1.5, 3.0))), casts=False)
 
     # keep the camera out of (and not glued to) any box
     keep = [k for k, (lo, hi) in enumerate(b.boxes)
-            if not all(l - 0.35 < c < h + 0.35 for l, c, h in zip(lo, cam, hi))]
+            if not all(low - 0.35 < c < high + 0.35 for low, c, high in zip(lo, cam, hi))]
     keep = keep[:_MAX_BOXES]
     boxes = tuple((tuple(b.boxes[k][0]), tuple(b.boxes[k][1])) for k in keep)
     # only boxes of some size cast shadows (small clutter's would be a few pixels at most)
-    cast = {k for k in b.casters if math.prod(h - l for l, h in zip(*b.boxes[k])) > 0.02}
+    cast = {k for k in b.casters if math.prod(high - low for low, high in zip(*b.boxes[k])) > 0.02}
     casters = tuple(i for i, k in enumerate(keep) if k in cast)
     front_of = [(i, b.fronts[k]) for i, k in enumerate(keep) if k in b.fronts]
     fronts = tuple((i, axis, 6 + len(keep) + j) for j, (i, (axis, _)) in enumerate(front_of))
@@ -614,8 +621,9 @@ def room_scene(seed: int, index: int) -> RoomScene:
         np.array([[0.5, 0.48, 0.44], [0.3, 0.28, 0.25], [0.15, 0.15, 0.18], [0.45, 0.3, 0.2], [0.2, 0.25, 0.4]]), 0.15)
     floor_scale = {"planks": 1.0, "tiles": rng.uniform(0.4, 1.0), "carpet": rng.uniform(2.0, 4.0)}[str(floor_kind)]
     ceiling = b.mat("paint", (0.8, 0.8, 0.78), 0.5)
-    room_mats = (b.mat("paint", paint, 0.6), b.mat("paint", paint, 0.6), b.mat(str(floor_kind), floor_tint, floor_scale),
-                 ceiling, b.mat("paint", paint, 0.6), b.mat("paint", accent, 0.6))
+    room_mats = (b.mat("paint", paint, 0.6), b.mat("paint", paint, 0.6),
+                 b.mat(str(floor_kind), floor_tint, floor_scale), ceiling, b.mat("paint", paint, 0.6),
+                 b.mat("paint", accent, 0.6))
     materials = room_mats + tuple(b.materials[k] for k in keep) + tuple(m for _, (_, m) in front_of)
     if len(materials) > 256:  # surface ids are uint8
         raise SourceError(f"rooms scene (seed {seed}, frame {index}) has {len(materials)} surfaces, more than 256")
@@ -623,7 +631,8 @@ def room_scene(seed: int, index: int) -> RoomScene:
     warm = looks.uniform(0.0, 1.0)  # tungsten to daylight
     light_colour = (1.0, 0.93 + 0.05 * warm, 0.78 + 0.2 * warm)
     return RoomScene(
-        room_size=(W, H, D), camera=tuple(cam), rotation=rot, boxes=boxes, materials=materials, casters=casters, fronts=fronts,
+        room_size=(W, H, D), camera=tuple(cam), rotation=rot, boxes=boxes, materials=materials, casters=casters,
+        fronts=fronts,
         lamp=tuple(lamp), lamp_power=float(looks.uniform(3.0, 8.0)), ambient=float(looks.uniform(0.08, 0.2)),
         light_colour=tuple(float(c) for c in light_colour), exposure=float(looks.uniform(0.28, 0.48)),
         black_level=float(looks.uniform(0.01, 0.05)), noise=float(looks.uniform(0.004, 0.012)),
@@ -883,7 +892,7 @@ def _cast(t_out, d, inv, room_hi, cam, boxes, windows, signs, fronts, ws):
 
 
 def _light_maps(scene: RoomScene, depth: np.ndarray, d, surf: np.ndarray, normal_axis: np.ndarray,
-                tables: "_Tables", vignette: np.ndarray, out: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+                tables: _Tables, vignette: np.ndarray, out: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """The smooth parts of the light, worked out on every 4th pixel in each direction and
     blended up to full size, (H, W) float32 each, into ``out``: the lamp's light that reaches a
     pixel but for the cosine's numerator (shadow, fall-off, the lens's vignetting), and the
