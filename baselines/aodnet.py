@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from hazebench.inference import images_to_batch, load_for_inference
 from hazebench.models import Model, Prediction
 
 __all__ = ["AODNet", "AODNetTask", "AODNetModel", "SHIPPED_WEIGHTS"]
@@ -47,7 +48,10 @@ class AODNet(nn.Module):
 
 
 class AODNetTask:
+    """AOD-Net on the training loop's default schedule (Lee et al.'s, as in their comparison)."""
+
     name = "aodnet"
+    schedule: dict[str, Any] = {}
 
     def build(self) -> AODNet:
         return AODNet()
@@ -65,10 +69,9 @@ class AODNetModel(Model):
 
     name = "aodnet"
     outputs = ("dehazed",)
+    task = AODNetTask
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        from hazebench.train import load_for_inference
-
         if weights is None:
             with resources.as_file(resources.files("hazebench.baselines") / "weights" / SHIPPED_WEIGHTS) as path:
                 self.device, state = load_for_inference(path, "aodnet", device)
@@ -81,7 +84,7 @@ class AODNetModel(Model):
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        x = torch.from_numpy(np.stack(hazy)).permute(0, 3, 1, 2).to(self.device, torch.float32)
+        x, _, _ = images_to_batch(hazy, self.device)
         j = self.net(x).clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
         return [Prediction(dehazed=j[i]) for i in range(len(hazy))]
 

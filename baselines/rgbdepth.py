@@ -22,9 +22,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from hazebench.inference import images_to_batch, load_for_inference
 from hazebench.models import Model, Prediction
 
-__all__ = ["ResNetEncoder", "RGBDepthNet", "RGBDepthTask", "RGBDepthModel", "load_resnet_weights"]
+__all__ = ["ResNetEncoder", "RGBDepthNet", "RGBDepthTask", "RGBDepthModel", "load_resnet_weights", "MA_KARAMAN"]
+
+# sparse-to-dense's main.py: SGD, momentum 0.9, lr 0.01 divided by 10 every 5 epochs, weight
+# decay 1e-4, batch 8, 15 epochs (hazebench.train.TrainConfig fields)
+MA_KARAMAN = {"epochs": 15, "batch_size": 8, "lr": 0.01, "weight_decay": 1e-4, "lr_step": 5, "lr_gamma": 0.1,
+              "optimizer": "sgd", "momentum": 0.9}
 
 
 class _Bottleneck(nn.Module):
@@ -155,6 +161,7 @@ def load_resnet_weights(encoder: ResNetEncoder, state_dict: dict) -> list[str]:
 
 class RGBDepthTask:
     name = "rgbdepth"
+    schedule = MA_KARAMAN
 
     def __init__(self, encoder: str = "resnet50", decoder: str = "upproj", encoder_weights: str | None = None):
         self.encoder, self.decoder, self.encoder_weights = encoder, decoder, encoder_weights
@@ -182,10 +189,10 @@ class RGBDepthModel(Model):
 
     name = "rgbdepth"
     outputs = ("depth",)
+    needs_weights = True
+    task = RGBDepthTask
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        from hazebench.train import load_for_inference
-
         self.device, state = load_for_inference(weights, "rgbdepth", device)
         task = state["task"]
         self.net = RGBDepthNet(task["encoder"], task["decoder"]).to(self.device).eval()
@@ -193,8 +200,6 @@ class RGBDepthModel(Model):
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        from hazebench.train import images_to_batch
-
         x, h, w = images_to_batch(hazy, self.device, multiple=32)
         d = self.net(x)[:, 0, :h, :w].clamp(min=1e-3).cpu().numpy()
         return [Prediction(depth=d[i]) for i in range(len(hazy))]

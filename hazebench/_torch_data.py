@@ -1,15 +1,39 @@
-"""The torch adapter of a dataset split (imported only when torch is wanted)."""
+"""The torch adapter of a dataset split (imported only when torch is wanted): one sample as
+tensors, and a batch of them, the same maps for :class:`TorchSplit` and the training loop."""
 
 from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
 
 import torch
 from torch.utils.data import Dataset
 
+# the maps and values of a sample, in the order a batch lists them
+TENSOR_KEYS = ("hazy", "clear", "transmission", "depth", "airlight", "beta")
+
+
+def sample_tensors(s) -> dict[str, torch.Tensor]:
+    """``hazy``, ``clear`` (3 x H x W), ``transmission``, ``depth`` (1 x H x W), ``airlight``
+    (3,) and ``beta`` (scalar) of one dataset sample, as float32 tensors."""
+    return {
+        "hazy": torch.from_numpy(s.hazy).permute(2, 0, 1).contiguous(),
+        "clear": torch.from_numpy(s.clear).permute(2, 0, 1).contiguous(),
+        "transmission": torch.from_numpy(s.transmission)[None],
+        "depth": torch.from_numpy(s.depth)[None],
+        "airlight": torch.from_numpy(s.airlight),
+        "beta": torch.tensor(s.beta, dtype=torch.float32),
+    }
+
+
+def batch(view, indices: Iterable[int], keys: Sequence[str] = TENSOR_KEYS) -> dict[str, torch.Tensor]:
+    """The samples ``indices`` of ``view`` stacked: each of ``keys`` with a leading N axis."""
+    samples = [sample_tensors(view[int(i)]) for i in indices]
+    return {k: torch.stack([s[k] for s in samples]) for k in keys}
+
 
 class TorchSplit(Dataset):
-    """Items are dicts: ``hazy``, ``clear`` (3 x H x W), ``depth``, ``transmission`` (1 x H x W),
-    ``airlight`` (3,), ``beta`` (scalar) as float32 tensors, ``tuple_id`` (str), ``frame`` and
-    ``draw`` (int)."""
+    """Items are dicts: ``tuple_id`` (str), ``frame`` and ``draw`` (int), and the tensors of
+    :func:`sample_tensors`."""
 
     def __init__(self, view):
         self.view = view
@@ -19,14 +43,4 @@ class TorchSplit(Dataset):
 
     def __getitem__(self, i: int) -> dict:
         s = self.view[i]
-        return {
-            "tuple_id": s.tuple_id,
-            "frame": s.frame,
-            "draw": s.draw,
-            "hazy": torch.from_numpy(s.hazy).permute(2, 0, 1).contiguous(),
-            "clear": torch.from_numpy(s.clear).permute(2, 0, 1).contiguous(),
-            "depth": torch.from_numpy(s.depth)[None],
-            "transmission": torch.from_numpy(s.transmission)[None],
-            "airlight": torch.from_numpy(s.airlight),
-            "beta": torch.tensor(s.beta, dtype=torch.float32),
-        }
+        return {"tuple_id": s.tuple_id, "frame": s.frame, "draw": s.draw, **sample_tensors(s)}

@@ -33,6 +33,8 @@ __all__ = [
     "registered_models",
     "load_model",
     "model_outputs",
+    "describe_registered",
+    "registered_task",
 ]
 
 ENTRY_POINT_GROUP = "hazebench.models"
@@ -70,13 +72,17 @@ class Model:
 
     ``outputs`` lists what the model predicts (a subset of dehazed, transmission, airlight,
     depth) for ``hazebench models list``; ``depth_scale_free`` says its depth is up to scale.
-    A model that loads default weights of its own when given none sets ``weights_path`` to
-    that file, so results record (and leaderboards key on) the weights actually used.
+    ``needs_weights`` says it cannot be built without ``weights`` (a network with none
+    shipped), so the demo leaves it out. A model that loads default weights of its own when
+    given none sets ``weights_path`` to that file, so results record (and leaderboards key
+    on) the weights actually used. A trainable model names its training task as ``task``
+    (see :class:`hazebench.train.Task`; ``hazebench train NAME`` builds it).
     """
 
     name: str = ""
     outputs: tuple[str, ...] = ()
     depth_scale_free: bool = False
+    needs_weights: bool = False
 
     def predict(self, hazy: np.ndarray) -> Prediction:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -163,6 +169,24 @@ def _instantiate(target, spec: str, weights: str | None):
     return model
 
 
+def _target(spec: str):
+    """The class, factory or instance that ``spec`` names (see :func:`load_model`)."""
+    if ":" not in spec:
+        registry = registered_models()
+        if spec not in registry:
+            close = difflib.get_close_matches(spec, list(registry), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ModelError(
+                f"unknown model {spec!r}{hint} Registered models: {', '.join(sorted(registry)) or 'none'} "
+                "(or name one as package.module:attr or path/to/file.py:attr)"
+            )
+        try:
+            return registry[spec].load()
+        except Exception as exc:
+            raise ModelError(f"registered model {spec!r} ({registry[spec].value}) failed to load: {_why(exc)}") from exc
+    return _import_target(spec)
+
+
 def load_model(spec: str, *, weights: str | None = None):
     """Build the model named by ``spec``.
 
@@ -180,22 +204,7 @@ def load_model(spec: str, *, weights: str | None = None):
         Unknown names (listing the registered ones and suggesting the closest), targets that
         do not import, or objects that are not models.
     """
-    if ":" not in spec:
-        registry = registered_models()
-        if spec not in registry:
-            close = difflib.get_close_matches(spec, list(registry), n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ModelError(
-                f"unknown model {spec!r}{hint} Registered models: {', '.join(sorted(registry)) or 'none'} "
-                "(or name one as package.module:attr or path/to/file.py:attr)"
-            )
-        try:
-            target = registry[spec].load()
-        except Exception as exc:
-            raise ModelError(f"registered model {spec!r} ({registry[spec].value}) failed to load: {_why(exc)}") from exc
-    else:
-        target = _import_target(spec)
-    return _instantiate(target, spec, weights)
+    return _instantiate(_target(spec), spec, weights)
 
 
 def _why(exc: Exception) -> str:
@@ -205,16 +214,32 @@ def _why(exc: Exception) -> str:
 
 
 def describe_registered() -> list[dict[str, Any]]:
-    """Name, target and declared outputs of every registered model (loads their classes)."""
+    """Name, target, declared outputs, ``depth_scale_free`` and ``needs_weights`` of every
+    registered model, and ``error``: why it failed to load, or None (loads their classes)."""
     rows = []
     for name, ep in sorted(registered_models().items()):
         try:
             target = ep.load()
             outputs = model_outputs(target)
             scale_free = bool(getattr(target, "depth_scale_free", False))
+            needs_weights = bool(getattr(target, "needs_weights", False))
             error = None
         except Exception as exc:  # a broken plug-in must not hide the others
-            outputs, scale_free, error = None, False, _why(exc)
+            outputs, scale_free, needs_weights, error = None, False, False, _why(exc)
         rows.append({"name": name, "target": ep.value, "outputs": outputs, "depth_scale_free": scale_free,
-                     "error": error})
+                     "needs_weights": needs_weights, "error": error})
     return rows
+
+
+def registered_task(name: str):
+    """The training task class that registered model ``name`` declares as ``task``.
+
+    Raises
+    ------
+    ModelError
+        An unknown name, a model that does not load, or one that declares no task.
+    """
+    task = getattr(_target(name), "task", None)
+    if task is None:
+        raise ModelError(f"model {name!r} declares no training task (a 'task' attribute)")
+    return task

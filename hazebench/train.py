@@ -1,8 +1,8 @@
 """One training loop for hazebench's networks (torch is imported only when it runs).
 
 A *task* says how to build a model, compute its loss on a batch, and describe itself; the
-loop does the rest the same way for every network: the paper's optimiser and schedule (Adam,
-lr 1e-4, weight decay 1e-8, lr x 0.7 every 25 epochs, batch 4, 100 epochs), its augmentations
+loop does the rest the same way for every network: the task's schedule, by default the paper's
+(Adam, lr 1e-4, weight decay 1e-8, lr x 0.7 every 25 epochs, batch 4, 100 epochs), its augmentations
 (scale in [1, 1.5] with depth divided by the scale, rotation in [-5, 5] degrees, horizontal
 flip; one random transform per tuple applied to every map), atomic checkpoints every epoch
 with optimiser and scheduler state, exact resume, the best model on a validation split, a
@@ -25,20 +25,27 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
 from hazebench import _io
+from hazebench._torch_data import batch as batch_of
 from hazebench.dataset import open_dataset
+from hazebench.inference import CHECKPOINT_FORMAT, load_checkpoint, resolve_device
 
 __all__ = ["TrainConfig", "Task", "train", "load_checkpoint", "augment_batch", "CHECKPOINT_FORMAT"]
-
-CHECKPOINT_FORMAT = "hazebench-checkpoint-1"
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
+    """How :func:`train` trains a task: its schedule (optimiser, learning rate and its decay,
+    batch, epochs), the data it sees and where it runs.
+
+    The defaults are Lee et al.'s schedule. A task whose paper trains otherwise declares
+    ``schedule``, the fields whose values differ (``RGBDepthTask.schedule``: Ma and Karaman's);
+    :meth:`for_task` applies it, and ``hazebench train`` shows it as its defaults.
+    """
+
     epochs: int = 100
     batch_size: int = 4
     lr: float = 1e-4
@@ -59,8 +66,30 @@ class TrainConfig:
         d["size"] = list(self.size)
         return d
 
+    @classmethod
+    def for_task(cls, task, **overrides) -> TrainConfig:
+        """These defaults, then the task's declared ``schedule`` (a task, or its class, without
+        one keeps them), then ``overrides``.
+
+        Raises
+        ------
+        ValueError
+            A schedule naming a field TrainConfig does not have.
+        """
+        schedule = dict(getattr(task, "schedule", None) or {})
+        fields = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(schedule) - set(fields))
+        if unknown:
+            raise ValueError(f"task {getattr(task, 'name', task)!r} declares a schedule with unknown fields "
+                             f"{', '.join(unknown)}; TrainConfig has {', '.join(fields)}")
+        return cls(**{**schedule, **overrides})
+
 
 class Task(Protocol):
+    """What :func:`train` needs to know about a network. A task may also declare
+    ``schedule``, a mapping of :class:`TrainConfig` fields to the values its paper trains with
+    (see :meth:`TrainConfig.for_task`)."""
+
     name: str
 
     def build(self) -> torch.nn.Module: ...
@@ -71,17 +100,6 @@ class Task(Protocol):
 
 
 # -- data ------------------------------------------------------------------------------------------
-
-
-def _batch(view, indices) -> dict[str, torch.Tensor]:
-    samples = [view[int(i)] for i in indices]
-    return {
-        "hazy": torch.from_numpy(np.stack([s.hazy for s in samples])).permute(0, 3, 1, 2).contiguous(),
-        "clear": torch.from_numpy(np.stack([s.clear for s in samples])).permute(0, 3, 1, 2).contiguous(),
-        "transmission": torch.from_numpy(np.stack([s.transmission for s in samples]))[:, None],
-        "depth": torch.from_numpy(np.stack([s.depth for s in samples]))[:, None],
-        "airlight": torch.from_numpy(np.stack([s.airlight for s in samples])),
-    }
 
 
 def augment_batch(batch: dict[str, torch.Tensor], gen: torch.Generator) -> dict[str, torch.Tensor]:
@@ -122,57 +140,7 @@ def _save(path: Path, state: dict) -> None:
     _io.atomic_write_bytes(path, buf.getvalue())
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """A checkpoint written by :func:`train`, loaded with ``weights_only=True``."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:
-        raise ValueError(f"{path} is not a readable checkpoint: {exc}") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a hazebench checkpoint (format {CHECKPOINT_FORMAT})")
-    return state
-
-
-def load_for_inference(weights: str | os.PathLike | None, task_name: str, device: str = "auto"):
-    """(device, checkpoint state) for a registered network's inference: the weights are
-    required, must be a ``task_name`` checkpoint, and load on the asked device."""
-    from hazebench.models import ModelError
-
-    if weights is None:
-        raise ModelError(f"model {task_name!r} needs --weights (a checkpoint from `hazebench train {task_name}`)")
-    dev = _device(device)
-    state = load_checkpoint(weights, map_location=dev)
-    if state["task"].get("name") != task_name:
-        raise ModelError(f"{weights} holds a {state['task'].get('name')!r} checkpoint, not {task_name!r}")
-    return dev, state
-
-
-def images_to_batch(images, device: torch.device, multiple: int = 1) -> tuple[torch.Tensor, int, int]:
-    """H x W x 3 float arrays -> an N x 3 x H' x W' tensor on ``device``, padded at the bottom and
-    right (reflection, or replication for tiny images) so that H' and W' are multiples of
-    ``multiple``; returns it with the original H and W, for cropping the outputs back."""
-    x = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).to(device, torch.float32)
-    h, w = x.shape[-2:]
-    ph, pw = -h % multiple, -w % multiple
-    if ph or pw:
-        x = F.pad(x, (0, pw, 0, ph), mode="reflect" if ph < h and pw < w else "replicate")
-    return x, h, w
-
-
 # -- the loop --------------------------------------------------------------------------------------
-
-
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda was asked for, but torch sees no CUDA device")
-    if name not in ("cpu", "cuda"):
-        raise ValueError(f"device must be auto, cpu or cuda, got {name!r}")
-    return torch.device(name)
 
 
 def _split_train_val(view, fraction: float) -> tuple[list[int], list[int]]:
@@ -187,7 +155,7 @@ def train(
     task: Task,
     data: str | os.PathLike,
     out: str | os.PathLike,
-    cfg: TrainConfig = TrainConfig(),
+    cfg: TrainConfig | None = None,
     *,
     split: str = "train",
     resume: bool = False,
@@ -199,11 +167,12 @@ def train(
     Writes ``out/last.pt`` (every epoch), ``out/best.pt`` (lowest validation loss) and
     ``out/log.csv``. Returns the final checkpoint state. Under ``torchrun`` (``WORLD_SIZE`` > 1)
     each process trains on its share of every batch with DistributedDataParallel (gloo on
-    CPU, nccl on CUDA) and only rank 0 writes.
+    CPU, nccl on CUDA) and only rank 0 writes. Without ``cfg``: ``TrainConfig.for_task(task)``.
     """
+    cfg = TrainConfig.for_task(task) if cfg is None else cfg
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
-    device = _device(cfg.device)
+    device = resolve_device(cfg.device)
     if world > 1:
         import torch.distributed as dist
 
@@ -273,7 +242,7 @@ def train(
             chunk = order[step * cfg.batch_size:(step + 1) * cfg.batch_size]
             if len(chunk) < world:  # every rank must take part in every gradient all-reduce
                 continue
-            batch = _batch(view, chunk)
+            batch = batch_of(view, chunk)
             if cfg.augment:
                 batch = augment_batch(batch, gen)  # drawn for the whole batch on every rank alike
             if world > 1:
@@ -353,7 +322,7 @@ def _validate(task, model, view, idx, cfg, device) -> float:
     total, n = 0.0, 0
     for start in range(0, len(idx), cfg.batch_size):
         chunk = idx[start:start + cfg.batch_size]
-        batch = {k: v.to(device) for k, v in _batch(view, chunk).items()}
+        batch = {k: v.to(device) for k, v in batch_of(view, chunk).items()}
         total += float(task.loss(model, batch)["total"]) * len(chunk)
         n += len(chunk)
     return total / n

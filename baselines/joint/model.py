@@ -16,6 +16,7 @@ import torch
 
 from hazebench.baselines.joint.losses import LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
+from hazebench.inference import images_to_batch, load_for_inference
 from hazebench.models import Model, Prediction
 
 __all__ = ["JointTask", "JointModel", "VARIANTS"]
@@ -24,9 +25,11 @@ VARIANTS = {"paper": PAPER, "small": SMALL}
 
 
 class JointTask:
-    """What the training loop needs to know about the joint network."""
+    """What the training loop needs to know about the joint network; it trains on the loop's
+    default schedule, which is this paper's (:class:`hazebench.train.TrainConfig`)."""
 
     name = "joint"
+    schedule: dict[str, Any] = {}
 
     def __init__(self, variant: str = "paper", weights: LossWeights = LossWeights(),
                  encoder_weights: str | None = None, depth_decoder: bool = True):
@@ -58,10 +61,10 @@ class JointModel(Model):
 
     name = "joint"
     outputs = ("dehazed", "transmission", "airlight", "depth")
+    needs_weights = True
+    task = JointTask
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        from hazebench.train import load_for_inference
-
         self.device, state = load_for_inference(weights, "joint", device)
         cfg = dict(state["task"]["config"])
         cfg["blocks"] = tuple(cfg["blocks"])
@@ -72,8 +75,6 @@ class JointModel(Model):
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        from hazebench.train import images_to_batch
-
         x, h, w = images_to_batch(hazy, self.device, multiple=32)  # padded to the network's multiple, cropped back
         out = self.net(x)
         j = out.j_recon.clamp(0, 1)[..., :h, :w].permute(0, 2, 3, 1).cpu().numpy()
