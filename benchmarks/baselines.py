@@ -26,7 +26,6 @@ import tempfile
 import time
 from pathlib import Path
 
-
 from _timing import median_ms
 
 from hazebench import physics
@@ -36,8 +35,6 @@ from hazebench.harness import evaluate
 from hazebench.protocol import load_protocol
 from hazebench.sources import RoomsSource
 from hazebench.sources.rooms import render_room
-
-
 
 
 def adrishyam_dcp(img):
@@ -53,26 +50,26 @@ def adrishyam_dcp(img):
 def steps(data: Path, repeat: int) -> None:
     """Median milliseconds of each harness step on tuple 0 of the test split."""
     from hazebench import open_dataset
-    from hazebench.harness import _resize, _unit_at, check_prediction
     from hazebench.metrics import depth_metrics, median_scale_factor, psnr, ssim
     from hazebench.models import load_model
+    from hazebench.scoring import check_prediction, resize, unit_at
 
     ds = open_dataset(data)
     scoring = ds.protocol["scoring"]
     split = ds["test"]
     size, method = tuple(scoring["input_size"]), scoring["image_resize"]
     sample = split[0]
-    hazy = _unit_at(sample.hazy, size, method)
+    hazy = unit_at(sample.hazy, size, method)
     model = load_model("dcp")
     pred = check_prediction("dcp", sample.tuple_id, model.predict(hazy), size)
-    clear = _unit_at(sample.clear, size, method)
-    t_true = _unit_at(sample.transmission, size, scoring["map_resize"])
-    depth = _resize(pred.depth, sample.depth.shape, scoring["map_resize"])  # metres: resized, not clipped
+    clear = unit_at(sample.clear, size, method)
+    t_true = unit_at(sample.transmission, size, scoring["map_resize"])
+    depth = resize(pred.depth, sample.depth.shape, scoring["map_resize"])  # metres: resized, not clipped
     lo, hi = scoring["depth_range"]
     rows = [
         ("DCP predict at the input size (the model)", lambda: model.predict(hazy)),
         ("read one tuple (inflate, checksum, t)", lambda: split[1]),
-        ("resize the hazy image to the input size", lambda: _unit_at(sample.hazy, size, method)),
+        ("resize the hazy image to the input size", lambda: unit_at(sample.hazy, size, method)),
         ("check the prediction", lambda: check_prediction("dcp", sample.tuple_id, pred, size)),
         ("SSIM, dehazed vs clear (512 x 512 x 3)", lambda: ssim(pred.dehazed, clear, data_range=1.0)),
         ("SSIM, transmission (512 x 512)", lambda: ssim(pred.transmission, t_true, data_range=1.0)),

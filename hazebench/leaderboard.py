@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from hazebench import _io
-from hazebench.harness import LOWER_IS_BETTER, METRICS
+from hazebench.metrics.records import METRIC_RECORDS, METRICS, metric_record
 
 __all__ = ["leaderboard_row", "update_leaderboard", "init_leaderboard", "read_leaderboard", "reported_rows", "KEY",
            "default_path"]
@@ -190,17 +190,18 @@ def init_leaderboard(path: str | os.PathLike, protocol: str, version: int) -> Pa
 
 def format_table(df, *, sort: str | None = None, markdown: bool = False, metrics: list[str] | None = None) -> str:
     """A readable table of a leaderboard: model, source, n and the main metrics."""
-    metrics = list(metrics or ["ssim_dehazed", "psnr_dehazed", "ssim_transmission", "airlight_abs_error",
-                               "depth_rmse", "depth_rel", "depth_delta1", "depth_delta2", "depth_delta3"])
+    metrics = list(metrics or [m.name for m in METRIC_RECORDS if m.in_table])
     if sort is not None:
-        if sort not in METRICS:
-            raise ValueError(f"unknown metric {sort!r} to sort by; valid: {', '.join(METRICS)}")
+        try:
+            lower_is_better = metric_record(sort).lower_is_better
+        except ValueError:
+            raise ValueError(f"unknown metric {sort!r} to sort by; valid: {', '.join(METRICS)}") from None
         if sort not in metrics:  # show what the rows are ranked by
             metrics.append(sort)
         # rank within each kind of row (measured here, reported by the paper) and protocol, never
         # across: the paper's NYU numbers are not comparable with, e.g., measured rooms rows
         df = df.assign(_block=(df["source"] != "measured").astype(int))
-        df = df.sort_values(["_block", "protocol", sort], ascending=[True, True, sort in LOWER_IS_BETTER],
+        df = df.sort_values(["_block", "protocol", sort], ascending=[True, True, lower_is_better],
                             na_position="last", kind="stable").drop(columns="_block")
     headers = ["model", "source", "protocol", "data", "weights", "split", "n", *metrics, "depth scaling"]
     lines = []

@@ -14,22 +14,24 @@ import cv2
 import numpy as np
 
 from hazebench import _io
+from hazebench.bootstrap import bootstrap_ci
 from hazebench.dataset import open_dataset
-from hazebench.harness import _resize, _unit_at, bootstrap_ci, check_prediction, load_results
+from hazebench.metrics.records import headline, metric_record
 from hazebench.models import load_model
+from hazebench.results import load_results
+from hazebench.scoring import check_prediction, depth_as_scored, unit_at
 
 __all__ = ["comparison_grid", "select_tuples", "haze_density_plot", "KINDS"]
 
 KINDS = ("dehazed", "transmission", "depth")
 _LABEL_H = 22
-_METRIC = {"dehazed": ("ssim_dehazed", "SSIM"), "transmission": ("ssim_transmission", "SSIM"),
-           "depth": ("depth_rmse", "RMSE")}
 
 
 def select_tuples(results: Sequence, *, ids: Sequence[str] | None = None, random: int | None = None, seed: int = 0,
                   best_worst: bool = False, kind: str = "dehazed") -> list[str]:
     """Tuple ids for the grid's rows: given ``ids``, ``random`` of them drawn with ``seed``, or
-    per model its best and its worst tuple on the kind's metric."""
+    per model its best and its worst tuple on the kind's headline metric
+    (:func:`hazebench.metrics.records.headline`)."""
     common = set.intersection(*(set(t.tuple_id) for t, _ in results))
     if ids:
         missing = [i for i in ids if i not in common]
@@ -38,15 +40,15 @@ def select_tuples(results: Sequence, *, ids: Sequence[str] | None = None, random
         return list(ids)
     ordered = [i for i in results[0][0].tuple_id if i in common]
     if best_worst:
-        metric, _ = _METRIC[kind]
+        record = headline(kind)
+        metric = record.name
         chosen: list[str] = []
         for t, _ in results:
             t = t[t.tuple_id.isin(common)].dropna(subset=[metric])
             if t.empty:
                 continue
-            lower_better = metric == "depth_rmse"
-            best = t.loc[t[metric].idxmin() if lower_better else t[metric].idxmax()].tuple_id
-            worst = t.loc[t[metric].idxmax() if lower_better else t[metric].idxmin()].tuple_id
+            low, high = t.loc[t[metric].idxmin()].tuple_id, t.loc[t[metric].idxmax()].tuple_id
+            best, worst = (low, high) if record.lower_is_better else (high, low)
             chosen += [i for i in (best, worst) if i not in chosen]
         return chosen
     n = min(random or 3, len(ordered))
@@ -110,7 +112,9 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
     Each model is rebuilt from its run record (spec and weights) and run again on the chosen
     tuples at the protocol's input size; panels show ``kind`` (dehazed image, transmission in
     grey, or depth with one colour scale per row and a colour bar in metres), labelled with the
-    model's name and the tuple's SSIM (or depth RMSE) from the per-tuple results.
+    model's name and the tuple's SSIM (or depth RMSE) from the per-tuple results. A depth panel
+    is the depth that number scored: at the protocol's depth scoring size, and for a scale-free
+    prediction multiplied by the same median scale factor (over valid ground-truth pixels).
     """
     if kind not in KINDS:
         raise ValueError(f"unknown kind {kind!r}; valid: {', '.join(KINDS)}")
@@ -129,7 +133,9 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
         why = (f"no model predicts {kind}" if best_worst and set.intersection(*(set(t.tuple_id) for t, _ in results))
                else "the results share no tuple")
         raise ValueError(f"no rows to draw: {why}")
-    metric, metric_name = _METRIC[kind]
+    record = headline(kind)
+    metric, metric_name = record.name, record.label
+    scoring = ds.protocol["scoring"]
     in_size = tuple(ds.protocol["scoring"]["input_size"])
     models = []
     for (t, rec), label in zip(results, _run_labels(results, result_dirs)):
@@ -143,7 +149,7 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
     rows = []
     for tid in chosen:
         sample = view[index[tid]]
-        hazy_in = _unit_at(sample.hazy, in_size, ds.protocol["scoring"]["image_resize"])  # as evaluate feeds it
+        hazy_in = unit_at(sample.hazy, in_size, scoring["image_resize"])  # as evaluate feeds it
         preds = []
         for model, table, label in models:
             p = check_prediction(model.name, tid, model.predict(hazy_in), in_size)
@@ -164,10 +170,8 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
                 if p.depth is None:
                     img = np.zeros((ph, pw, 3), np.uint8)
                 else:
-                    d = p.depth
-                    if p.depth_scale_free:
-                        gt_in = _resize(sample.depth, d.shape, "bilinear")
-                        d = d * float(np.median(gt_in) / max(np.median(d), 1e-6))
+                    d, _, factor = depth_as_scored(sample, p, scoring)  # what the label's number scored
+                    if np.isfinite(factor):
                         text += " (median-scaled)"
                     img = _colour(d, lo, hi)
             cells.append(_label(fit(img), text))
@@ -201,6 +205,7 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
         raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
     results = [load_results(d) for d in result_dirs]
     _check_same_data(results, result_dirs)
+    record = metric_record(metric)
     if not any(metric in t and t[metric].notna().any() for t, _ in results):
         raise ValueError(f"none of the results has {metric!r}")
     labels = _run_labels(results, result_dirs)
@@ -216,7 +221,7 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
             means, lows, highs = [], [], []
             for a, b in zip(edges[:-1], edges[1:]):
                 sel = t[(t[x] >= a) & ((t[x] < b) | (b == edges[-1])) & t[metric].notna()]
-                vals = np.minimum(sel[metric].to_numpy(dtype=float), 100.0)
+                vals = record.capped(sel[metric].to_numpy(dtype=float))
                 m, l_, h_ = bootstrap_ci(vals, groups=sel["frame"].to_numpy()) if len(vals) else (np.nan,) * 3
                 means.append(m), lows.append(l_), highs.append(h_)
             line, = ax.plot(centres, means, marker="o", label=label)

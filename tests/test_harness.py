@@ -1,10 +1,12 @@
-"""The model interface, the registry, the harness, leaderboards and paired comparison."""
+"""The harness: scores, the run record, bad predictions, the bootstrap and paired comparison.
+
+The registry is tested in test_registry.py, leaderboards in test_leaderboard.py, the metric
+records in test_metric_records.py."""
 
 from __future__ import annotations
 
 import json
 import math
-import multiprocessing
 import re
 from pathlib import Path
 
@@ -17,9 +19,9 @@ from click.testing import CliRunner
 from hazebench import open_dataset
 from hazebench.cli import main
 from hazebench.harness import PredictionError, bootstrap_ci, compare, evaluate, load_results
-from hazebench.leaderboard import KEY, leaderboard_row, read_leaderboard, reported_rows, update_leaderboard
+from hazebench.leaderboard import read_leaderboard
 from hazebench.metrics import depth_metrics, psnr, ssim
-from hazebench.models import ModelError, Prediction, load_model, registered_models
+from hazebench.models import ModelError, Prediction
 from hazebench.protocol import load_protocol
 from tests.test_generate import generate_rooms, small_rooms_dataset, small_rooms_protocol
 
@@ -275,63 +277,7 @@ def test_model_level_scale_free_flag_is_honoured(data, tmp_path):
     assert (result.tuples.depth_scaling == "median").all()
 
 
-# -- the registry and model specs ----------------------------------------------------------------
-
-
-def test_registry_holds_the_baselines():
-    assert {"hazy", "dcp", "cap"} <= set(registered_models())
-    assert load_model("dcp").name == "dcp"
-
-
-def test_unknown_model_lists_and_suggests():
-    with pytest.raises(ModelError, match=r"unknown model 'dpc'; did you mean 'dcp'\? Registered models: .*cap, dcp, hazy"):
-        load_model("dpc")
-
-
-def test_module_attr_and_file_specs(tmp_path):
-    assert load_model("hazebench.baselines.identity:Hazy").name == "hazy"
-    f = tmp_path / "mine.py"
-    f.write_text(
-        "from hazebench.models import Prediction\n"
-        "class M:\n    name = 'm'\n    def __init__(self, weights=None):\n        self.weights = weights\n"
-        "    def predict(self, hazy):\n        return Prediction(dehazed=hazy)\n"
-        "def make():\n    return M()\n"
-        "instance = M()\n"
-        "not_a_model = 3\n"
-    )
-    assert load_model(f"{f}:M").name == "m"
-    assert load_model(f"{f}:make").name == "m"
-    assert load_model(f"{f}:instance").name == "m"
-    assert load_model(f"{f}:M", weights="w.pt").weights == "w.pt"
-    with pytest.raises(ModelError, match=r"has no predict\(hazy\) method"):
-        load_model(f"{f}:not_a_model")
-    with pytest.raises(ModelError, match=r"is an instance without load_weights\(\)"):
-        load_model(f"{f}:instance", weights="w.pt")
-    with pytest.raises(ModelError, match=r"has no attribute 'nope'"):
-        load_model(f"{f}:nope")
-    with pytest.raises(ModelError, match=r"model file not found"):
-        load_model(f"{tmp_path / 'none.py'}:M")
-    with pytest.raises(ModelError, match=r"takes no weights"):
-        load_model("hazebench.baselines.identity:Hazy", weights="w.pt")
-
-
-def test_a_third_party_entry_point_is_registered(tmp_path, monkeypatch):
-    """A package that declares a model in the hazebench.models group shows up by name."""
-    site = tmp_path / "site"
-    dist = site / "thirdparty_model-0.1.dist-info"
-    dist.mkdir(parents=True)
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: thirdparty-model\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[hazebench.models]\nthirdparty = thirdparty_model:Model\n")
-    (site / "thirdparty_model.py").write_text(
-        "from hazebench.models import Prediction\n"
-        "class Model:\n    name = 'thirdparty'\n    outputs = ('dehazed',)\n"
-        "    def predict(self, hazy):\n        return Prediction(dehazed=hazy)\n"
-    )
-    monkeypatch.syspath_prepend(str(site))
-    assert "thirdparty" in registered_models()
-    assert load_model("thirdparty").name == "thirdparty"
-    result = CliRunner().invoke(main, ["models", "list"])
-    assert re.search(r"thirdparty\s+dehazed", result.output)
+# -- a model as a stranger writes it ---------------------------------------------------------------
 
 
 def test_readme_example_model_is_scored(data, tmp_path):
@@ -349,84 +295,7 @@ def test_readme_example_model_is_scored(data, tmp_path):
     assert list(board[board.source == "measured"].model) == ["stretch"]
 
 
-# -- leaderboards --------------------------------------------------------------------------------
-
-
-def test_a_limited_run_does_not_replace_the_full_row(data, tmp_path):
-    board = tmp_path / "lb.csv"
-    update_leaderboard(board, leaderboard_row(evaluate("hazy", data, out=tmp_path / "a").record))
-    update_leaderboard(board, leaderboard_row(evaluate("hazy", data, out=tmp_path / "b", limit=2).record))
-    assert sorted(read_leaderboard(board).n_tuples) == [2, 8]
-
-
-def test_leaderboard_rerun_replaces_its_row(data, tmp_path):
-    board = tmp_path / "lb.csv"
-    rec = evaluate("hazy", data, out=tmp_path / "a").record
-    update_leaderboard(board, leaderboard_row(rec))
-    update_leaderboard(board, leaderboard_row(rec))
-    update_leaderboard(board, leaderboard_row(evaluate("cap", data, out=tmp_path / "b").record))
-    df = read_leaderboard(board)
-    assert sorted(df.model) == ["cap", "hazy"]
-    pq = pd.read_parquet(board.with_suffix(".parquet"))
-    assert sorted(pq.model) == ["cap", "hazy"]
-    row = df[df.model == "hazy"].iloc[0]
-    assert row.protocol == "small" and row.dataset_fingerprint == rec["dataset"]["scored_fingerprint"]
-    assert row.ssim_dehazed_n == 8 and row.depth_rmse_n == 0
-    assert row.ssim_dehazed == pytest.approx(rec["aggregates"]["ssim_dehazed"]["mean"])
-    assert row.ssim_dehazed_ci_low <= row.ssim_dehazed <= row.ssim_dehazed_ci_high
-    assert math.isnan(row.depth_rmse)
-
-
-def _update_many(args):
-    board, record, start = args
-    for k in range(start, start + 10):
-        row = leaderboard_row(record)
-        row["model"] = f"m{k:02d}"
-        update_leaderboard(Path(board), row)
-
-
-def test_concurrent_updates_lose_nothing(data, tmp_path):
-    rec = evaluate("hazy", data, out=tmp_path / "a", limit=2).record
-    board = tmp_path / "lb.csv"
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(2) as pool:
-        pool.map(_update_many, [(str(board), rec, 0), (str(board), rec, 10)])
-    df = read_leaderboard(board)
-    assert sorted(df.model) == [f"m{k:02d}" for k in range(20)]
-    assert not list(tmp_path.glob(".*tmp-*"))
-
-
-def test_paper_rows_are_marked_reported():
-    rows = reported_rows("lee2020")
-    joint = next(r for r in rows if r["model"] == "joint")
-    assert joint["source"] == "reported" and "Table" in joint["reference"]
-    assert joint["ssim_dehazed"] == 0.9547 and joint["ssim_transmission"] == 0.9801 and joint["depth_rmse"] == 0.622
-    dcp = next(r for r in rows if r["model"] == "dcp")
-    assert dcp["ssim_dehazed"] == 0.8642 and math.isnan(dcp["depth_rmse"])
-    assert reported_rows("rooms") == []
-    assert set(KEY) <= set(rows[0])
-
-
-def test_repository_leaderboards_hold_reported_and_measured_rows():
-    """leaderboards/ in the repository: the paper's rows for lee2020, measured rows for rooms."""
-    root = Path(__file__).resolve().parents[1] / "leaderboards"
-    lee = read_leaderboard(root / "lee2020.csv")
-    assert {"joint", "dcp", "aodnet", "rgbdepth"} <= set(lee[lee.source == "reported"].model)
-    rooms = read_leaderboard(root / "rooms.csv")
-    assert {"hazy", "dcp", "cap"} <= set(rooms[rooms.source == "measured"].model)
-    assert (root / "lee2020.parquet").exists() and (root / "rooms.parquet").exists()
-
-
-def test_cli_evaluate_writes_table_results_and_leaderboard(data, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    result = CliRunner().invoke(main, ["evaluate", "--model", "dcp", "--data", str(data)])
-    assert result.exit_code == 0, result.output
-    assert re.search(r"ssim_dehazed\s+0\.\d{4}\s+\[0\.\d{4}, 0\.\d{4}\]\s+8", result.output)
-    assert "depth scaling: median" in result.output
-    assert (tmp_path / "results" / "dcp_small_test" / "tuples.parquet").exists()
-    assert (tmp_path / "leaderboards" / "small.csv").exists() and (tmp_path / "leaderboards" / "small.parquet").exists()
-    shown = CliRunner().invoke(main, ["leaderboard", "show", "small", "--sort", "ssim_dehazed", "--markdown"])
-    assert shown.exit_code == 0 and shown.output.startswith("| model | source |") and "| dcp | measured |" in shown.output
+# -- the CLI -----------------------------------------------------------------------------------
 
 
 def test_cli_evaluate_bad_model_fails_with_one_line(data, tmp_path):
@@ -518,22 +387,6 @@ def test_a_model_that_raises_is_named_with_the_tuple(data, tmp_path):
         evaluate("x", data, model=Raises(), out=tmp_path / "r")
 
 
-def test_default_weights_are_recorded_and_key_the_row(data, tmp_path):
-    pytest.importorskip("torch")
-    from hazebench import leaderboard
-
-    shipped = load_model("aodnet").weights_path
-    a = evaluate("aodnet", data, out=tmp_path / "a", limit=2)
-    b = evaluate("aodnet", data, out=tmp_path / "b", limit=2, weights=shipped)
-    assert a.record["model"]["weights"] == b.record["model"]["weights"]
-    assert len(a.record["model"]["weights"]["sha256"]) == 64
-    assert a.record["model"]["weights"]["name"] == "hazebench.baselines/weights/aodnet-rooms.pt"  # any machine
-    board = tmp_path / "lb.csv"
-    for r in (a, b):
-        leaderboard.update_leaderboard(board, leaderboard_row(r.record))
-    assert len(read_leaderboard(board)) == 1
-
-
 def test_file_specs_are_recorded_with_an_absolute_path(data, tmp_path, monkeypatch):
     (tmp_path / "mine.py").write_text(
         "import numpy as np\nfrom hazebench.models import Prediction\n"
@@ -548,23 +401,6 @@ def test_file_specs_are_recorded_with_an_absolute_path(data, tmp_path, monkeypat
 def test_error_limit_below_one(data, tmp_path, limit):
     with pytest.raises(ModelError, match=r"limit must be an integer >= 1"):
         evaluate("hazy", data, out=tmp_path / "x", limit=limit)
-
-
-def test_table_shows_table_v_and_never_ranks_the_paper_among_measured_rows():
-    import pandas as pd
-
-    from hazebench.leaderboard import format_table
-
-    board = read_leaderboard(Path(__file__).resolve().parents[1] / "leaderboards" / "rooms.csv")
-    mixed = pd.concat([board, pd.DataFrame(reported_rows("lee2020"))], ignore_index=True)
-    text = format_table(mixed, sort="depth_rmse")
-    lines = text.splitlines()
-    assert "depth_delta2" in lines[0] and "depth_delta3" in lines[0]  # Table V's columns
-    sources = [line.split()[1] for line in lines[1:]]
-    assert sources == sorted(sources, key=lambda s: s != "measured"), "measured rows first, the paper's after"
-    reported = [line.split()[0] for line in lines[1:] if line.split()[1] == "reported"]
-    assert reported[:3] == ["joint", "joint-no-consistency", "rgbdepth"]  # ranked among themselves
-    assert "psnr_dehazed" in format_table(board, sort="psnr_dehazed", metrics=["ssim_dehazed"]).splitlines()[0]
 
 
 def test_default_results_folders_keep_partial_and_weighted_runs_apart(data, tmp_path, monkeypatch):

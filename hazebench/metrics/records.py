@@ -1,0 +1,182 @@
+"""One record per metric the harness reports, and the function behind each.
+
+A record says what a metric is called (its column in ``tuples.parquet``, ``run.json`` and
+the leaderboards), which prediction it scores, what it scores, which way is better, the cap
+its per-tuple values are counted at in means, and how it pools over a split. The harness
+(per-tuple scores, aggregates, ``hazebench compare``), the leaderboard (columns, ranking) and
+the pictures (labels, best and worst rows, plots) all read these records, so a new metric is
+one entry in :data:`METRIC_RECORDS` plus its function.
+
+Pure numpy; never imports torch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from hazebench.metrics.depth import DepthMetrics
+from hazebench.metrics.image import psnr, ssim
+
+__all__ = ["Metric", "Pair", "METRIC_RECORDS", "METRICS", "OUTPUTS", "POOLINGS", "PSNR_CAP_DB", "metric_record",
+           "headline"]
+
+OUTPUTS = ("dehazed", "transmission", "airlight", "depth")
+DIRECTIONS = ("higher", "lower")
+# "tuple-mean": always the mean over tuples. "pixel-mean" / "pixel-rms": the mean over tuples,
+# or, under a protocol with depth_aggregation = "pixel-pooled", pooled over all valid pixels
+# (weighted by each tuple's valid-pixel count; "pixel-rms" pools squares: sqrt(sum n v^2 / sum n)).
+POOLINGS = ("tuple-mean", "pixel-mean", "pixel-rms")
+PSNR_CAP_DB = 100.0  # identical images have infinite PSNR; means count them as 100 dB
+
+
+@dataclasses.dataclass(frozen=True)
+class Pair:
+    """A prediction and its ground truth as they are scored (images and maps at the protocol's
+    scoring size; airlight as RGB triples), with the protocol's SSIM flavour."""
+
+    pred: np.ndarray
+    truth: np.ndarray
+    flavour: str = "wang2004"
+
+
+@dataclasses.dataclass(frozen=True)
+class Metric:
+    """What one metric is and how it is computed, pooled and ranked.
+
+    Attributes
+    ----------
+    name : str
+        The column in per-tuple results, aggregates and leaderboards.
+    output : {"dehazed", "transmission", "airlight", "depth"}
+        The prediction it scores; a model that does not predict it leaves the metric empty (NaN).
+    scores : str
+        What it scores, in one line (for documentation and tables).
+    better : {"higher", "lower"}
+        Which way is better.
+    label : str
+        A short name for pictures ("SSIM", "RMSE").
+    score : callable
+        The metric of one tuple from its prepared inputs: a :class:`Pair` for images, maps and
+        airlight; the tuple's :class:`~hazebench.metrics.DepthMetrics` for depth (computed once
+        for all depth metrics).
+    cap : float, optional
+        Per-tuple values above it count as ``cap`` in means and comparisons (PSNR: 100 dB).
+    pooling : {"tuple-mean", "pixel-mean", "pixel-rms"}
+        How it pools over a split (see :data:`POOLINGS`).
+    in_table : bool
+        Shown by default in ``hazebench leaderboard show``.
+    """
+
+    name: str
+    output: str
+    scores: str
+    better: str
+    label: str
+    score: Callable[[Any], float]
+    cap: float | None = None
+    pooling: str = "tuple-mean"
+    in_table: bool = True
+
+    def __post_init__(self) -> None:
+        if self.output not in OUTPUTS:
+            raise ValueError(f"metric {self.name!r}: output must be one of {OUTPUTS}, got {self.output!r}")
+        if self.better not in DIRECTIONS:
+            raise ValueError(f"metric {self.name!r}: better must be one of {DIRECTIONS}, got {self.better!r}")
+        if self.pooling not in POOLINGS:
+            raise ValueError(f"metric {self.name!r}: pooling must be one of {POOLINGS}, got {self.pooling!r}")
+
+    @property
+    def lower_is_better(self) -> bool:
+        return self.better == "lower"
+
+    def capped(self, values: np.ndarray) -> np.ndarray:
+        """``values`` with anything above the cap counted as the cap (``values`` itself when
+        the metric has no cap)."""
+        return values if self.cap is None else np.minimum(values, self.cap)
+
+    def pools_pixels(self, depth_aggregation: str) -> bool:
+        """Whether a split's value is pooled over valid pixels (weighted by each tuple's
+        ``depth_n_valid``) under a protocol's ``depth_aggregation``, rather than a mean over tuples."""
+        return self.pooling != "tuple-mean" and depth_aggregation == "pixel-pooled"
+
+    @property
+    def pools_squares(self) -> bool:
+        """Pixel pooling of a root metric pools its squares: ``sqrt(sum(n v^2) / sum(n))``."""
+        return self.pooling == "pixel-rms"
+
+
+def _ssim(p: Pair) -> float:
+    return ssim(p.pred, p.truth, data_range=1.0, flavour=p.flavour)
+
+
+def _psnr(p: Pair) -> float:
+    return psnr(p.pred, p.truth, data_range=1.0)
+
+
+def _airlight_abs_error(p: Pair) -> float:
+    return float(np.mean(np.abs(p.pred - p.truth)))
+
+
+def _depth(field: str) -> Callable[[DepthMetrics], float]:
+    def get(m: DepthMetrics) -> float:
+        return getattr(m, field)
+
+    get.__name__ = f"depth_{field}"
+    return get
+
+
+def _depth_record(field: str, scores: str, better: str, label: str, pooling: str = "pixel-mean",
+                  in_table: bool = True) -> Metric:
+    return Metric(f"depth_{field}", "depth", scores, better, label, _depth(field), pooling=pooling,
+                  in_table=in_table)
+
+
+METRIC_RECORDS: tuple[Metric, ...] = (
+    Metric("ssim_dehazed", "dehazed", "SSIM of the dehazed image against the clear one (RGB, data range 1, "
+           "the protocol's flavour) at image_score_size", "higher", "SSIM", _ssim),
+    Metric("psnr_dehazed", "dehazed", "PSNR of the dehazed image against the clear one (dB, data range 1) at "
+           "image_score_size", "higher", "PSNR", _psnr, cap=PSNR_CAP_DB),
+    Metric("ssim_transmission", "transmission", "SSIM of the predicted against the true transmission at "
+           "image_score_size", "higher", "SSIM", _ssim),
+    Metric("airlight_abs_error", "airlight", "mean over R, G, B of |A_pred - A_true|", "lower", "|dA|",
+           _airlight_abs_error),
+    _depth_record("rmse", "sqrt(mean((p - g)^2)) over valid pixels, metres", "lower", "RMSE", "pixel-rms"),
+    _depth_record("rel", "mean(|p - g| / g) (the paper's Rel)", "lower", "Rel"),
+    _depth_record("sq_rel", "mean((p - g)^2 / g)", "lower", "SqRel", in_table=False),
+    _depth_record("log10", "mean(|log10 p - log10 g|)", "lower", "log10", in_table=False),
+    _depth_record("rmse_log", "sqrt(mean((ln p - ln g)^2))", "lower", "RMSElog", "pixel-rms", in_table=False),
+    _depth_record("delta1", "fraction with max(p / g, g / p) < 1.25", "higher", "d1"),
+    _depth_record("delta2", "fraction with max(p / g, g / p) < 1.25^2", "higher", "d2"),
+    _depth_record("delta3", "fraction with max(p / g, g / p) < 1.25^3", "higher", "d3"),
+)
+METRICS: tuple[str, ...] = tuple(m.name for m in METRIC_RECORDS)
+_BY_NAME = {m.name: m for m in METRIC_RECORDS}
+if len(_BY_NAME) != len(METRIC_RECORDS):  # pragma: no cover - a table edit gone wrong
+    raise RuntimeError("two metric records share a name")
+
+
+def metric_record(name: str) -> Metric:
+    """The record of metric ``name``.
+
+    Raises
+    ------
+    ValueError
+        An unknown name; the message lists the valid ones.
+    """
+    try:
+        return _BY_NAME[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown metric {name!r}; valid: {', '.join(METRICS)}") from None
+
+
+def headline(output: str) -> Metric:
+    """The metric that stands for an output: the first record that scores it (pictures label
+    panels with it; a run lists an output as predicted when it has values)."""
+    for m in METRIC_RECORDS:
+        if m.output == output:
+            return m
+    raise ValueError(f"unknown output {output!r}; valid: {', '.join(OUTPUTS)}")

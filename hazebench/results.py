@@ -1,0 +1,215 @@
+"""A run's results: the run record, its aggregates, and reading and comparing results folders.
+
+A results folder holds ``tuples.parquet`` (one row per tuple, every metric) and ``run.json``,
+the run record: what made the numbers (model and weights, protocol, dataset fingerprint,
+package version, git commit, date, machine) and the aggregates over the split. Aggregates are
+means over tuples, or for depth under a protocol with ``depth_aggregation = "pixel-pooled"``
+pooled over valid pixels, each with a 95 % bootstrap interval that resamples frames
+(:mod:`hazebench.bootstrap`). How each metric is capped and pooled is its record's
+(:mod:`hazebench.metrics.records`).
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from hazebench import __version__, _io
+from hazebench.bootstrap import BOOTSTRAP_RESAMPLES, bootstrap_ci, paired_bootstrap_ci
+from hazebench.metrics.records import METRIC_RECORDS, OUTPUTS, Metric, headline
+from hazebench.models import ModelError
+
+__all__ = ["aggregate", "compare", "load_results", "write_results", "git_commit", "machine_description",
+           "weights_entry", "scored_fingerprint"]
+
+
+# -- provenance ----------------------------------------------------------------------------------
+
+
+def git_commit() -> str | None:
+    """The commit of hazebench's own checkout (an editable install), or None: a package
+    installed into some other repository's folder must not report that repository."""
+    here = Path(__file__).resolve().parent
+    pyproject = here.parent / "pyproject.toml"
+    if not pyproject.exists() or 'name = "hazebench"' not in pyproject.read_text():
+        return None
+    try:
+        out = subprocess.run(["git", "-C", str(here.parent), "rev-parse", "--show-toplevel", "HEAD"],
+                             capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    lines = out.stdout.split()
+    if out.returncode != 0 or len(lines) != 2 or Path(lines[0]).resolve() != here.parent:
+        return None
+    dirty = subprocess.run(["git", "-C", str(here.parent), "status", "--porcelain", "--untracked-files=no"],
+                           capture_output=True, text=True, timeout=5).stdout.strip()
+    return lines[1] + ("-dirty" if dirty else "")
+
+
+def machine_description() -> dict[str, Any]:
+    import sys
+
+    import h5py
+
+    info = {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "h5py": h5py.__version__,
+    }
+    if "torch" in sys.modules:
+        torch = sys.modules["torch"]
+        info["torch"] = torch.__version__
+        info["cuda"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return info
+
+
+def weights_entry(weights: str | None) -> dict[str, Any]:
+    """The weights of a run: ``path`` (to load them again), ``sha256``, and ``name``, what the
+    leaderboard shows: the path, or for weights shipped with hazebench their place in the
+    package (the same on every machine)."""
+    if weights is None:
+        return {"path": None, "sha256": None, "name": None}
+    p = Path(weights)
+    if not p.exists():
+        raise ModelError(f"weights file not found: {p}")
+    path = p.resolve()
+    from hazebench import baselines
+
+    shipped = Path(baselines.__file__).resolve().parent
+    name = f"hazebench.baselines/{path.relative_to(shipped).as_posix()}" if path.is_relative_to(shipped) else str(path)
+    return {"path": str(path), "sha256": _io.sha256_file(p) if p.is_file() else None, "name": name}
+
+
+# -- aggregates ----------------------------------------------------------------------------------
+
+
+def _pooling(metric: Metric, depth_aggregation: str, table, keep: np.ndarray, **n_valid: str) -> dict[str, Any]:
+    """The bootstrap's pooling arguments for ``metric``: where it pools over pixels, the
+    valid-pixel counts of ``table``'s rows ``keep`` (``n_valid``: keyword name -> column) as
+    weights, and ``root`` for a root metric; nothing for a mean over tuples."""
+    if not metric.pools_pixels(depth_aggregation):
+        return {}
+    weights = {k: table[column].to_numpy(dtype=np.float64)[keep] for k, column in n_valid.items()}
+    return {**weights, "root": metric.pools_squares}
+
+
+def aggregate(tuples, *, depth_aggregation: str = "image-mean") -> dict[str, dict[str, float]]:
+    """Mean and 95 % bootstrap interval (frames resampled) of every metric over the tuples
+    that have it, values above a metric's cap counted at the cap. Depth metrics follow the
+    protocol's ``depth_aggregation``: the mean of per-tuple values (``image-mean``) or pooled
+    over all valid pixels (``pixel-pooled``)."""
+    out = {}
+    for m in METRIC_RECORDS:
+        values = tuples[m.name].to_numpy(dtype=np.float64)
+        keep = ~np.isnan(values)
+        values = m.capped(values[keep])
+        frames = tuples["frame"].to_numpy()[keep]
+        kw = _pooling(m, depth_aggregation, tuples, keep, weights="depth_n_valid")
+        mean, lo, hi = bootstrap_ci(values, groups=frames, **kw)
+        out[m.name] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": int(values.size)}
+    return out
+
+
+# -- the results folder --------------------------------------------------------------------------
+
+
+def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: dict[str, Any], dataset: dict[str, Any],
+                  rows, model_seconds: float, total_seconds: float) -> dict[str, Any]:
+    """Write ``tuples.parquet`` and the run record ``run.json`` into ``out``; returns the record.
+
+    ``model``: name, spec and weights (:func:`weights_entry`); ``dataset``: what
+    :func:`evaluate` knows of the data (path, fingerprint, format, split, tuple counts), to
+    which the fingerprint of the scored ``rows`` of the manifest is added.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    with _io.atomic_path(out / "tuples.parquet") as tmp:
+        tuples.to_parquet(tmp, index=False)
+    scaling = sorted({s for s in tuples["depth_scaling"].dropna()})
+    n = len(tuples)
+    record = {
+        "hazebench_results": 1,
+        "model": {"name": model["name"], "spec": model["spec"],
+                  "outputs": [f for f in OUTPUTS if tuples[headline(f).name].notna().any()],
+                  "weights": model["weights"], "depth_scaling": scaling[0] if len(scaling) == 1 else (scaling or None)},
+        "protocol": protocol,
+        "dataset": {**dataset, "scored_fingerprint": scored_fingerprint(rows)},
+        "aggregates": aggregate(tuples, depth_aggregation=protocol["scoring"]["depth_aggregation"]),
+        "seconds_per_image": model_seconds / n,
+        "harness_seconds_per_image": (total_seconds - model_seconds) / n,
+        "hazebench_version": __version__,
+        "git_commit": git_commit(),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "machine": machine_description(),
+        "tuples_sha256": _io.sha256_file(out / "tuples.parquet"),
+    }
+    _io.atomic_write_json(out / "run.json", record)
+    return record
+
+
+def scored_fingerprint(rows) -> str:
+    """sha256 over the scored tuples (id, haze parameters, pixel checksums): equal exactly when
+    two runs scored the same tuples of the same data, whatever else their datasets held."""
+    from hazebench.store import dataset_fingerprint
+
+    return dataset_fingerprint(rows)
+
+
+def load_results(path: str | os.PathLike):
+    """(tuples DataFrame, run record) of a results folder written by :func:`evaluate`."""
+    import pandas as pd
+
+    path = Path(path)
+    run = path / "run.json"
+    if not run.exists():
+        raise ModelError(f"{path} is not a results folder (no run.json)")
+    record = json.loads(run.read_text())
+    tuples_path = path / "tuples.parquet"
+    if not tuples_path.exists() or _io.sha256_file(tuples_path) != record["tuples_sha256"]:
+        raise ModelError(f"{tuples_path} is missing or does not match run.json")
+    return pd.read_parquet(tuples_path), record
+
+
+def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> list[dict[str, Any]]:
+    """Paired comparison of two runs on the same tuples: per metric, the mean of (A - B) over
+    the tuples both scored, with a 95 % bootstrap interval (frames resampled). Tuples pair by
+    id and must have identical hazy images."""
+    (ta, ra), (tb, rb) = load_results(results_a), load_results(results_b)
+    joined = ta.merge(tb, on="tuple_id", suffixes=("_a", "_b"))
+    if joined.empty:
+        raise ModelError("the two runs share no tuple")
+    if (joined["hazy_sha256_a"] != joined["hazy_sha256_b"]).any():
+        raise ModelError("the two runs were scored on different data: tuples with the same id have different "
+                         "hazy images")
+    frames = joined["frame_a"].to_numpy()
+    depth_aggregation = ra["protocol"]["scoring"].get("depth_aggregation", "image-mean")
+    rows = []
+    for m in METRIC_RECORDS:
+        a = joined[f"{m.name}_a"].to_numpy(dtype=np.float64)
+        b = joined[f"{m.name}_b"].to_numpy(dtype=np.float64)
+        keep = ~(np.isnan(a) | np.isnan(b))
+        if not keep.any():
+            continue
+        a, b = m.capped(a[keep]), m.capped(b[keep])  # as aggregate does: PSNR of identical images is 100 dB, not inf
+        # pooled over pixels: the difference of the two runs' pooled values
+        kw = _pooling(m, depth_aggregation, joined, keep, weights_a="depth_n_valid_a", weights_b="depth_n_valid_b")
+        mean, lo, hi = paired_bootstrap_ci(a, b, groups=frames[keep], resamples=resamples, **kw)
+        rows.append({"metric": m.name, "mean_a_minus_b": mean, "ci_low": lo, "ci_high": hi, "n": int(keep.sum()),
+                     "better": m.better, "model_a": ra["model"]["name"], "model_b": rb["model"]["name"],
+                     "paired_tuples": len(joined)})
+    if not rows:
+        raise ModelError(
+            f"the two runs ({ra['model']['name']}, {rb['model']['name']}) have no metric in common to compare"
+        )
+    return rows

@@ -1,0 +1,170 @@
+"""Checking a model's prediction and scoring it on one tuple.
+
+A prediction is checked once, at the harness's boundary (shape, dtype, range, finite values),
+then brought to the protocol's scoring sizes with its resize methods and scored with every
+metric of :data:`hazebench.metrics.records.METRIC_RECORDS` whose output it predicts:
+
+- dehazed image and transmission: against the clear image and the true transmission at
+  ``image_score_size`` (images with ``image_resize``, maps with ``map_resize``);
+- airlight: against the true RGB airlight;
+- depth: at ``depth_score_size`` against the stored ground truth over the protocol's
+  ``depth_range``; a scale-free prediction is first multiplied by its median scale factor
+  (:func:`hazebench.metrics.median_scale_factor`, over the valid pixels).
+
+Metrics a model does not predict are NaN, never zero. :func:`depth_as_scored` is the depth
+as it is scored, for pictures that must show what a number measured.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+
+from hazebench.dataset import INTERPOLATION, resize_depth, resize_unit
+from hazebench.metrics import depth_metrics, median_scale_factor
+from hazebench.metrics.depth import valid_depth
+from hazebench.metrics.records import METRIC_RECORDS, Pair
+from hazebench.models import ModelError, Prediction
+
+__all__ = ["PredictionError", "check_prediction", "score_tuple", "depth_as_scored", "resize", "unit_at"]
+
+
+class PredictionError(ModelError):
+    """A prediction the harness cannot score; the message names the model, tuple and problem."""
+
+
+def _check_array(model_name, tuple_id, field, arr, shape) -> np.ndarray:
+    where = f"model {model_name!r}, tuple {tuple_id}: {field}"
+    if not isinstance(arr, np.ndarray):
+        raise PredictionError(f"{where} must be a numpy array, got {type(arr).__name__}")
+    if arr.dtype.kind != "f":
+        raise PredictionError(f"{where} must be floating point, got dtype {arr.dtype}")
+    if arr.shape != shape:
+        raise PredictionError(f"{where} must have shape {shape}, got {arr.shape}")
+    lo, hi = float(arr.min()), float(arr.max())
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        bad = int(arr.size - np.count_nonzero(np.isfinite(arr)))
+        raise PredictionError(f"{where} has {bad} non-finite value(s) (NaN or inf)")
+    if field in ("dehazed", "transmission") and (lo < 0 or hi > 1):
+        raise PredictionError(f"{where} must lie in [0, 1], got values in [{lo:.6g}, {hi:.6g}]")
+    if field == "depth" and lo < 0:
+        raise PredictionError(f"{where} must be >= 0, got a minimum of {lo:.6g}")
+    return arr.astype(np.float32, copy=False)
+
+
+def check_prediction(model_name: str, tuple_id: str, pred, size: tuple[int, int]) -> Prediction:
+    """Validate a model's output for one tuple; returns it with float32 arrays."""
+    if not isinstance(pred, Prediction):
+        raise PredictionError(
+            f"model {model_name!r}, tuple {tuple_id}: predict() must return a hazebench.models.Prediction, "
+            f"got {type(pred).__name__}"
+        )
+    h, w = size
+    out = dataclasses.replace(pred)
+    if pred.dehazed is not None:
+        out.dehazed = _check_array(model_name, tuple_id, "dehazed", pred.dehazed, (h, w, 3))
+    if pred.transmission is not None:
+        out.transmission = _check_array(model_name, tuple_id, "transmission", pred.transmission, (h, w))
+    if pred.depth is not None:
+        out.depth = _check_array(model_name, tuple_id, "depth", pred.depth, (h, w))
+    if pred.airlight is not None:
+        a = np.asarray(pred.airlight, dtype=np.float64)
+        if a.shape not in ((), (3,)) or not np.all(np.isfinite(a)) or a.min() < 0 or a.max() > 1:
+            raise PredictionError(
+                f"model {model_name!r}, tuple {tuple_id}: airlight must be a scalar or RGB triple in [0, 1], "
+                f"got {pred.airlight!r}"
+            )
+        out.airlight = np.broadcast_to(a, (3,)).astype(np.float64)
+    if not (pred.dehazed is not None or pred.transmission is not None or pred.depth is not None
+            or pred.airlight is not None):
+        raise PredictionError(f"model {model_name!r}, tuple {tuple_id}: the prediction is empty")
+    return out
+
+
+def resize(arr: np.ndarray, size: tuple[int, int], method: str) -> np.ndarray:
+    """``arr`` brought to ``size = (height, width)`` with a protocol's resize method by name,
+    values as they come (metres stay metres, not clipped); returned as it is at that size."""
+    if arr.shape[:2] == tuple(size):
+        return arr
+    return cv2.resize(arr, (size[1], size[0]), interpolation=INTERPOLATION[method])
+
+
+def unit_at(arr: np.ndarray, size: tuple[int, int], method: str) -> np.ndarray:
+    """:func:`hazebench.dataset.resize_unit` (values kept in [0, 1]) with a protocol's resize
+    method by name."""
+    return resize_unit(arr, size, INTERPOLATION[method])
+
+
+def depth_as_scored(sample, pred: Prediction, scoring: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, float]:
+    """A checked prediction's depth as it is scored, with the ground truth it is scored against.
+
+    Returns
+    -------
+    depth : H x W float32
+        The prediction at ``depth_score_size`` (``map_resize``), negative values clipped to 0,
+        multiplied by ``factor`` when the prediction is scale-free and scaled.
+    gt : H x W float32
+        The stored ground truth at that size, missing pixels (0) kept missing.
+    factor : float
+        :func:`hazebench.metrics.median_scale_factor` over the valid pixels of ``gt`` within
+        the protocol's ``depth_range``; NaN when not scaled (a metric prediction, or no valid
+        ground-truth pixel, when the tuple has no depth scores at all).
+    """
+    depth, gt, factor, _ = _depth_inputs(sample, pred, scoring)
+    return depth, gt, factor
+
+
+def _depth_inputs(sample, pred, scoring):
+    """:func:`depth_as_scored` and whether any ground-truth pixel is valid (checked once)."""
+    gt = sample.depth
+    dsize = gt.shape if scoring["depth_score_size"] is None else tuple(scoring["depth_score_size"])
+    if gt.shape != dsize:  # missing ground truth (0) must stay missing, not blend in
+        gt = resize_depth(gt, dsize, INTERPOLATION[scoring["map_resize"]])
+    depth = np.maximum(resize(pred.depth, dsize, scoring["map_resize"]), 0)
+    lo, hi = scoring["depth_range"]
+    # no valid ground truth is the data's fault, not the model's (e.g. a scene beyond the
+    # protocol's depth range): nothing to score or scale
+    has_valid = bool(valid_depth(gt, lo, hi).any())
+    factor = math.nan
+    if pred.depth_scale_free and has_valid:
+        factor = median_scale_factor(depth, gt, min_depth=lo, max_depth=hi)
+        depth = depth * np.float32(factor)
+    return depth, gt, factor, has_valid
+
+
+def score_tuple(sample, pred: Prediction, scoring: dict[str, Any]) -> dict[str, float]:
+    """Every metric for one tuple (NaN for outputs not predicted), with ``depth_scaling``
+    (``"median"``, ``"none"`` or None without depth), ``depth_scale_factor`` and
+    ``depth_n_valid`` (0 where no ground-truth pixel lies within the depth range)."""
+    row: dict[str, Any] = {m.name: math.nan for m in METRIC_RECORDS}
+    row["depth_scaling"] = None
+    row["depth_scale_factor"] = math.nan
+    row["depth_n_valid"] = 0
+    img_size = tuple(scoring["image_score_size"])
+    flavour = scoring["ssim_flavour"]
+    inputs: dict[str, Any] = {}  # output -> what its metrics score
+    # samples and checked predictions hold images and transmissions in [0, 1] already
+    if pred.dehazed is not None:
+        inputs["dehazed"] = Pair(unit_at(pred.dehazed, img_size, scoring["image_resize"]),
+                                 unit_at(sample.clear, img_size, scoring["image_resize"]), flavour)
+    if pred.transmission is not None:
+        inputs["transmission"] = Pair(unit_at(pred.transmission, img_size, scoring["map_resize"]),
+                                      unit_at(sample.transmission, img_size, scoring["map_resize"]), flavour)
+    if pred.airlight is not None:
+        inputs["airlight"] = Pair(pred.airlight, sample.airlight.astype(np.float64), flavour)
+    if pred.depth is not None:
+        depth, gt, factor, has_valid = _depth_inputs(sample, pred, scoring)
+        lo, hi = scoring["depth_range"]
+        row["depth_scaling"] = "median" if pred.depth_scale_free else "none"
+        if has_valid:  # else the depth metrics stay empty and depth_n_valid (0) says why
+            row["depth_scale_factor"] = factor
+            inputs["depth"] = depth_metrics(depth, gt, min_depth=lo, max_depth=hi)
+            row["depth_n_valid"] = inputs["depth"].n_valid
+    for m in METRIC_RECORDS:
+        if m.output in inputs:
+            row[m.name] = m.score(inputs[m.output])
+    return row

@@ -1,0 +1,133 @@
+"""Leaderboards: rows of run records, keys, concurrent updates, the paper's reported rows, tables."""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import re
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from hazebench.cli import main
+from hazebench.harness import evaluate
+from hazebench.leaderboard import KEY, leaderboard_row, read_leaderboard, reported_rows, update_leaderboard
+from hazebench.models import load_model
+from tests.test_generate import small_rooms_dataset
+
+LEADERBOARDS = Path(__file__).resolve().parents[1] / "leaderboards"
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """A small rooms dataset: 4 test frames x 2 draws at 96 x 128."""
+    return small_rooms_dataset(tmp_path_factory.mktemp("leaderboard"), train=2, test=4, frames_per_shard=2)
+
+
+def test_a_limited_run_does_not_replace_the_full_row(data, tmp_path):
+    board = tmp_path / "lb.csv"
+    update_leaderboard(board, leaderboard_row(evaluate("hazy", data, out=tmp_path / "a").record))
+    update_leaderboard(board, leaderboard_row(evaluate("hazy", data, out=tmp_path / "b", limit=2).record))
+    assert sorted(read_leaderboard(board).n_tuples) == [2, 8]
+
+
+def test_leaderboard_rerun_replaces_its_row(data, tmp_path):
+    board = tmp_path / "lb.csv"
+    rec = evaluate("hazy", data, out=tmp_path / "a").record
+    update_leaderboard(board, leaderboard_row(rec))
+    update_leaderboard(board, leaderboard_row(rec))
+    update_leaderboard(board, leaderboard_row(evaluate("cap", data, out=tmp_path / "b").record))
+    df = read_leaderboard(board)
+    assert sorted(df.model) == ["cap", "hazy"]
+    pq = pd.read_parquet(board.with_suffix(".parquet"))
+    assert sorted(pq.model) == ["cap", "hazy"]
+    row = df[df.model == "hazy"].iloc[0]
+    assert row.protocol == "small" and row.dataset_fingerprint == rec["dataset"]["scored_fingerprint"]
+    assert row.ssim_dehazed_n == 8 and row.depth_rmse_n == 0
+    assert row.ssim_dehazed == pytest.approx(rec["aggregates"]["ssim_dehazed"]["mean"])
+    assert row.ssim_dehazed_ci_low <= row.ssim_dehazed <= row.ssim_dehazed_ci_high
+    assert math.isnan(row.depth_rmse)
+
+
+def _update_many(args):
+    board, record, start = args
+    for k in range(start, start + 10):
+        row = leaderboard_row(record)
+        row["model"] = f"m{k:02d}"
+        update_leaderboard(Path(board), row)
+
+
+def test_concurrent_updates_lose_nothing(data, tmp_path):
+    rec = evaluate("hazy", data, out=tmp_path / "a", limit=2).record
+    board = tmp_path / "lb.csv"
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(2) as pool:
+        pool.map(_update_many, [(str(board), rec, 0), (str(board), rec, 10)])
+    df = read_leaderboard(board)
+    assert sorted(df.model) == [f"m{k:02d}" for k in range(20)]
+    assert not list(tmp_path.glob(".*tmp-*"))
+
+
+def test_paper_rows_are_marked_reported():
+    rows = reported_rows("lee2020")
+    joint = next(r for r in rows if r["model"] == "joint")
+    assert joint["source"] == "reported" and "Table" in joint["reference"]
+    assert joint["ssim_dehazed"] == 0.9547 and joint["ssim_transmission"] == 0.9801 and joint["depth_rmse"] == 0.622
+    dcp = next(r for r in rows if r["model"] == "dcp")
+    assert dcp["ssim_dehazed"] == 0.8642 and math.isnan(dcp["depth_rmse"])
+    assert reported_rows("rooms") == []
+    assert set(KEY) <= set(rows[0])
+
+
+def test_repository_leaderboards_hold_reported_and_measured_rows():
+    """leaderboards/ in the repository: the paper's rows for lee2020, measured rows for rooms."""
+    root = LEADERBOARDS
+    lee = read_leaderboard(root / "lee2020.csv")
+    assert {"joint", "dcp", "aodnet", "rgbdepth"} <= set(lee[lee.source == "reported"].model)
+    rooms = read_leaderboard(root / "rooms.csv")
+    assert {"hazy", "dcp", "cap"} <= set(rooms[rooms.source == "measured"].model)
+    assert (root / "lee2020.parquet").exists() and (root / "rooms.parquet").exists()
+
+
+def test_cli_evaluate_writes_table_results_and_leaderboard(data, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(main, ["evaluate", "--model", "dcp", "--data", str(data)])
+    assert result.exit_code == 0, result.output
+    assert re.search(r"ssim_dehazed\s+0\.\d{4}\s+\[0\.\d{4}, 0\.\d{4}\]\s+8", result.output)
+    assert "depth scaling: median" in result.output
+    assert (tmp_path / "results" / "dcp_small_test" / "tuples.parquet").exists()
+    assert (tmp_path / "leaderboards" / "small.csv").exists() and (tmp_path / "leaderboards" / "small.parquet").exists()
+    shown = CliRunner().invoke(main, ["leaderboard", "show", "small", "--sort", "ssim_dehazed", "--markdown"])
+    assert shown.exit_code == 0 and shown.output.startswith("| model | source |") and "| dcp | measured |" in shown.output
+
+
+def test_default_weights_are_recorded_and_key_the_row(data, tmp_path):
+    pytest.importorskip("torch")
+    shipped = load_model("aodnet").weights_path
+    a = evaluate("aodnet", data, out=tmp_path / "a", limit=2)
+    b = evaluate("aodnet", data, out=tmp_path / "b", limit=2, weights=shipped)
+    assert a.record["model"]["weights"] == b.record["model"]["weights"]
+    assert len(a.record["model"]["weights"]["sha256"]) == 64
+    assert a.record["model"]["weights"]["name"] == "hazebench.baselines/weights/aodnet-rooms.pt"  # any machine
+    board = tmp_path / "lb.csv"
+    for r in (a, b):
+        update_leaderboard(board, leaderboard_row(r.record))
+    assert len(read_leaderboard(board)) == 1
+
+
+def test_table_shows_table_v_and_never_ranks_the_paper_among_measured_rows():
+    from hazebench.leaderboard import format_table
+
+    board = read_leaderboard(LEADERBOARDS / "rooms.csv")
+    mixed = pd.concat([board, pd.DataFrame(reported_rows("lee2020"))], ignore_index=True)
+    text = format_table(mixed, sort="depth_rmse")
+    lines = text.splitlines()
+    assert "depth_delta2" in lines[0] and "depth_delta3" in lines[0]  # Table V's columns
+    sources = [line.split()[1] for line in lines[1:]]
+    assert sources == sorted(sources, key=lambda s: s != "measured"), "measured rows first, the paper's after"
+    reported = [line.split()[0] for line in lines[1:] if line.split()[1] == "reported"]
+    assert reported[:3] == ["joint", "joint-no-consistency", "rgbdepth"]  # ranked among themselves
+    assert "psnr_dehazed" in format_table(board, sort="psnr_dehazed", metrics=["ssim_dehazed"]).splitlines()[0]
+
