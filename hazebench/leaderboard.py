@@ -14,12 +14,14 @@ import contextlib
 import fcntl
 import math
 import os
+import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from hazebench import _io
 from hazebench.metrics.records import METRIC_RECORDS, METRICS, metric_record
+from hazebench.protocol import PROTOCOL_DIR
 
 __all__ = ["leaderboard_row", "update_leaderboard", "init_leaderboard", "read_leaderboard", "reported_rows", "KEY",
            "default_path"]
@@ -28,24 +30,6 @@ __all__ = ["leaderboard_row", "update_leaderboard", "init_leaderboard", "read_le
 # a --limit subset, or on another generation of the data, gets a row of its own.
 KEY = ("source", "model", "model_spec", "weights_sha256", "protocol", "protocol_version", "dataset_fingerprint",
        "split")
-
-_PAPER = "Lee, Lee, Oh, Kweon, ICRA 2020"
-# (model, reference, metrics). REFERENCE.md section 2; hazed NYU-Depth V2 test set.
-_REPORTED: list[tuple[str, str, dict[str, float]]] = [
-    ("dcp", f"{_PAPER}, Table IV (He et al. 2009)", {"ssim_dehazed": 0.8642, "ssim_transmission": 0.8739}),
-    ("ren2016", f"{_PAPER}, Table IV (Ren et al. 2016, MSCNN)", {"ssim_dehazed": 0.8203}),
-    ("aodnet", f"{_PAPER}, Table IV (Li et al. 2017, AOD-Net)", {"ssim_dehazed": 0.8842}),
-    ("dcpdn", f"{_PAPER}, Table IV (Zhang and Patel 2018, DCPDN)", {"ssim_dehazed": 0.9560, "ssim_transmission": 0.9776}),
-    ("joint", f"{_PAPER}, Tables III-V (the paper's network)",
-     {"ssim_dehazed": 0.9547, "ssim_transmission": 0.9801, "depth_rmse": 0.622, "depth_rel": 0.219,
-      "depth_delta1": 0.635, "depth_delta2": 0.898, "depth_delta3": 0.981}),
-    ("joint-baseline", f"{_PAPER}, Table III (baseline: no depth decoder, no consistency loss)",
-     {"ssim_dehazed": 0.8827, "ssim_transmission": 0.8203}),
-    ("joint-no-consistency", f"{_PAPER}, Table III (with decoder D, no consistency loss)",
-     {"ssim_dehazed": 0.9410, "ssim_transmission": 0.9403, "depth_rmse": 0.653}),
-    ("rgbdepth", f"{_PAPER}, Table V (Ma and Karaman 2018, the RGB-only version)",
-     {"depth_rmse": 0.811, "depth_rel": 0.250, "depth_delta1": 0.495, "depth_delta2": 0.820, "depth_delta3": 0.963}),
-]
 
 COLUMNS = [
     *KEY[:3], "reference", "weights", *KEY[3:], "n_tuples",
@@ -59,20 +43,32 @@ def default_path(protocol: str) -> Path:
     return Path("leaderboards") / f"{protocol}.csv"
 
 
-def reported_rows(protocol: str = "lee2020", version: int = 1) -> list[dict[str, Any]]:
-    """The paper's published numbers as leaderboard rows (only for the lee2020 protocol)."""
-    if protocol != "lee2020":
+def reported_rows(protocol: str = "lee2020", version: int | None = None) -> list[dict[str, Any]]:
+    """Published numbers for ``protocol`` as leaderboard rows: the rows of the data file
+    ``protocols/reported/PROTOCOL.toml`` beside the protocols (the paper's tables for lee2020),
+    for the protocol version they were measured under (``version=None``: whichever that is);
+    none for protocols that have no such file."""
+    path = PROTOCOL_DIR / "reported" / f"{protocol}.toml"
+    if not path.is_file():
+        return []
+    table = tomllib.loads(path.read_text())
+    if table["protocol"] != protocol:
+        raise ValueError(f"{path} holds the numbers of protocol {table['protocol']!r}, not {protocol!r}")
+    if version is not None and version != table["protocol_version"]:
         return []
     rows = []
-    for model, reference, metrics in _REPORTED:
+    for entry in table["row"]:
+        unknown = set(entry) - {"model", "reference", *METRICS}
+        if unknown:
+            raise ValueError(f"{path}: row {entry.get('model')!r} has unknown metrics {sorted(unknown)}")
         row = {c: None for c in COLUMNS}
-        row.update(source="reported", model=model, model_spec="", reference=reference, weights=None,
-                   weights_sha256="", protocol=protocol, protocol_version=version, dataset_fingerprint="",
-                   split="test", n_tuples=400)
+        row.update(source="reported", model=entry["model"], model_spec="", reference=entry["reference"], weights=None,
+                   weights_sha256="", protocol=protocol, protocol_version=table["protocol_version"],
+                   dataset_fingerprint="", split=table["split"], n_tuples=table["n_tuples"])
         for m in METRICS:
-            row[m] = metrics.get(m, math.nan)
+            row[m] = entry.get(m, math.nan)
             row[f"{m}_ci_low"] = row[f"{m}_ci_high"] = math.nan
-            row[f"{m}_n"] = 400 if m in metrics else 0
+            row[f"{m}_n"] = table["n_tuples"] if m in entry else 0
         rows.append(row)
     return rows
 

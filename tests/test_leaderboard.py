@@ -131,3 +131,25 @@ def test_table_shows_table_v_and_never_ranks_the_paper_among_measured_rows():
     assert reported[:3] == ["joint", "joint-no-consistency", "rgbdepth"]  # ranked among themselves
     assert "psnr_dehazed" in format_table(board, sort="psnr_dehazed", metrics=["ssim_dehazed"]).splitlines()[0]
 
+
+
+def test_reported_numbers_are_data_beside_their_protocol(tmp_path, monkeypatch):
+    """protocols/reported/NAME.toml holds a protocol's published numbers; any protocol may
+    have one, for the version it was measured under, and a misspelt metric is refused."""
+    from hazebench import leaderboard
+
+    assert {r["model"] for r in reported_rows("lee2020")} >= {"dcp", "aodnet", "joint", "rgbdepth"}
+    assert reported_rows("lee2020", 1) == reported_rows("lee2020") and reported_rows("lee2020", 2) == []
+    (tmp_path / "reported").mkdir()
+    (tmp_path / "reported" / "mine.toml").write_text(
+        'protocol = "mine"\nprotocol_version = 3\nsplit = "test"\nn_tuples = 10\n'
+        '[[row]]\nmodel = "x"\nreference = "a paper"\nssim_dehazed = 0.5\n')
+    monkeypatch.setattr(leaderboard, "PROTOCOL_DIR", tmp_path)
+    (row,) = reported_rows("mine")
+    assert (row["protocol_version"], row["n_tuples"], row["ssim_dehazed"], row["ssim_dehazed_n"]) == (3, 10, 0.5, 10)
+    assert math.isnan(row["depth_rmse"]) and row["depth_rmse_n"] == 0
+    (tmp_path / "reported" / "mine.toml").write_text(
+        'protocol = "mine"\nprotocol_version = 3\nsplit = "test"\nn_tuples = 10\n'
+        '[[row]]\nmodel = "x"\nreference = "a paper"\nssim = 0.5\n')
+    with pytest.raises(ValueError, match=r"row 'x' has unknown metrics \['ssim'\]"):
+        reported_rows("mine")
