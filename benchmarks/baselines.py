@@ -55,17 +55,17 @@ def steps(data: Path, repeat: int) -> None:
     from hazebench.scoring import check_prediction, resize, unit_at
 
     ds = open_dataset(data)
-    scoring = ds.protocol["scoring"]
+    scoring = ds.protocol.scoring
     split = ds["test"]
-    size, method = tuple(scoring["input_size"]), scoring["image_resize"]
+    size, method = scoring.input_size, scoring.image_resize
     sample = split[0]
     hazy = unit_at(sample.hazy, size, method)
     model = load_model("dcp")
     pred = check_prediction("dcp", sample.tuple_id, model.predict(hazy), size)
     clear = unit_at(sample.clear, size, method)
-    t_true = unit_at(sample.transmission, size, scoring["map_resize"])
-    depth = resize(pred.depth, sample.depth.shape, scoring["map_resize"])  # metres: resized, not clipped
-    lo, hi = scoring["depth_range"]
+    t_true = unit_at(sample.transmission, size, scoring.map_resize)
+    depth = resize(pred.depth, sample.depth.shape, scoring.map_resize)  # metres: resized, not clipped
+    lo, hi = scoring.depth_range
     rows = [
         ("DCP predict at the input size (the model)", lambda: model.predict(hazy)),
         ("read one tuple (inflate, checksum, t)", lambda: split[1]),

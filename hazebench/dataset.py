@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 
 from hazebench import _io, physics, store
-from hazebench.protocol import RESIZE_METHODS
+from hazebench.protocol import RESIZE_METHODS, Protocol
 from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
 
 __all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION", "resize_depth",
@@ -114,7 +114,7 @@ class HazyDataset:
                 )
         self.manifest = pd.read_parquet(manifest_path)
         self.format = self.info["format"]
-        self.protocol = self.info["protocol"]
+        self.protocol = Protocol.from_dict(self.info["protocol"])
         self.fingerprint = self.info["fingerprint"]
 
     @property
@@ -134,7 +134,7 @@ class HazyDataset:
         if name not in self.info["splits"]:
             raise DatasetError(f"{self.path} has no split {name!r}; it has {', '.join(self.splits)}")
         if size == "input":
-            size = tuple(self.protocol["scoring"]["input_size"])
+            size = self.protocol.scoring.input_size
         elif size is not None and (
             isinstance(size, str) or len(size) != 2 or not all(isinstance(v, int) and v > 0 for v in size)
         ):
@@ -151,7 +151,7 @@ class HazyDataset:
     def __repr__(self) -> str:
         counts = ", ".join(f"{k} {v['tuples']}" for k, v in self.info["splits"].items())
         p = self.protocol
-        return f"<HazyDataset {self.path} protocol {p['name']} v{p['version']}, {self.format}: {counts} tuples>"
+        return f"<HazyDataset {self.path} protocol {p.name} v{p.version}, {self.format}: {counts} tuples>"
 
 
 def resize_unit(arr: np.ndarray, size: tuple[int, int], interpolation: int) -> np.ndarray:
@@ -190,9 +190,8 @@ class SplitView(Sequence):
         self._files: dict[str, h5py.File] = {}
         self._pid = os.getpid()
         self._frame_cache: tuple[Any, Any] = (None, None)
-        scoring = ds.protocol["scoring"]
-        self._image_interp = INTERPOLATION[scoring["image_resize"]]
-        self._map_interp = INTERPOLATION[scoring["map_resize"]]
+        self._image_interp = INTERPOLATION[ds.protocol.scoring.image_resize]
+        self._map_interp = INTERPOLATION[ds.protocol.scoring.map_resize]
 
     def __len__(self) -> int:
         return len(self.rows)

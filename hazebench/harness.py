@@ -116,17 +116,17 @@ def evaluate(
         weights_info = weights_entry(str(model.weights_path))
     model_spec = canonical_spec(model_spec)
     name = str(model.name)
-    scoring = ds.protocol["scoring"]
+    scoring = ds.protocol.scoring
     native = ds.split(split)
     n = len(native) if limit is None else min(limit, len(native))
     if n == 0:
         raise ModelError(f"split {split!r} of {ds.path} has no tuples")
-    in_size = tuple(scoring["input_size"])
+    in_size = scoring.input_size
     # a model may declare once that its depth is up to scale instead of flagging every prediction
     model_scale_free = bool(getattr(model, "depth_scale_free", False))
     def load(i):
         sample = native[i]
-        hazy_in = unit_at(sample.hazy, in_size, scoring["image_resize"])
+        hazy_in = unit_at(sample.hazy, in_size, scoring.image_resize)
         return sample, hazy_in
 
     def score(i, sample, pred):
@@ -180,7 +180,7 @@ def evaluate(
     if out is None:  # one folder per distinct run: other weights or a --limit must not overwrite it
         tag = (f"_w{weights_info['sha256'][:8]}" if weights is not None and weights_info["sha256"] else "") + (
             f"_limit{n}" if n < len(native) else "")
-        out = Path("results") / f"{name}_{protocol['name']}_{split}{tag}"
+        out = Path("results") / f"{name}_{protocol.name}_{split}{tag}"
     record = write_results(
         Path(out), tuples, model={"name": name, "spec": model_spec, "weights": weights_info}, protocol=protocol,
         dataset={"path": str(ds.path.resolve()), "fingerprint": ds.fingerprint, "format": ds.format, "split": split,

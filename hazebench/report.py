@@ -18,6 +18,7 @@ from hazebench.bootstrap import bootstrap_ci
 from hazebench.dataset import open_dataset
 from hazebench.metrics.records import headline, metric_record
 from hazebench.models import load_model
+from hazebench.protocol import Protocol
 from hazebench.results import load_results
 from hazebench.scoring import check_prediction, depth_as_scored, unit_at
 
@@ -135,8 +136,8 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
         raise ValueError(f"no rows to draw: {why}")
     record = headline(kind)
     metric, metric_name = record.name, record.label
-    scoring = ds.protocol["scoring"]
-    in_size = tuple(ds.protocol["scoring"]["input_size"])
+    scoring = ds.protocol.scoring
+    in_size = scoring.input_size
     models = []
     for (t, rec), label in zip(results, _run_labels(results, result_dirs)):
         w = rec["model"]["weights"]
@@ -149,7 +150,7 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
     rows = []
     for tid in chosen:
         sample = view[index[tid]]
-        hazy_in = unit_at(sample.hazy, in_size, scoring["image_resize"])  # as evaluate feeds it
+        hazy_in = unit_at(sample.hazy, in_size, scoring.image_resize)  # as evaluate feeds it
         preds = []
         for model, table, label in models:
             p = check_prediction(model.name, tid, model.predict(hazy_in), in_size)
@@ -230,8 +231,8 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    protocol = results[0][1]["protocol"]
-    fig.suptitle(f"{metric} against haze: {protocol['name']} v{protocol['version']}, "
+    protocol = Protocol.from_dict(results[0][1]["protocol"])
+    fig.suptitle(f"{metric} against haze: {protocol.name} v{protocol.version}, "
                  f"{results[0][1]['dataset']['split']} split (95% intervals)", fontsize=10)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -26,6 +26,7 @@ from hazebench import __version__, _io
 from hazebench.bootstrap import BOOTSTRAP_RESAMPLES, bootstrap_ci, paired_bootstrap_ci
 from hazebench.metrics.records import METRIC_RECORDS, OUTPUTS, Metric, headline
 from hazebench.models import ModelError
+from hazebench.protocol import Protocol
 
 __all__ = ["aggregate", "compare", "load_results", "write_results", "git_commit", "machine_description",
            "weights_entry", "scored_fingerprint"]
@@ -125,7 +126,7 @@ def aggregate(tuples, *, depth_aggregation: str = "image-mean") -> dict[str, dic
 # -- the results folder --------------------------------------------------------------------------
 
 
-def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: dict[str, Any], dataset: dict[str, Any],
+def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: Protocol, dataset: dict[str, Any],
                   rows, model_seconds: float, total_seconds: float) -> dict[str, Any]:
     """Write ``tuples.parquet`` and the run record ``run.json`` into ``out``; returns the record.
 
@@ -143,9 +144,9 @@ def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: dict[st
         "model": {"name": model["name"], "spec": model["spec"],
                   "outputs": [f for f in OUTPUTS if tuples[headline(f).name].notna().any()],
                   "weights": model["weights"], "depth_scaling": scaling[0] if len(scaling) == 1 else (scaling or None)},
-        "protocol": protocol,
+        "protocol": protocol.as_dict(),
         "dataset": {**dataset, "scored_fingerprint": scored_fingerprint(rows)},
-        "aggregates": aggregate(tuples, depth_aggregation=protocol["scoring"]["depth_aggregation"]),
+        "aggregates": aggregate(tuples, depth_aggregation=protocol.scoring.depth_aggregation),
         "seconds_per_image": model_seconds / n,
         "harness_seconds_per_image": (total_seconds - model_seconds) / n,
         "hazebench_version": __version__,
@@ -193,7 +194,7 @@ def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> li
         raise ModelError("the two runs were scored on different data: tuples with the same id have different "
                          "hazy images")
     frames = joined["frame_a"].to_numpy()
-    depth_aggregation = ra["protocol"]["scoring"].get("depth_aggregation", "image-mean")
+    depth_aggregation = Protocol.from_dict(ra["protocol"]).scoring.depth_aggregation
     rows = []
     for m in METRIC_RECORDS:
         a = joined[f"{m.name}_a"].to_numpy(dtype=np.float64)

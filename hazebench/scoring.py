@@ -29,6 +29,7 @@ from hazebench.metrics import depth_metrics, median_scale_factor
 from hazebench.metrics.depth import valid_depth
 from hazebench.metrics.records import METRIC_RECORDS, Pair
 from hazebench.models import ModelError, Prediction
+from hazebench.protocol import ScoringSpec
 
 __all__ = ["PredictionError", "check_prediction", "score_tuple", "depth_as_scored", "resize", "unit_at"]
 
@@ -99,7 +100,7 @@ def unit_at(arr: np.ndarray, size: tuple[int, int], method: str) -> np.ndarray:
     return resize_unit(arr, size, INTERPOLATION[method])
 
 
-def depth_as_scored(sample, pred: Prediction, scoring: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, float]:
+def depth_as_scored(sample, pred: Prediction, scoring: ScoringSpec) -> tuple[np.ndarray, np.ndarray, float]:
     """A checked prediction's depth as it is scored, with the ground truth it is scored against.
 
     Returns
@@ -121,11 +122,11 @@ def depth_as_scored(sample, pred: Prediction, scoring: dict[str, Any]) -> tuple[
 def _depth_inputs(sample, pred, scoring):
     """:func:`depth_as_scored` and whether any ground-truth pixel is valid (checked once)."""
     gt = sample.depth
-    dsize = gt.shape if scoring["depth_score_size"] is None else tuple(scoring["depth_score_size"])
+    dsize = gt.shape if scoring.depth_score_size is None else scoring.depth_score_size
     if gt.shape != dsize:  # missing ground truth (0) must stay missing, not blend in
-        gt = resize_depth(gt, dsize, INTERPOLATION[scoring["map_resize"]])
-    depth = np.maximum(resize(pred.depth, dsize, scoring["map_resize"]), 0)
-    lo, hi = scoring["depth_range"]
+        gt = resize_depth(gt, dsize, INTERPOLATION[scoring.map_resize])
+    depth = np.maximum(resize(pred.depth, dsize, scoring.map_resize), 0)
+    lo, hi = scoring.depth_range
     # no valid ground truth is the data's fault, not the model's (e.g. a scene beyond the
     # protocol's depth range): nothing to score or scale
     has_valid = bool(valid_depth(gt, lo, hi).any())
@@ -136,7 +137,7 @@ def _depth_inputs(sample, pred, scoring):
     return depth, gt, factor, has_valid
 
 
-def score_tuple(sample, pred: Prediction, scoring: dict[str, Any]) -> dict[str, float]:
+def score_tuple(sample, pred: Prediction, scoring: ScoringSpec) -> dict[str, float]:
     """Every metric for one tuple (NaN for outputs not predicted), with ``depth_scaling``
     (``"median"``, ``"none"`` or None without depth), ``depth_scale_factor`` and
     ``depth_n_valid`` (0 where no ground-truth pixel lies within the depth range)."""
@@ -144,21 +145,21 @@ def score_tuple(sample, pred: Prediction, scoring: dict[str, Any]) -> dict[str, 
     row["depth_scaling"] = None
     row["depth_scale_factor"] = math.nan
     row["depth_n_valid"] = 0
-    img_size = tuple(scoring["image_score_size"])
-    flavour = scoring["ssim_flavour"]
+    img_size = scoring.image_score_size
+    flavour = scoring.ssim_flavour
     inputs: dict[str, Any] = {}  # output -> what its metrics score
     # samples and checked predictions hold images and transmissions in [0, 1] already
     if pred.dehazed is not None:
-        inputs["dehazed"] = Pair(unit_at(pred.dehazed, img_size, scoring["image_resize"]),
-                                 unit_at(sample.clear, img_size, scoring["image_resize"]), flavour)
+        inputs["dehazed"] = Pair(unit_at(pred.dehazed, img_size, scoring.image_resize),
+                                 unit_at(sample.clear, img_size, scoring.image_resize), flavour)
     if pred.transmission is not None:
-        inputs["transmission"] = Pair(unit_at(pred.transmission, img_size, scoring["map_resize"]),
-                                      unit_at(sample.transmission, img_size, scoring["map_resize"]), flavour)
+        inputs["transmission"] = Pair(unit_at(pred.transmission, img_size, scoring.map_resize),
+                                      unit_at(sample.transmission, img_size, scoring.map_resize), flavour)
     if pred.airlight is not None:
         inputs["airlight"] = Pair(pred.airlight, sample.airlight.astype(np.float64), flavour)
     if pred.depth is not None:
         depth, gt, factor, has_valid = _depth_inputs(sample, pred, scoring)
-        lo, hi = scoring["depth_range"]
+        lo, hi = scoring.depth_range
         row["depth_scaling"] = "median" if pred.depth_scale_free else "none"
         if has_valid:  # else the depth metrics stay empty and depth_n_valid (0) says why
             row["depth_scale_factor"] = factor

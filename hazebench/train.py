@@ -279,7 +279,7 @@ def train(
             "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "scaler": scaler.state_dict() if amp else {},
             "best": best, "history": history, "dataset_fingerprint": ds.fingerprint,
-            "protocol": {"name": ds.protocol["name"], "version": ds.protocol["version"]},
+            "protocol": {"name": ds.protocol.name, "version": ds.protocol.version},
         }
         if rank == 0:
             if improved or not val_idx:  # best first: an interruption between the two leaves them consistent

@@ -370,7 +370,7 @@ def test_ground_truth_outside_the_range_leaves_depth_empty_not_an_error(data, tm
     sample = ds["test"][0]
     far = type(sample)(**{**sample.__dict__, "depth": np.full_like(sample.depth, 25.0)})
     pred = Prediction(depth=np.full((512, 512), 3.0, np.float32), dehazed=np.zeros((512, 512, 3), np.float32))
-    row = score_tuple(far, pred, ds.protocol["scoring"])
+    row = score_tuple(far, pred, ds.protocol.scoring)
     assert row["depth_n_valid"] == 0 and math.isnan(row["depth_rmse"]) and row["depth_scaling"] == "none"
     assert not math.isnan(row["ssim_dehazed"])  # the other scores stand
 

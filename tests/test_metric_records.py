@@ -120,7 +120,7 @@ def test_a_new_metric_is_one_entry_and_its_function(holed, monkeypatch):
     ds = open_dataset(data)
     sample = ds["test"][0]
     dehazed = np.full((512, 512, 3), 0.5, np.float32)
-    row = scoring.score_tuple(sample, Prediction(dehazed=dehazed), ds.protocol["scoring"])
+    row = scoring.score_tuple(sample, Prediction(dehazed=dehazed), ds.protocol.scoring)
     clear = scoring.unit_at(sample.clear, (512, 512), "bilinear")
     assert row["mae_dehazed"] == float(np.mean(np.abs(0.5 - clear.astype(np.float64))))
     tuples = dcp.tuples.assign(mae_dehazed=[0.1, 0.2, 0.3, 0.4])
@@ -220,7 +220,7 @@ def test_depth_panel_is_scaled_by_the_factor_behind_its_label(holed, monkeypatch
     all_pixels = float(np.median(gt) / np.median(at_score_size))
     assert abs(all_pixels / factor - 1) > 0.05, "zeros would have moved the factor"
     # and the label's number is that panel's RMSE over the valid pixels, as scored
-    scored = scoring.score_tuple(sample, pred, ds.protocol["scoring"])
+    scored = scoring.score_tuple(sample, pred, ds.protocol.scoring)
     assert scored["depth_rmse"] == row.depth_rmse and scored["depth_scale_factor"] == factor
 
 
@@ -230,13 +230,13 @@ def test_depth_as_scored_is_what_score_tuple_scores(holed):
     from hazebench.metrics import depth_metrics
 
     ds = open_dataset(data)
-    sample, sc = ds["test"][0], ds.protocol["scoring"]
+    sample, sc = ds["test"][0], ds.protocol.scoring
     for scale_free in (False, True):
         pred = Prediction(depth=np.linspace(0.5, 4, 512 * 512, dtype=np.float32).reshape(512, 512),
                           depth_scale_free=scale_free)
         depth, gt, factor = scoring.depth_as_scored(sample, pred, sc)
         row = scoring.score_tuple(sample, pred, sc)
-        m = depth_metrics(depth, gt, min_depth=sc["depth_range"][0], max_depth=sc["depth_range"][1])
+        m = depth_metrics(depth, gt, min_depth=sc.depth_range[0], max_depth=sc.depth_range[1])
         assert row["depth_rmse"] == m.rmse and row["depth_n_valid"] == m.n_valid
         assert math.isnan(factor) == math.isnan(row["depth_scale_factor"]) == (not scale_free)
         if scale_free:
