@@ -263,7 +263,8 @@ def models_list() -> None:
             what = f"({r['error']})"
         else:
             outs = ", ".join(r["outputs"]) if r["outputs"] else "(does not say)"
-            what = outs + (" (depth up to scale)" if r["depth_scale_free"] else "")
+            what = outs + (" (depth up to scale)" if r["depth_scale_free"] else "") + (
+                " (needs --weights)" if r["needs_weights"] else "")
         click.echo(f"{r['name'].ljust(width)}  {what}  [{r['target']}]")
 
 
@@ -441,85 +442,42 @@ def demo(out, limit) -> None:
     """The whole tool in one command: generate the built-in rooms test split, evaluate every
     model that needs no download or training, write a leaderboard, a comparison grid and a
     haze-density plot into OUT, and print the table and the paths."""
-    from hazebench.generate import GenerateError
-    from hazebench.generate import generate as run_generate
-    from hazebench.harness import evaluate as run_evaluate
-    from hazebench.leaderboard import format_table, leaderboard_row, read_leaderboard, update_leaderboard
-    from hazebench.models import describe_registered
-    from hazebench.progress import Progress
-    from hazebench.protocol import load_protocol
-    from hazebench.sources import RoomsSource
-    from hazebench.store import PLAN_FILE
+    from hazebench.demo import run_demo
+    from hazebench.leaderboard import format_table, read_leaderboard
 
-    out_dir = Path(out)
-    proto = load_protocol("rooms")
-    data = out_dir / "rooms"
-    for made in (data / "dataset.json", data / PLAN_FILE):  # a finished or an interrupted demo
-        if made.exists():
-            plan = json.loads(made.read_text()).get("plan", {}) if made.name == "dataset.json" else json.loads(made.read_text())
-            if plan.get("limit") != limit:
-                raise GenerateError(f"{data} holds the demo's data made with another --limit: use another --out, "
-                                    f"or delete {data}")
-            break
-    bar = Progress("demo: generate rooms/test", "tuples")
+    bar = _StageProgress("demo: ", "tuples")
     try:
-        run_generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), data, splits=["test"],
-                     limit=limit, resume=True, workers=min(2, os.cpu_count() or 1), on_progress=bar.update)
+        result = run_demo(out, limit=limit, on_progress=bar.update)
     finally:
         bar.close()
-    ready = [r["name"] for r in describe_registered() if not r["error"] and r["name"] not in ("joint", "rgbdepth")]
-    board = out_dir / "leaderboard.csv"
-    results = _evaluate_side_by_side(run_evaluate, ready, data, out_dir / "results",
-                                     Progress(f"demo: evaluate {', '.join(ready)}", "tuples"))
-    for res in results:
-        update_leaderboard(board, leaderboard_row(res.record))
-    result_dirs = [res.out for res in results]
-    from hazebench.report import comparison_grid
-
-    grid = comparison_grid(result_dirs, out_dir / "grid.png", random=3, seed=0)
-    import pandas as pd
-
-    with_depth = [d for d in result_dirs if pd.read_parquet(d / "tuples.parquet")["depth_rmse"].notna().any()]
-    depth_grid = (comparison_grid(with_depth, out_dir / "grid_depth.png", kind="depth", random=2, seed=1)
-                  if with_depth else None)
-    click.echo(format_table(read_leaderboard(board), sort="ssim_dehazed"))
-    click.echo(f"leaderboard: {board} (and .parquet); grids: {grid}" + (f", {depth_grid}" if depth_grid else ""))
-    try:
-        from hazebench.report import haze_density_plot
-
-        plots = haze_density_plot(result_dirs, out_dir / "ssim_vs_haze.png")
-        click.echo("plot: " + ", ".join(map(str, plots)))
-    except ImportError as exc:
-        click.echo(f"(no plot: {exc})")
+    click.echo(format_table(read_leaderboard(result.leaderboard), sort="ssim_dehazed"))
+    click.echo(f"leaderboard: {result.leaderboard} (and .parquet); grids: {', '.join(map(str, result.grids))}")
+    if result.plot_error:
+        click.echo(f"(no plot: {result.plot_error})")
+    else:
+        click.echo("plot: " + ", ".join(map(str, result.plots)))
 
 
-def _evaluate_side_by_side(run_evaluate, names, data, out_dir, bar):
-    """Evaluate the models ``names`` on ``data``, two at a time on two cores or more (threads:
-    NumPy, OpenCV, zlib, hashing and torch let go of the interpreter while they work), with one
-    progress bar over all of them; their results in the order of ``names``."""
-    import concurrent.futures
-    import threading
+class _StageProgress:
+    """One progress bar per stage of a staged ``on_progress(stage, done, total)``: a new stage
+    closes the last one's bar."""
 
-    from hazebench.dataset import open_dataset
+    def __init__(self, prefix: str, unit: str):
+        self.prefix, self.unit = prefix, unit
+        self.stage, self.bar = None, None
 
-    total = len(names) * len(open_dataset(data, check_pixels=False).split("test"))
-    done, lock = dict.fromkeys(names, 0), threading.Lock()
-    bar.update(0, total)
+    def update(self, stage: str, done: int, total: int) -> None:
+        from hazebench.progress import Progress
 
-    def progress(name):
-        def update(k, _n):
-            with lock:
-                done[name] = k
-                bar.update(sum(done.values()), total)
-        return update
+        if stage != self.stage:
+            self.close()
+            self.stage, self.bar = stage, Progress(self.prefix + stage, self.unit)
+        self.bar.update(done, total)
 
-    try:
-        with concurrent.futures.ThreadPoolExecutor(min(2, os.cpu_count() or 1)) as pool:
-            futures = [pool.submit(run_evaluate, name, data, out=out_dir / name, on_progress=progress(name))
-                       for name in names]
-            return [f.result() for f in futures]
-    finally:
-        bar.close()
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.stage, self.bar = None, None
 
 
 # -- realism --------------------------------------------------------------------------------
@@ -643,60 +601,17 @@ def dehaze(photos, model_spec, weights, out, max_side) -> None:
     Writes NAME_dehazed.png, and where the model predicts them NAME_transmission.png (grey)
     and NAME_depth.png (colour map; NAME_depth.npy holds the values).
     """
-    import cv2
-    import numpy as np
-
-    from hazebench._io import atomic_path
-    from hazebench.harness import check_prediction
+    from hazebench.inference import dehaze_photos
     from hazebench.models import load_model
     from hazebench.progress import Progress
 
     model = load_model(model_spec, weights=weights)
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
     bar = Progress(f"dehaze {model.name}", "photos")
-
-    def write(path: Path, img) -> None:
-        ok, buf = cv2.imencode(".png", img)
-        if not ok:  # pragma: no cover
-            raise OSError(f"cannot encode {path}")
-        with atomic_path(path) as tmp:
-            tmp.write_bytes(buf.tobytes())
-
-    stems: dict[str, str] = {}
-    for photo in photos:  # outputs are named by stem: two photos of one stem would overwrite
-        other = stems.setdefault(Path(photo).stem, photo)
-        if other != photo:
-            raise ValueError(f"{other} and {photo} would write the same outputs ({Path(photo).stem}_*.png): "
-                             "dehaze them into different --out folders")
-    for i, photo in enumerate(photos):
-        raw = cv2.imread(photo, cv2.IMREAD_COLOR)
-        if raw is None:
-            raise ValueError(f"{photo} is not a readable image")
-        h, w = raw.shape[:2]
-        scale = min(1.0, max_side / max(h, w))
-        work = cv2.resize(raw, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) if scale < 1 else raw
-        hazy = cv2.cvtColor(work, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
-        pred = check_prediction(model.name, Path(photo).name, model.predict(hazy), hazy.shape[:2])
-        stem = out_dir / Path(photo).stem
-
-        def back(a, interp=cv2.INTER_LINEAR):
-            return cv2.resize(a, (w, h), interpolation=interp) if a.shape[:2] != (h, w) else a
-
-        if pred.dehazed is not None:
-            j = np.clip(back(pred.dehazed), 0, 1)
-            write(Path(f"{stem}_dehazed.png"), cv2.cvtColor(np.rint(j * 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
-        if pred.transmission is not None:
-            write(Path(f"{stem}_transmission.png"), np.rint(np.clip(back(pred.transmission), 0, 1) * 255).astype(np.uint8))
-        if pred.depth is not None:
-            d = back(pred.depth).astype(np.float32)
-            np.save(f"{stem}_depth.npy", d)
-            lo, hi = float(np.percentile(d, 1)), float(np.percentile(d, 99))
-            norm = np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1)
-            write(Path(f"{stem}_depth.png"), cv2.applyColorMap(np.rint(norm * 255).astype(np.uint8), cv2.COLORMAP_TURBO))
-        bar.update(i + 1, len(photos))
-    bar.close()
-    click.echo(f"{len(photos)} photo(s) -> {out_dir}")
+    try:
+        dehaze_photos(model, photos, out, max_side=max_side, on_progress=bar.update)
+    finally:
+        bar.close()
+    click.echo(f"{len(photos)} photo(s) -> {out}")
 
 
 # -- train ----------------------------------------------------------------------------------
@@ -707,55 +622,68 @@ def train() -> None:
     """Train hazebench's networks (needs the nets extra: torch)."""
 
 
-PAPER_SCHEDULE = {"epochs": 100, "batch_size": 4, "lr": 1e-4, "weight_decay": 1e-8, "lr_step": 25, "lr_gamma": 0.7,
-                  "optimizer": "adam"}
-# sparse-to-dense's main.py: SGD, momentum 0.9, lr 0.01 divided by 10 every 5 epochs, weight
-# decay 1e-4, batch 8, 15 epochs
-MA_SCHEDULE = {"epochs": 15, "batch_size": 8, "lr": 0.01, "weight_decay": 1e-4, "lr_step": 5, "lr_gamma": 0.1,
-               "optimizer": "sgd"}
+class _TrainCommand(click.Command):
+    """``hazebench train NAME``: the options of the one training loop, defaulting to the
+    schedule that registered model NAME's training task declares (``TrainConfig.for_task``).
+    They are made when the command is first parsed or its help shown, so that torch is
+    imported then and not for the rest of the CLI."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._loop_options: list[click.Option] | None = None
+
+    def get_params(self, ctx: click.Context) -> list[click.Parameter]:
+        if self._loop_options is None:
+            task = _task(self.name)  # first: without torch it says what to install
+            from hazebench.train import TrainConfig
+
+            self._loop_options = _train_options(TrainConfig.for_task(task))
+            self.params[:0] = self._loop_options
+        return super().get_params(ctx)
 
 
-def _train_options(f=None, *, schedule=PAPER_SCHEDULE):
-    """The options every network's training shares (the one training loop's), with the
-    defaults of the network's own paper."""
-    if f is None:
-        return lambda g: _train_options(g, schedule=schedule)
-    options = [
-        click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset."),
-        click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str),
+def _task(name: str):
+    """The training task class registered model ``name`` declares."""
+    from hazebench.models import registered_task
+
+    return registered_task(name)
+
+
+def _train_options(cfg) -> list[click.Option]:
+    """The training loop's options, with ``cfg``'s values (a TrainConfig) as defaults."""
+    return [
+        click.Option(["--data"], required=True, type=click.Path(file_okay=False, path_type=str),
+                     help="A generated dataset."),
+        click.Option(["--out"], required=True, type=click.Path(file_okay=False, path_type=str),
                      help="Run folder: last.pt, best.pt, log.csv."),
-        click.option("--epochs", type=click.IntRange(min=1), default=schedule["epochs"], show_default=True),
-        click.option("--batch-size", type=click.IntRange(min=1), default=schedule["batch_size"], show_default=True),
-        click.option("--lr", type=float, default=schedule["lr"], show_default=True),
-        click.option("--weight-decay", type=float, default=schedule["weight_decay"], show_default=True),
-        click.option("--lr-step", type=click.IntRange(min=1), default=schedule["lr_step"], show_default=True,
+        click.Option(["--epochs"], type=click.IntRange(min=1), default=cfg.epochs, show_default=True),
+        click.Option(["--batch-size"], type=click.IntRange(min=1), default=cfg.batch_size, show_default=True),
+        click.Option(["--lr"], type=float, default=cfg.lr, show_default=True),
+        click.Option(["--weight-decay"], type=float, default=cfg.weight_decay, show_default=True),
+        click.Option(["--lr-step"], type=click.IntRange(min=1), default=cfg.lr_step, show_default=True,
                      help="Epochs between learning-rate decays."),
-        click.option("--lr-gamma", type=float, default=schedule["lr_gamma"], show_default=True),
-        click.option("--optimizer", type=click.Choice(["adam", "sgd"]), default=schedule["optimizer"], show_default=True),
-        click.option("--size", type=(int, int), default=(512, 512), show_default=True, metavar="H W",
+        click.Option(["--lr-gamma"], type=float, default=cfg.lr_gamma, show_default=True),
+        click.Option(["--optimizer"], type=click.Choice(["adam", "sgd"]), default=cfg.optimizer, show_default=True),
+        click.Option(["--momentum"], type=float, default=cfg.momentum, show_default=True, help="SGD's momentum."),
+        click.Option(["--size"], type=(int, int), default=cfg.size, show_default=True, metavar="H W",
                      help="Training size (multiples of 32 for the joint network)."),
-        click.option("--no-augment", is_flag=True, help="Turn the paper's augmentations off."),
-        click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples."),
-        click.option("--val-fraction", type=click.FloatRange(0, 0.5), default=0.1, show_default=True,
+        click.Option(["--no-augment"], is_flag=True, help="Turn the paper's augmentations off."),
+        click.Option(["--limit"], type=click.IntRange(min=1), default=cfg.limit, help="At most N training tuples."),
+        click.Option(["--val-fraction"], type=click.FloatRange(0, 0.5), default=cfg.val_fraction, show_default=True,
                      help="Last frames of the train split held out to pick best.pt (0: train on all, best = last)."),
-        click.option("--seed", type=int, default=0, show_default=True),
-        click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default="auto", show_default=True),
-        click.option("--resume", is_flag=True, help="Continue the run in --out exactly where it stopped."),
+        click.Option(["--seed"], type=int, default=cfg.seed, show_default=True),
+        click.Option(["--device"], type=click.Choice(["auto", "cpu", "cuda"]), default=cfg.device, show_default=True),
+        click.Option(["--resume"], is_flag=True, help="Continue the run in --out exactly where it stopped."),
     ]
-    for option in reversed(options):
-        f = option(f)
-    return f
 
 
-def _run_training(task, *, data, out, epochs, batch_size, lr, weight_decay, lr_step, lr_gamma, optimizer, size,
-                  no_augment, limit, val_fraction, seed, device, resume) -> None:
+def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> None:
     from hazebench.progress import Progress
     from hazebench.train import TrainConfig
     from hazebench.train import train as run_train
 
-    cfg = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, weight_decay=weight_decay, lr_step=lr_step,
-                      lr_gamma=lr_gamma, optimizer=optimizer, size=tuple(size), augment=not no_augment,
-                      seed=seed, device=device, limit=limit, val_fraction=val_fraction)
+    cfg = TrainConfig(size=tuple(size), augment=not no_augment, **schedule)
+    epochs = cfg.epochs
     bars: dict[str, Progress] = {}
     short = {"dehaze_recon": "Jr", "dehaze_direct": "Jd", "rehaze": "I", "airlight": "A", "transmission": "t",
              "depth": "D", "consistency": "C", "dehaze": "J", "depth_l1": "L1"}
@@ -790,8 +718,7 @@ def _run_training(task, *, data, out, epochs, batch_size, lr, weight_decay, lr_s
         click.echo(f"done: {out}/best.pt ({best}), {out}/last.pt, {out}/log.csv")
 
 
-@train.command("joint")
-@_train_options
+@train.command("joint", cls=_TrainCommand)
 @click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
               help="paper: the published sizes; small: trains on 2 CPU cores in minutes.")
 @click.option("--loss-weights", metavar="TERM=W,...", help="e.g. consistency=0 (Table III's ablation).")
@@ -800,26 +727,22 @@ def _run_training(task, *, data, out, epochs, batch_size, lr, weight_decay, lr_s
               help="torchvision densenet201 weights (.pth) for ImageNet initialisation.")
 def train_joint(variant, loss_weights, no_depth_decoder, encoder_weights, **common) -> None:
     """The joint dehazing + depth network of Lee et al. 2020 (paper defaults)."""
-    from hazebench.baselines.joint.model import JointTask, loss_weights_from
+    from hazebench.baselines.joint.model import loss_weights_from
 
     size = common["size"]
     if size[0] % 32 or size[1] % 32:
         raise click.UsageError(f"--size must be multiples of 32, got {size[0]} {size[1]}")
-    task = JointTask(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder)
+    task = _task("joint")(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder)
     _run_training(task, **common)
 
 
-@train.command("aodnet")
-@_train_options
+@train.command("aodnet", cls=_TrainCommand)
 def train_aodnet(**common) -> None:
     """AOD-Net (Li et al. 2017): MSE between its output and the clear image."""
-    from hazebench.baselines.aodnet import AODNetTask
-
-    _run_training(AODNetTask(), **common)
+    _run_training(_task("aodnet")(), **common)
 
 
-@train.command("rgbdepth")
-@_train_options(schedule=MA_SCHEDULE)
+@train.command("rgbdepth", cls=_TrainCommand)
 @click.option("--encoder", type=click.Choice(["resnet50", "resnet18"]), default="resnet50", show_default=True)
 @click.option("--decoder", type=click.Choice(["upproj", "deconv3"]), default="upproj", show_default=True)
 @click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
@@ -827,9 +750,7 @@ def train_aodnet(**common) -> None:
 def train_rgbdepth(encoder, decoder, encoder_weights, **common) -> None:
     """Ma and Karaman's RGB-only depth regressor, on the hazy images (L1 on measured depth);
     their schedule by default (SGD, lr 0.01 / 10 every 5 epochs, batch 8, 15 epochs)."""
-    from hazebench.baselines.rgbdepth import RGBDepthTask
-
-    _run_training(RGBDepthTask(encoder, decoder, encoder_weights), **common)
+    _run_training(_task("rgbdepth")(encoder, decoder, encoder_weights), **common)
 
 
 @train.command("export")

@@ -136,7 +136,16 @@ def test_two_runs_of_one_model_are_told_apart(runs, tmp_path):
 
 
 def test_demo_again_with_another_limit_says_so(tmp_path):
+    from hazebench.demo import demo_models, run_demo
+
     out = str(tmp_path / "demo")
-    assert CliRunner().invoke(main, ["demo", "--out", out, "--limit", "1"]).exit_code == 0
+    stages = []
+    made = run_demo(out, limit=1, on_progress=lambda stage, done, total: stages.append((stage, done, total)))
+    names = demo_models()  # every registered model that needs no weights
+    assert made.models == names and [p.name for p in made.results] == names
+    assert "joint" not in names and "rgbdepth" not in names
+    assert made.leaderboard.exists() and all(p.exists() for p in made.grids + made.plots)
+    assert list(dict.fromkeys(s for s, _, _ in stages)) == ["generate rooms/test", f"evaluate {', '.join(names)}"]
+    assert stages[-1][1:] == (2 * len(names), 2 * len(names))  # one frame, two haze draws, every model
     result = CliRunner().invoke(main, ["demo", "--out", out, "--limit", "2"])
     assert result.exit_code == 2 and "made with another --limit: use another --out, or delete" in result.output
