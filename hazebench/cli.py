@@ -383,15 +383,8 @@ def compare(results_a, results_b) -> None:
     click.echo(f"A = {a} ({results_a}), B = {b} ({results_b}), {rows[0]['paired_tuples']} paired tuples")
     click.echo(f"{'metric':<20} {'mean A-B':>10}  {'95% CI':<23} {'n':>6}  {'verdict'}")
     for r in rows:
-        if math.isnan(r["ci_low"]):
-            verdict = "too few frames to tell"
-        elif r["ci_low"] > 0 or r["ci_high"] < 0:
-            a_better = (r["mean_a_minus_b"] > 0) == (r["better"] == "higher")
-            verdict = f"{a if a_better else b} better"
-        else:
-            verdict = "no clear difference"
         ci = f"[{r['ci_low']:.4f}, {r['ci_high']:.4f}]"
-        click.echo(f"{r['metric']:<20} {r['mean_a_minus_b']:10.4f}  {ci:<23} {r['n']:>6}  {verdict}")
+        click.echo(f"{r['metric']:<20} {r['mean_a_minus_b']:10.4f}  {ci:<23} {r['n']:>6}  {r['verdict']}")
 
 
 # -- pictures -------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ pooled over valid pixels, each with a 95 % bootstrap interval that resamples fra
 from __future__ import annotations
 
 import datetime
+import math
 import json
 import os
 import platform
@@ -182,10 +183,22 @@ def load_results(path: str | os.PathLike):
     return pd.read_parquet(tuples_path), record
 
 
+def verdict(mean: float, lo: float, hi: float, better: str, names: tuple[str, str]) -> str:
+    """What a paired interval of A - B says, for a metric where ``better`` is "higher" or "lower"."""
+    if math.isnan(lo):
+        return "too few frames to tell"
+    if lo > 0 or hi < 0:
+        a_better = (mean > 0) == (better == "higher")
+        return f"{names[0] if a_better else names[1]} better"
+    return "no clear difference"
+
+
 def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> list[dict[str, Any]]:
     """Paired comparison of two runs on the same tuples: per metric, the mean of (A - B) over
     the tuples both scored, with a 95 % bootstrap interval (frames resampled). Tuples pair by
-    id and must have identical hazy images."""
+    id and must have identical hazy images. Each row's ``verdict`` says what the interval
+    shows: which model is better, "no clear difference" (it includes 0), or "too few frames
+    to tell" (no interval)."""
     (ta, ra), (tb, rb) = load_results(results_a), load_results(results_b)
     joined = ta.merge(tb, on="tuple_id", suffixes=("_a", "_b"))
     if joined.empty:
@@ -206,9 +219,10 @@ def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> li
         # pooled over pixels: the difference of the two runs' pooled values
         kw = _pooling(m, depth_aggregation, joined, keep, weights_a="depth_n_valid_a", weights_b="depth_n_valid_b")
         mean, lo, hi = paired_bootstrap_ci(a, b, groups=frames[keep], resamples=resamples, **kw)
+        names = ra["model"]["name"], rb["model"]["name"]
         rows.append({"metric": m.name, "mean_a_minus_b": mean, "ci_low": lo, "ci_high": hi, "n": int(keep.sum()),
-                     "better": m.better, "model_a": ra["model"]["name"], "model_b": rb["model"]["name"],
-                     "paired_tuples": len(joined)})
+                     "better": m.better, "model_a": names[0], "model_b": names[1], "paired_tuples": len(joined),
+                     "verdict": verdict(mean, lo, hi, m.better, names)})
     if not rows:
         raise ModelError(
             f"the two runs ({ra['model']['name']}, {rb['model']['name']}) have no metric in common to compare"

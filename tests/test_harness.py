@@ -419,3 +419,16 @@ def test_atomic_writes_reach_the_disk_before_the_rename(tmp_path, monkeypatch):
     _io.atomic_write_bytes(tmp_path / "a.bin", b"x")
     _io.atomic_write_bytes(tmp_path / "b.png", b"y", durable=False)
     assert synced == [_io.temp_path_for(tmp_path / "a.bin").name] and (tmp_path / "a.bin").read_bytes() == b"x"
+
+
+def test_compare_verdict_reads_the_interval_the_metric_direction_way():
+    """The verdict is the library's: an interval clear of 0 names the better model, whichever
+    way the metric points; one that holds 0, or none, says so."""
+    from hazebench.results import verdict
+
+    names = ("a", "b")
+    assert verdict(0.1, 0.05, 0.2, "higher", names) == "a better"
+    assert verdict(0.1, 0.05, 0.2, "lower", names) == "b better"  # A's RMSE is higher: B is better
+    assert verdict(-0.1, -0.2, -0.05, "lower", names) == "a better"
+    assert verdict(0.01, -0.02, 0.03, "higher", names) == "no clear difference"
+    assert verdict(0.0, math.nan, math.nan, "higher", names) == "too few frames to tell"
