@@ -1,6 +1,6 @@
 """``dcp``: He, Sun and Tang's dark channel prior (CVPR 2009, TPAMI 2011).
 
-Parameter choices, where public implementations differ (REFERENCE.md section 6):
+Parameter choices, where public implementations differ (docs/references.md, section 6):
 
 - dark channel: the minimum over colour channels, then over a 15 x 15 square patch (the
   paper's size), with ``cv2.erode`` as the min filter; borders replicate the edge.
@@ -46,7 +46,7 @@ class DCPResult(PriorResult):
 
 def dark_channel(img: np.ndarray, patch: int = 15) -> np.ndarray:
     """min over a ``patch`` x ``patch`` square of the min over channels; (H, W) float32."""
-    # the minimum of the three planes is ~25x faster than img.min(axis=2) (REFERENCE.md section 7)
+    # the minimum of the three planes is ~25x faster than img.min(axis=2) (docs/references.md, section 7)
     r, g, b = cv2.split(img)
     m = cv2.min(cv2.min(r, g), b)
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (patch, patch))
