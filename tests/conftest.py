@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
 
-from tests.support import NYU_FRAMES, load_nyu_frame
+# One intra-op thread for torch (and OpenBLAS), unless the caller chose a number. Measured on
+# the 2-core machine with other work on it: a step of the small joint network took 4-8 s with
+# torch's default of 2 OpenMP threads (threads spinning at barriers for a core that another
+# process holds) and 0.65 s with 1. Set before anything imports torch; OpenCV (pthreads) keeps
+# its own threads. Tests that start processes pass it on through the environment.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from tests.support import NYU_FRAMES, load_nyu_frame, small_rooms_dataset  # noqa: E402
 
 
 @pytest.fixture(params=NYU_FRAMES, ids=lambda i: f"nyu{i:04d}")
 def nyu_frame(request) -> tuple[np.ndarray, np.ndarray]:
     return load_nyu_frame(request.param)
+
+
+@pytest.fixture(scope="session")
+def train_data(tmp_path_factory):
+    """One small rooms dataset for every training test (read only: tests never write into it):
+    4 train frames and 2 test frames, 2 draws each, stored at 64 x 64."""
+    return small_rooms_dataset(tmp_path_factory.mktemp("train-data"), train=4, test=2, size=(64, 64))

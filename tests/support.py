@@ -1,4 +1,5 @@
-"""Test support: tolerances and the real NYU frames in ../shared/data, read in place (never copied)."""
+"""Test support: tolerances, the real NYU frames in ../shared/data (read in place, never copied),
+and small generated rooms datasets."""
 
 from __future__ import annotations
 
@@ -108,3 +109,62 @@ def write_nyu_mat(path: Path, frames: list[tuple[np.ndarray, np.ndarray]], *, n_
 
 def nyu_real_frames() -> list[tuple[np.ndarray, np.ndarray]]:
     return [load_nyu_frame(i) for i in NYU_FRAMES]
+
+
+# -- small generated datasets (rooms: no real data needed) ------------------------------------------
+
+
+def small_rooms_protocol(tmp_path: Path, *, train=6, test=4, draws=2, size=(96, 128), name="small") -> Path:
+    """The built-in rooms protocol, shrunk so that tests run in a second."""
+    from hazebench.protocol import builtin_protocols
+
+    text = builtin_protocols()["rooms"].read_text()
+    text = (
+        text.replace('name = "rooms"', f'name = "{name}"')
+        .replace("[rooms]\nseed = 1\nsize = [480, 640]", f"[rooms]\nseed = 1\nsize = [{size[0]}, {size[1]}]")
+        .replace("draws_per_frame = 2", f"draws_per_frame = {draws}")
+        .replace("count = 160\nframes = { start = 0, stop = 160 }",
+                 f"count = {train}\nframes = {{ start = 0, stop = {train} }}")
+        .replace("count = 40\nframes = { start = 160, stop = 200 }",
+                 f"count = {test}\nframes = {{ start = {train}, stop = {train + test} }}")
+    )
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def generate_rooms(proto, out: Path, **kw):
+    """Generate a rooms protocol's dataset into ``out`` with the protocol's own rooms source."""
+    from hazebench.generate import generate
+    from hazebench.sources import RoomsSource
+
+    return generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), out, **kw)
+
+
+def small_rooms_dataset(tmp_path: Path, *, frames_per_shard: int = 4, **protocol_kw) -> Path:
+    """A small rooms dataset at ``tmp_path / "data"`` (see small_rooms_protocol)."""
+    from hazebench.protocol import load_protocol
+
+    generate_rooms(load_protocol(small_rooms_protocol(tmp_path, **protocol_kw)), tmp_path / "data",
+                   frames_per_shard=frames_per_shard)
+    return tmp_path / "data"
+
+
+def tensor_batch(data: Path, n: int = 2, size=(32, 32)) -> dict:
+    """The first ``n`` train tuples of the dataset at ``data`` as the N x C x H x W float tensors a
+    task's loss takes (hazy, clear, transmission, depth, airlight), built here from the reader's
+    arrays, not with the training loop's own batcher."""
+    import torch
+
+    from hazebench.dataset import open_dataset
+
+    view = open_dataset(data).split("train", size=tuple(size))
+    samples = [view[i] for i in range(n)]
+
+    def stack(name):
+        return torch.from_numpy(np.stack([getattr(s, name) for s in samples]))
+
+    return {"hazy": stack("hazy").permute(0, 3, 1, 2).contiguous(),
+            "clear": stack("clear").permute(0, 3, 1, 2).contiguous(),
+            "transmission": stack("transmission")[:, None], "depth": stack("depth")[:, None],
+            "airlight": stack("airlight")}

@@ -21,37 +21,16 @@ from hazebench import open_dataset
 from hazebench.cli import main
 from hazebench.dataset import DatasetError
 from hazebench.generate import BadFrameError, GenerateError, draw_parameters, generate
-from hazebench.protocol import builtin_protocols, load_protocol
+from hazebench.protocol import load_protocol
 from hazebench.sources import FolderSource, NYUSource, RoomsSource
-from tests.support import nyu_real_frames, require_shared, write_nyu_mat
-
-
-def small_rooms_protocol(tmp_path: Path, *, train=6, test=4, draws=2, size=(96, 128), name="small") -> Path:
-    """The built-in rooms protocol, shrunk so that tests run in a second."""
-    text = builtin_protocols()["rooms"].read_text()
-    text = (
-        text.replace('name = "rooms"', f'name = "{name}"')
-        .replace("[rooms]\nseed = 1\nsize = [480, 640]", f"[rooms]\nseed = 1\nsize = [{size[0]}, {size[1]}]")
-        .replace("draws_per_frame = 2", f"draws_per_frame = {draws}")
-        .replace("count = 160\nframes = { start = 0, stop = 160 }", f"count = {train}\nframes = {{ start = 0, stop = {train} }}")
-        .replace("count = 40\nframes = { start = 160, stop = 200 }",
-                 f"count = {test}\nframes = {{ start = {train}, stop = {train + test} }}")
-    )
-    path = tmp_path / f"{name}.toml"
-    path.write_text(text)
-    return path
-
-
-def generate_rooms(proto, out: Path, **kw):
-    """Generate a rooms protocol's dataset into ``out`` with the protocol's own rooms source."""
-    return generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), out, **kw)
-
-
-def small_rooms_dataset(tmp_path: Path, *, frames_per_shard: int = 4, **protocol_kw) -> Path:
-    """A small rooms dataset at ``tmp_path / "data"`` (see small_rooms_protocol)."""
-    generate_rooms(load_protocol(small_rooms_protocol(tmp_path, **protocol_kw)), tmp_path / "data",
-                   frames_per_shard=frames_per_shard)
-    return tmp_path / "data"
+from tests.support import (  # noqa: F401  (test_harness and test_report still import the rooms helpers from here)
+    generate_rooms,
+    nyu_real_frames,
+    require_shared,
+    small_rooms_dataset,
+    small_rooms_protocol,
+    write_nyu_mat,
+)
 
 
 def rooms_run(tmp_path, out_name="out", **kw):

@@ -27,12 +27,20 @@ from hazebench.harness import evaluate  # noqa: E402
 from hazebench.models import ModelError  # noqa: E402
 from hazebench.protocol import load_protocol  # noqa: E402
 from hazebench.train import TrainConfig, augment_batch, load_checkpoint, train  # noqa: E402
-from tests.test_generate import generate_rooms, small_rooms_dataset, small_rooms_protocol  # noqa: E402
+from tests.support import generate_rooms, small_rooms_protocol, tensor_batch  # noqa: E402
+
+# The training tests below train at 32 x 32 (the least the network takes) on the session's
+# small rooms dataset (conftest.train_data); that the loop overfits is tested for every network
+# in test_training.py.
+SIZE = (32, 32)
 
 
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    return small_rooms_dataset(tmp_path_factory.mktemp("joint"), train=6, test=2, size=(64, 64))
+def one_epoch_run(train_data, tmp_path_factory):
+    """A run of one epoch on two tuples: its checkpoints, for the tests that only read them."""
+    run = tmp_path_factory.mktemp("joint-run") / "run"
+    train(JointTask("small"), train_data, run, TrainConfig(epochs=1, size=SIZE, limit=2))
+    return run
 
 
 # -- architecture ----------------------------------------------------------------------------------
@@ -238,18 +246,26 @@ def test_rotation_is_a_rotation_on_non_square_images():
         assert float(ev[1] / ev[0]) < 1.05, (seed, ev)
 
 
-def test_a_few_dozen_steps_overfit_four_tuples(data, tmp_path):
-    cfg = TrainConfig(epochs=40, batch_size=4, lr=2e-3, size=(64, 64), augment=False, limit=4, val_fraction=0,
-                      lr_step=1000)
-    state = train(JointTask("small"), data, tmp_path / "run", cfg)
-    first, last = state["history"][0]["total"], state["history"][-1]["total"]
-    assert last < 0.5 * first, (first, last)
+def test_task_loss_reaches_every_parameter(train_data):
+    """The joint task's loss on a real batch is finite, has every term, and gives every
+    parameter of all four decoders and the encoder a gradient (the loop itself is tested in
+    test_training.py)."""
+    task = JointTask("small")
+    torch.manual_seed(0)
+    net = task.build().train()
+    terms = task.loss(net, tensor_batch(train_data, 2, SIZE))
+    assert set(terms) >= {"dehaze_direct", "rehaze", "depth", "consistency", "total"}
+    assert all(torch.isfinite(v.detach()) for v in terms.values()) and float(terms["total"].detach()) > 0
+    terms["total"].backward()
+    no_grad = [n for n, p in net.named_parameters() if p.grad is None or not bool(p.grad.abs().sum() > 0)]
+    assert not no_grad, no_grad
 
 
-def test_checkpoint_round_trip_and_exact_resume(data, tmp_path):
-    cfg = TrainConfig(epochs=2, batch_size=2, size=(64, 64), limit=4)
+def test_checkpoint_round_trip_and_exact_resume(train_data, tmp_path):
+    data = train_data
+    cfg = TrainConfig(epochs=2, batch_size=2, size=SIZE, limit=4)
     full = train(JointTask("small"), data, tmp_path / "full", cfg)
-    half = TrainConfig(epochs=1, batch_size=2, size=(64, 64), limit=4)
+    half = TrainConfig(epochs=1, batch_size=2, size=SIZE, limit=4)
     train(JointTask("small"), data, tmp_path / "cut", half)
     # extending the run to the full schedule (only --epochs and --device may change on resume)
     resumed = train(JointTask("small"), data, tmp_path / "cut", cfg, resume=True)
@@ -269,41 +285,42 @@ def test_checkpoint_round_trip_and_exact_resume(data, tmp_path):
     np.testing.assert_allclose(p1.dehazed, ref, atol=1e-6)
 
 
-def test_resume_refuses_another_configuration(data, tmp_path):
-    train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
+def test_resume_refuses_another_configuration(train_data, tmp_path):
+    data = train_data
+    train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=SIZE, limit=2))
     with pytest.raises(ValueError, match=r"already holds a training run"):
-        train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
+        train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=SIZE, limit=2))
     with pytest.raises(ValueError, match=r"another configuration"):
-        train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=2, size=(64, 64), limit=3), resume=True)
-    done = train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2), resume=True)
+        train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=2, size=SIZE, limit=3), resume=True)
+    done = train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=SIZE, limit=2), resume=True)
     assert done["epoch"] == 0, "resuming a finished run returns its state"
 
 
-def test_best_checkpoint_is_the_lowest_validation_loss(data, tmp_path):
-    state = train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=3, size=(64, 64), limit=4, lr=3e-3))
+def test_best_checkpoint_is_the_lowest_validation_loss(train_data, tmp_path):
+    state = train(JointTask("small"), train_data, tmp_path / "run", TrainConfig(epochs=3, size=SIZE, limit=4, lr=3e-3))
     vals = [r["val_total"] for r in state["history"]]
     best = load_checkpoint(tmp_path / "run" / "best.pt")
     assert best["epoch"] == int(np.argmin(vals)) and best["best"] == min(vals)
 
 
-def test_cli_train_joint(data, tmp_path):
+def test_cli_train_joint(train_data, tmp_path):
     from click.testing import CliRunner
 
     from hazebench.cli import main
 
+    data = train_data
     result = CliRunner().invoke(main, ["train", "joint", "--data", str(data), "--out", str(tmp_path / "run"),
-                                       "--variant", "small", "--epochs", "1", "--size", "64", "64", "--limit", "2"])
+                                       "--variant", "small", "--epochs", "1", "--size", "32", "32", "--limit", "2"])
     assert result.exit_code == 0, result.output
     assert "epoch 1/1: total" in result.output and "Jd " in result.output and (tmp_path / "run" / "best.pt").exists()
     bad = CliRunner().invoke(main, ["train", "joint", "--data", str(data), "--out", str(tmp_path / "x"), "--size", "50", "64"])
     assert bad.exit_code == 2 and "multiples of 32" in bad.output
 
 
-def test_checkpoint_loads_with_weights_only_and_evaluates(data, tmp_path):
-    train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
-    state = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
-    assert state["task"]["variant"] == "small" and state["train_config"]["size"] == [64, 64]
-    result = evaluate("joint", data, weights=str(tmp_path / "run" / "best.pt"), out=tmp_path / "res", limit=2)
+def test_checkpoint_loads_with_weights_only_and_evaluates(one_epoch_run, train_data, tmp_path):
+    state = torch.load(one_epoch_run / "best.pt", weights_only=True)
+    assert state["task"]["variant"] == "small" and state["train_config"]["size"] == [32, 32]
+    result = evaluate("joint", train_data, weights=str(one_epoch_run / "best.pt"), out=tmp_path / "res", limit=2)
     t = result.tuples
     for column in ("ssim_dehazed", "ssim_transmission", "airlight_abs_error", "depth_rmse"):
         assert t[column].notna().all()
@@ -311,9 +328,8 @@ def test_checkpoint_loads_with_weights_only_and_evaluates(data, tmp_path):
     assert result.record["model"]["weights"]["sha256"]
 
 
-def test_joint_model_pads_inputs_that_are_not_multiples_of_32(data, tmp_path):
-    train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
-    model = JointModel(weights=str(tmp_path / "run" / "last.pt"))
+def test_joint_model_pads_inputs_that_are_not_multiples_of_32(one_epoch_run):
+    model = JointModel(weights=str(one_epoch_run / "last.pt"))
     p = model.predict(np.random.default_rng(1).random((50, 70, 3)).astype(np.float32))
     assert p.dehazed.shape == (50, 70, 3) and p.transmission.shape == (50, 70) and p.depth.shape == (50, 70)
     batch = model.predict_batch([np.zeros((64, 64, 3), np.float32)] * 3)
@@ -326,18 +342,18 @@ def test_joint_without_weights_says_so():
 
 
 @pytest.mark.slow
-def test_distributed_training_with_two_cpu_processes(data, tmp_path):
+def test_distributed_training_with_two_cpu_processes(train_data, tmp_path):
     script = tmp_path / "ddp.py"
     script.write_text(
         "import sys\n"
         "from hazebench.baselines.joint.model import JointTask\n"
         "from hazebench.train import TrainConfig, train\n"
-        "train(JointTask('small'), sys.argv[1], sys.argv[2], TrainConfig(epochs=2, batch_size=4, size=(64, 64), limit=5,"
+        "train(JointTask('small'), sys.argv[1], sys.argv[2], TrainConfig(epochs=2, batch_size=4, size=(32, 32), limit=5,"
         " device='cpu'))\n"
     )
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29531",
-           str(script), str(data), str(tmp_path / "ddp")]
+           str(script), str(train_data), str(tmp_path / "ddp")]
     result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300, cwd=Path(__file__).parents[1])
     assert result.returncode == 0, result.stderr[-3000:]
     state = load_checkpoint(tmp_path / "ddp" / "last.pt")  # 5 tuples in batches of 4: a last batch of 1 < 2 ranks

@@ -17,7 +17,7 @@ from hazebench.baselines.rgbdepth import (  # noqa: E402
 from hazebench.harness import evaluate  # noqa: E402
 from hazebench.models import ModelError  # noqa: E402
 from hazebench.train import TrainConfig, train  # noqa: E402
-from tests.test_generate import small_rooms_dataset  # noqa: E402
+from tests.support import tensor_batch  # noqa: E402
 
 
 @pytest.mark.parametrize("arch,count", [("resnet50", 23_508_032), ("resnet18", 11_176_512)])
@@ -57,11 +57,6 @@ def test_torchvision_weights_load():
         load_resnet_weights(ResNetEncoder("resnet18"), {})
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    return small_rooms_dataset(tmp_path_factory.mktemp("rgbd"), train=4, test=2, size=(64, 64))
-
-
 def test_l1_ignores_missing_depth():
     task = RGBDepthTask("resnet18", "deconv3")
     net = task.build().eval()
@@ -74,15 +69,22 @@ def test_l1_ignores_missing_depth():
         assert float(task.loss(net, {"hazy": x, "depth": depth})["total"]) == pytest.approx(0.0, abs=1e-6)
 
 
-def test_a_few_dozen_steps_overfit_four_tuples(data, tmp_path):
-    cfg = TrainConfig(epochs=30, batch_size=4, lr=1e-3, size=(64, 64), augment=False, limit=4, val_fraction=0,
-                      lr_step=1000)
-    state = train(RGBDepthTask("resnet18", "deconv3"), data, tmp_path / "run", cfg)
-    assert state["history"][-1]["total"] < 0.5 * state["history"][0]["total"]
+def test_task_loss_reaches_every_parameter(train_data):
+    """On a real batch the task's loss is finite and gives every parameter of encoder and
+    decoder a gradient (that the shared loop lowers it is tested in test_training.py)."""
+    task = RGBDepthTask("resnet18", "deconv3")
+    torch.manual_seed(0)
+    net = task.build().train()
+    terms = task.loss(net, tensor_batch(train_data, 2, (32, 32)))
+    assert torch.isfinite(terms["total"].detach()) and float(terms["total"].detach()) > 0
+    terms["total"].backward()
+    no_grad = [n for n, p in net.named_parameters() if p.grad is None or not bool(p.grad.abs().sum() > 0)]
+    assert not no_grad, no_grad
 
 
-def test_checkpoint_evaluates_as_metric_depth(data, tmp_path):
-    train(RGBDepthTask("resnet18", "deconv3"), data, tmp_path / "run", TrainConfig(epochs=1, size=(64, 64), limit=2))
+def test_checkpoint_evaluates_as_metric_depth(train_data, tmp_path):
+    data = train_data
+    train(RGBDepthTask("resnet18", "deconv3"), data, tmp_path / "run", TrainConfig(epochs=1, size=(32, 32), limit=2))
     m1 = RGBDepthModel(weights=str(tmp_path / "run" / "last.pt"))
     m2 = RGBDepthModel(weights=str(tmp_path / "run" / "last.pt"))
     x = np.random.default_rng(0).random((50, 70, 3)).astype(np.float32)

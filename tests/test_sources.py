@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 
 import cv2
@@ -9,8 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from hazebench.sources import FolderSource, NYUSource, RoomsSource, SourceError, read_nyu_splits
-from hazebench.sources import rooms
+from hazebench.sources import FolderSource, NYUSource, RoomsSource, SourceError, read_nyu_splits, rooms
 from hazebench.sources.rooms import RENDERER_VERSION, camera_intrinsics, render_room, room_scene
 from tests.support import NYU_DENSE, SHARED_DATA, load_nyu_frame, nyu_real_frames, require_shared, write_nyu_mat
 
@@ -240,9 +240,22 @@ def test_rooms_pixels_are_pinned_to_the_renderer_version(key):
         "colours changed without a RENDERER_VERSION bump (or this platform's OpenCV or FFT rounds differently)")
 
 
+@functools.cache
+def _room(seed: int, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """render_room's frame, rendered once for all the tests that only read it (read-only arrays)."""
+    rgb, depth = render_room(seed, index)
+    rgb.flags.writeable = depth.flags.writeable = False
+    return rgb, depth
+
+
+@functools.cache
+def _one_band_room(seed: int, index: int) -> tuple[np.ndarray, np.ndarray]:
+    return rooms._render(seed, index, (480, 640), 480)
+
+
 @pytest.mark.parametrize("band_rows", [1, 7, 48, 480])
 def test_rooms_pixels_do_not_depend_on_the_band_size(band_rows):
-    ref_rgb, ref_depth = rooms._render(3, 11, (480, 640), 480)
+    ref_rgb, ref_depth = _one_band_room(3, 11)
     rgb, depth = rooms._render(3, 11, (480, 640), band_rows)
     np.testing.assert_array_equal(rgb, ref_rgb)
     np.testing.assert_array_equal(depth, ref_depth)
@@ -253,7 +266,7 @@ def test_rooms_depth_is_exact(index):
     """Back-project every pixel with the camera's intrinsics and pose: each point must lie on a
     wall, the floor, the ceiling or a furniture box of the scene, to float32 precision."""
     scene = room_scene(1, index)
-    rgb, depth = render_room(1, index)
+    rgb, depth = _room(1, index)
     assert rgb.shape == (480, 640, 3) and rgb.dtype == np.uint8
     assert depth.dtype == np.float32 and 0.3 < depth.min() and depth.max() < 10.0
     fx, fy, cx, cy = camera_intrinsics(depth.shape)
@@ -277,7 +290,7 @@ def test_rooms_depth_is_exact(index):
 def test_rooms_look_like_rooms():
     """Not flat colour: textured, lit, with visible structure in every frame."""
     for i in range(6):
-        rgb, depth = render_room(1, i)
+        rgb, depth = _room(1, i)
         assert 40 < rgb.mean() < 230 and rgb.std() > 10
         assert depth.max() - depth.min() > 1.0
 

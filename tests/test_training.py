@@ -1,0 +1,41 @@
+"""The shared training loop (hazebench/train.py) on every network it trains.
+
+What each network's task adds (its loss, its outputs, its checkpoints at inference) is tested
+in that network's own file; here is what the loop must do for all of them alike.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from hazebench.baselines.aodnet import AODNetTask  # noqa: E402
+from hazebench.baselines.joint.model import JointTask  # noqa: E402
+from hazebench.baselines.rgbdepth import RGBDepthTask  # noqa: E402
+from hazebench.train import TrainConfig, train  # noqa: E402
+
+# The smallest runs that still overfit four tuples clearly (measured on 2 cores, seed 0, loss of
+# the last epoch over the first): joint 0.21 after 5 epochs, rgbdepth 0.29 after 5, aodnet 0.12
+# after 10. The networks' input must be a multiple of 32 (joint, rgbdepth): 32 x 32 is the least.
+# rgbdepth's 11.7 M parameters make each epoch's two checkpoints the cost, so it takes few epochs
+# at a high rate.
+OVERFIT = {
+    "joint-small": (lambda: JointTask("small"), dict(epochs=5, batch_size=2, lr=2e-3)),
+    "rgbdepth-resnet18-deconv3": (lambda: RGBDepthTask("resnet18", "deconv3"), dict(epochs=5, batch_size=4, lr=1e-2)),
+    "aodnet": (AODNetTask, dict(epochs=10, batch_size=2, lr=1e-2)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(OVERFIT))
+def test_a_few_steps_overfit_four_tuples(name, train_data, tmp_path):
+    """Without augmentation or validation, a few epochs over the same four tuples must more
+    than halve the mean training loss of the first epoch."""
+    make_task, kw = OVERFIT[name]
+    cfg = TrainConfig(size=(32, 32), augment=False, limit=4, val_fraction=0, lr_step=1000, **kw)
+    state = train(make_task(), train_data, tmp_path / "run", cfg)
+    totals = [r["total"] for r in state["history"]]
+    assert len(totals) == cfg.epochs and all(math.isfinite(t) for t in totals), totals
+    assert totals[-1] < 0.5 * totals[0], totals
