@@ -384,7 +384,7 @@ def test_hazy_input_ssim_is_what_evaluate_gives_the_hazy_baseline(tmp_path):
 
     from hazebench.harness import evaluate
     from hazebench.sources import RoomsSource
-    from tests.test_generate import small_rooms_dataset, small_rooms_protocol
+    from tests.support import small_rooms_dataset, small_rooms_protocol
 
     data = small_rooms_dataset(tmp_path, train=2, test=1)
     proto = load_protocol(small_rooms_protocol(tmp_path, train=2, test=1))
