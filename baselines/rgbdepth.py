@@ -116,7 +116,8 @@ class _UpProj(nn.Module):
         super().__init__()
         c = c_in // 2
         self.branch1 = nn.Sequential(nn.Conv2d(c_in, c, 5, padding=2, bias=False), nn.BatchNorm2d(c),
-                                     nn.ReLU(inplace=True), nn.Conv2d(c, c, 3, padding=1, bias=False), nn.BatchNorm2d(c))
+                                     nn.ReLU(inplace=True),
+                                     nn.Conv2d(c, c, 3, padding=1, bias=False), nn.BatchNorm2d(c))
         self.branch2 = nn.Sequential(nn.Conv2d(c_in, c, 5, padding=2, bias=False), nn.BatchNorm2d(c))
 
     def forward(self, x):
@@ -181,7 +182,8 @@ class RGBDepthTask:
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "encoder": self.encoder, "decoder": self.decoder,
-                "encoder_weights": None if self.encoder_weights is None else str(self.encoder_weights).rsplit("/", 1)[-1]}
+                "encoder_weights": (None if self.encoder_weights is None
+                                    else str(self.encoder_weights).rsplit("/", 1)[-1])}
 
 
 class RGBDepthModel(Model):

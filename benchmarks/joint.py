@@ -41,7 +41,8 @@ def measure(variant: str, mode: str, size: int, batch: int, repeat: int, device:
     net = JointNet(PAPER if variant == "paper" else SMALL).to(device)
     x = torch.rand(batch, 3, size, size, device=device)
     b = {"hazy": x, "clear": torch.rand_like(x), "transmission": torch.rand(batch, 1, size, size, device=device),
-         "depth": 1 + 4 * torch.rand(batch, 1, size, size, device=device), "airlight": torch.rand(batch, 3, device=device)}
+         "depth": 1 + 4 * torch.rand(batch, 1, size, size, device=device),
+         "airlight": torch.rand(batch, 3, device=device)}
     opt = torch.optim.Adam(net.parameters(), lr=1e-4, weight_decay=1e-8)
 
     def step():

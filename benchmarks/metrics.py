@@ -62,8 +62,8 @@ def main() -> None:
         y = np.clip(x + 0.1 * rng.standard_normal(shape), 0, 1)
         for dtype in (np.float32, np.float64):
             a, b = x.astype(dtype), y.astype(dtype)
-            ours = median_ms(lambda: ssim(a, b, data_range=1.0), args.repeat)
-            theirs = median_ms(lambda: skimage_wang(a, b), args.repeat)
+            ours = median_ms(lambda a=a, b=b: ssim(a, b, data_range=1.0), args.repeat)
+            theirs = median_ms(lambda a=a, b=b: skimage_wang(a, b), args.repeat)
             # agreement with skimage in float64, whatever dtype was timed
             diff = abs(ssim(a, b, data_range=1.0) - float(skimage_wang(x, y)))
             rows.append((f"{label} {np.dtype(dtype).name}", "skimage (Wang settings)", ours, theirs, f"{diff:.1e}"))

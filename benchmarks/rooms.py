@@ -34,7 +34,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--size", default="480x640", help="HEIGHTxWIDTH")
-    ap.add_argument("--reference", default=str(realism.default_reference_root()), help="the shared/data folder of real frames")
+    ap.add_argument("--reference", default=str(realism.default_reference_root()),
+                    help="the shared/data folder of real frames")
     ap.add_argument("--draws", type=int, default=8, help="haze draws per frame for the hazy-input SSIM")
     args = ap.parse_args()
     h, w = (int(x) for x in args.size.split("x"))
@@ -56,7 +57,8 @@ def main() -> None:
     x = np.random.default_rng(0).random((512, 512, 3), dtype=np.float32)
     y = np.random.default_rng(1).random((512, 512, 3), dtype=np.float32)
     ssim_ms = median_ms(lambda: ssim(x, y, data_range=1.0), 20)
-    print(f"rooms renderer v{rooms.RENDERER_VERSION}, {w} x {h}, {args.frames} frames x {args.repeat} repeats, one thread")
+    print(f"rooms renderer v{rooms.RENDERER_VERSION}, {w} x {h}, "
+          f"{args.frames} frames x {args.repeat} repeats, one thread")
     print(f"  hazebench ({rooms._BAND}-row bands)  {bands:6.1f} ms/frame   (target: under 50)")
     print(f"  whole-frame arrays        {whole:6.1f} ms/frame")
     print(f"  ratio                     {whole / bands:6.2f}x")

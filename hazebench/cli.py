@@ -83,7 +83,9 @@ def protocols_show(name: str, as_json: bool) -> None:
     h, s = p.haze, p.scoring
     click.echo(f"{p.name} (version {p.version}) from {p.path}")
     click.echo(f"  {p.description}")
-    click.echo(f"  source: {p.source}, seed {p.seed}" + (f", rooms seed {p.rooms.seed} at {p.rooms.size[1]} x {p.rooms.size[0]} (width x height)" if p.rooms else ""))
+    click.echo(f"  source: {p.source}, seed {p.seed}"
+               + (f", rooms seed {p.rooms.seed} at {p.rooms.size[1]} x {p.rooms.size[0]} (width x height)"
+                  if p.rooms else ""))
     click.echo(f"  haze: {h.draws_per_frame} draws per frame, airlight ~ U{list(h.airlight)} ({h.airlight_channels}), "
                f"beta ~ U{list(h.beta)}, depth normalised by {h.depth_normalisation}, made at {h.size} size")
     wh = lambda hw: f"{hw[1]} x {hw[0]}"  # noqa: E731 - width x height, as the paper writes 640 x 480
@@ -108,7 +110,8 @@ def _source_files(f):
     """The options that say where a source's files are (generate and realism share them)."""
     for opt in reversed([
         click.option("--nyu", type=click.Path(dir_okay=False, path_type=str), help="nyu_depth_v2_labeled.mat."),
-        click.option("--folder", type=click.Path(file_okay=False, path_type=str), help="A folder of RGB + depth files."),
+        click.option("--folder", type=click.Path(file_okay=False, path_type=str),
+                     help="A folder of RGB + depth files."),
         click.option("--depth-scale", type=float, help="Folder source: 16-bit PNG depth units per metre (1000 = mm)."),
         click.option("--depth-suffix", default="_depth", show_default=True,
                      help="Folder source: depth file suffix after NAME."),
@@ -123,7 +126,8 @@ def _open_source(kind: str, protocol, nyu, folder, depth_scale, depth_suffix, pa
 
     if kind == "nyu":
         if nyu is None:
-            raise click.UsageError("--source nyu needs --nyu PATH (nyu_depth_v2_labeled.mat; see `hazebench fetch-nyu`)")
+            raise click.UsageError("--source nyu needs --nyu PATH "
+                                   "(nyu_depth_v2_labeled.mat; see `hazebench fetch-nyu`)")
         return NYUSource(nyu)
     if kind == "folder":
         if folder is None:
@@ -191,7 +195,8 @@ def generate(protocol_name, source_kind, nyu, folder, depth_scale, depth_suffix,
         sys.exit(130)
     bar.close()
     if summary.already_complete:
-        click.echo(f"{out} is already complete: {summary.tuples} tuples of protocol {protocol.name} v{protocol.version}")
+        click.echo(f"{out} is already complete: "
+                   f"{summary.tuples} tuples of protocol {protocol.name} v{protocol.version}")
         return
     rate = summary.tuples / summary.seconds if summary.seconds > 0 else float("inf")
     skipped = f", {len(summary.skipped)} bad frames skipped (listed in dataset.json)" if summary.skipped else ""
@@ -222,7 +227,8 @@ def fetch_nyu(out_dir: str, labeled_url: str | None, splits_url: str | None) -> 
 
     out = Path(out_dir)
     paths = {}
-    for name, url in (("splits.mat", splits_url or NYU_SPLITS_URL), ("nyu_depth_v2_labeled.mat", labeled_url or NYU_LABELED_URL)):
+    for name, url in (("splits.mat", splits_url or NYU_SPLITS_URL),
+                      ("nyu_depth_v2_labeled.mat", labeled_url or NYU_LABELED_URL)):
         known = KNOWN_FILES[name]
         bar = Progress(f"fetch {name}", "MB")
         try:
@@ -230,7 +236,8 @@ def fetch_nyu(out_dir: str, labeled_url: str | None, splits_url: str | None) -> 
             # (with the layout checks) tells a cut transfer from a complete one
             check = NYUSource if name == "nyu_depth_v2_labeled.mat" else read_nyu_splits
             paths[name] = download(url, out / name, expected_bytes=known["bytes"], expected_sha256=known["sha256"],
-                                   on_progress=lambda done, total: bar.update(done // 1_000_000, total // 1_000_000),
+                                   on_progress=lambda done, total, bar=bar: bar.update(done // 1_000_000,
+                                                                                       total // 1_000_000),
                                    validate=check)
         except KeyboardInterrupt:
             bar.close()
@@ -287,7 +294,8 @@ def _summary_table(record) -> str:
 @click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset.")
 @click.option("--split", default="test", show_default=True)
 @click.option("--weights", type=click.Path(path_type=str), help="Weights file for the model.")
-@click.option("--limit", type=click.IntRange(min=1), help="Only the first N tuples (no leaderboard row unless --leaderboard).")
+@click.option("--limit", type=click.IntRange(min=1),
+              help="Only the first N tuples (no leaderboard row unless --leaderboard).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=str),
               help="Results folder [default: results/MODEL_PROTOCOL_SPLIT, plus _wSHA for --weights, _limitN].")
 @click.option("--leaderboard", type=click.Path(dir_okay=False, path_type=str),
@@ -410,7 +418,8 @@ def show(results, out, kind, ids, random, seed, best_worst) -> None:
 
 @main.command()
 @click.argument("results", nargs=-1, required=True, type=click.Path(file_okay=False, exists=True, path_type=str))
-@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=str), help="PNG path (an SVG beside it).")
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=str),
+              help="PNG path (an SVG beside it).")
 @click.option("--metric", default="ssim_dehazed", show_default=True)
 @click.option("--bins", type=click.IntRange(min=2), default=6, show_default=True)
 def plot(results, out, metric, bins) -> None:
@@ -482,7 +491,8 @@ def _realism_frames(protocol, source_kind: str, n_source: int, start: int | None
     of source (rooms: frames 160..199), or else from frame 0."""
     if start is not None:
         if start >= n_source:
-            raise click.UsageError(f"--start {start} is beyond the source's {n_source} frames (0-based 0..{n_source - 1})")
+            raise click.UsageError(f"--start {start} is beyond the source's {n_source} frames "
+                                   f"(0-based 0..{n_source - 1})")
         return tuple(range(start, min(start + limit, n_source))), f"from frame {start}"
     if protocol.source == source_kind and "test" in protocol.splits:
         return protocol.frames("test", n_source)[:limit], f"protocol {protocol.name}'s test split"
@@ -755,8 +765,8 @@ def train_export(checkpoint, dest, note) -> None:
     from hazebench.train import export_weights
 
     info = export_weights(checkpoint, dest, note=note)
-    click.echo(f"{dest}: {Path(dest).stat().st_size} bytes; trained on {info['protocol']} (data {info['dataset_fingerprint'][:12]}), "
-               f"{info['epochs']} epochs")
+    click.echo(f"{dest}: {Path(dest).stat().st_size} bytes; trained on {info['protocol']} "
+               f"(data {info['dataset_fingerprint'][:12]}), {info['epochs']} epochs")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -89,7 +89,8 @@ def leaderboard_row(record: dict[str, Any]) -> dict[str, Any]:
         "dataset_fingerprint": record["dataset"]["scored_fingerprint"],
         "split": record["dataset"]["split"],
         "n_tuples": record["dataset"]["tuples_scored"],
-        "depth_scaling": record["model"]["depth_scaling"] if isinstance(record["model"]["depth_scaling"], str) else None,
+        "depth_scaling": (record["model"]["depth_scaling"]
+                          if isinstance(record["model"]["depth_scaling"], str) else None),
         "seconds_per_image": record["seconds_per_image"],
         "hazebench_version": record["hazebench_version"],
         "git_commit": record["git_commit"],

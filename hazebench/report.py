@@ -176,8 +176,16 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
                         text += " (median-scaled)"
                     img = _colour(d, lo, hi)
             cells.append(_label(fit(img), text))
-        truth = {"dehazed": lambda: _u8(sample.clear), "transmission": lambda: _grey(sample.transmission),
-                 "depth": lambda: _colour(sample.depth, lo, hi)}[kind]()
+        # one branch per kind, evaluated now (lo, hi exist only for depth); an unknown kind is a
+        # KeyError, as the lookup table this replaces raised
+        if kind == "dehazed":
+            truth = _u8(sample.clear)
+        elif kind == "transmission":
+            truth = _grey(sample.transmission)
+        elif kind == "depth":
+            truth = _colour(sample.depth, lo, hi)
+        else:
+            raise KeyError(kind)
         cells.append(_label(fit(truth), "ground truth"))
         row = np.hstack(cells)
         if kind == "depth":

@@ -23,6 +23,9 @@ __all__ = ["JointTask", "JointModel", "VARIANTS"]
 
 VARIANTS = {"paper": PAPER, "small": SMALL}
 
+# LossWeights is a frozen dataclass, so one shared default instance is safe
+_DEFAULT_LOSS_WEIGHTS = LossWeights()
+
 
 class JointTask:
     """What the training loop needs to know about the joint network; it trains on the loop's
@@ -31,7 +34,7 @@ class JointTask:
     name = "joint"
     schedule: dict[str, Any] = {}
 
-    def __init__(self, variant: str = "paper", weights: LossWeights = LossWeights(),
+    def __init__(self, variant: str = "paper", weights: LossWeights = _DEFAULT_LOSS_WEIGHTS,
                  encoder_weights: str | None = None, depth_decoder: bool = True):
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")

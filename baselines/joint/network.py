@@ -160,8 +160,10 @@ class Decoder(nn.Module):
         self.fuse = nn.Conv2d(c + 3, r, 3, padding=1)
         self.pyramid = nn.ModuleList(nn.Conv2d(r, 1, 1) for _ in range(4))
         self.refine = nn.Sequential(
-            nn.Conv2d(r + 4, r, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(r, r, 7, padding=3), nn.ReLU(inplace=True),
-            nn.Conv2d(r, r, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(r, r, 7, padding=3), nn.ReLU(inplace=True),
+            nn.Conv2d(r + 4, r, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(r, r, 7, padding=3), nn.ReLU(inplace=True),
+            nn.Conv2d(r, r, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Conv2d(r, r, 7, padding=3), nn.ReLU(inplace=True),
         )
         self.head = nn.Conv2d(r, out, 3, padding=1)
 
@@ -246,6 +248,7 @@ def load_matching(module: nn.Module, state_dict: dict, what: str) -> list[str]:
         raise ValueError(f"the {what} weights lack {len(missing)} encoder tensors, e.g. {missing[:3]}")
     for k, v in own.items():
         if k in state_dict and state_dict[k].shape != v.shape:
-            raise ValueError(f"{what} weight {k} has shape {tuple(state_dict[k].shape)}, the encoder needs {tuple(v.shape)}")
+            raise ValueError(f"{what} weight {k} has shape {tuple(state_dict[k].shape)}, "
+                             f"the encoder needs {tuple(v.shape)}")
     module.load_state_dict({k: state_dict.get(k, v) for k, v in own.items()})
     return [k for k in own if k in state_dict]
