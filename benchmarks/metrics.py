@@ -17,13 +17,10 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from _timing import median_ms
 from skimage.metrics import structural_similarity
 
-from _timing import median_ms
-
 from hazebench.metrics import depth_metrics, ssim
-
-
 
 
 def skimage_wang(x, y):

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-
 from _timing import median_ms
+
 from hazebench import realism
 from hazebench.metrics.image import ssim
 from hazebench.protocol import load_protocol

@@ -533,8 +533,15 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
     from hazebench.harness import git_commit
     from hazebench.progress import Progress
     from hazebench.protocol import load_protocol
-    from hazebench.realism import (SourceFrames, default_reference_root, format_frames, format_table,
-                                   realism_report, reference_frames, write_histograms)
+    from hazebench.realism import (
+        SourceFrames,
+        default_reference_root,
+        format_frames,
+        format_table,
+        realism_report,
+        reference_frames,
+        write_histograms,
+    )
 
     if source_kind is None:
         source_kind = "nyu" if nyu else "folder" if folder else "rooms"
@@ -577,7 +584,7 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
         **report.as_dict(),
         "hazebench_version": __version__,
         "git_commit": git_commit(),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
     }
     _io.atomic_write_json(out_dir / "realism.json", record)
     written = [str(out_dir / "realism.json")]

@@ -12,8 +12,8 @@ pooled over valid pixels, each with a 95 % bootstrap interval that resamples fra
 from __future__ import annotations
 
 import datetime
-import math
 import json
+import math
 import os
 import platform
 import subprocess

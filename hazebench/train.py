@@ -307,7 +307,7 @@ def export_weights(src: str | os.PathLike, dest: str | os.PathLike, *, note: str
         "val_total": state["best"],
         "train_config": state["train_config"],
         "hazebench_version": __version__,
-        "exported": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "exported": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "note": note,
     }
     slim = {k: state[k] for k in ("format", "task", "train_config", "epoch", "model", "best", "dataset_fingerprint",
