@@ -107,6 +107,7 @@ def test_shipped_weights_are_labelled():
     assert p["protocol"].startswith("rooms v") and len(p["dataset_fingerprint"]) == 64 and p["note"]
 
 
+@pytest.mark.slow
 def test_shipped_weights_beat_the_hazy_baseline_on_fresh_rooms(tmp_path):
     """The packaged weights, on a freshly generated rooms test split (the protocol's own sizes)."""
     proto = load_protocol("rooms")

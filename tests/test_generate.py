@@ -23,14 +23,7 @@ from hazebench.dataset import DatasetError
 from hazebench.generate import BadFrameError, GenerateError, draw_parameters, generate
 from hazebench.protocol import load_protocol
 from hazebench.sources import FolderSource, NYUSource, RoomsSource
-from tests.support import (  # noqa: F401  (test_harness and test_report still import the rooms helpers from here)
-    generate_rooms,
-    nyu_real_frames,
-    require_shared,
-    small_rooms_dataset,
-    small_rooms_protocol,
-    write_nyu_mat,
-)
+from tests.support import generate_rooms, nyu_real_frames, require_shared, small_rooms_protocol, write_nyu_mat
 
 
 def rooms_run(tmp_path, out_name="out", **kw):
@@ -422,6 +415,7 @@ class DyingSource(RoomsSource):
         return super().read(index)
 
 
+@pytest.mark.slow
 def test_a_dead_worker_stops_the_run_with_a_message(tmp_path):
     proto = load_protocol(small_rooms_protocol(tmp_path))
     source = DyingSource(seed=proto.rooms.seed, size=proto.rooms.size)
@@ -478,6 +472,7 @@ def test_our_own_temporaries_do_not_make_a_folder_non_empty(tmp_path):
     assert summary.tuples == 20 and not (out / ".hazebench-generate.json.tmp-12345").exists()
 
 
+@pytest.mark.slow
 def test_png_output_is_byte_identical_across_workers_and_resume(tmp_path):
     one, _ = rooms_run(tmp_path, "one", fmt="png", workers=1)
     two, _ = rooms_run(tmp_path, "two", fmt="png", workers=2)

@@ -23,7 +23,7 @@ from hazebench.leaderboard import read_leaderboard
 from hazebench.metrics import depth_metrics, psnr, ssim
 from hazebench.models import ModelError, Prediction
 from hazebench.protocol import load_protocol
-from tests.test_generate import generate_rooms, small_rooms_dataset, small_rooms_protocol
+from tests.support import generate_rooms, small_rooms_dataset, small_rooms_protocol
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

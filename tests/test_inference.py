@@ -129,6 +129,7 @@ def test_load_for_inference_errors(tmp_path):
         resolve_device("tpu")
 
 
+@pytest.mark.slow
 def test_models_do_not_import_the_training_loop():
     pytest.importorskip("torch")
     code = (
@@ -145,7 +146,7 @@ def test_a_batch_is_the_torch_split_items_stacked(tmp_path):
     torch = pytest.importorskip("torch")
     from hazebench import open_dataset
     from hazebench._torch_data import TENSOR_KEYS, TorchSplit, batch
-    from tests.test_generate import small_rooms_dataset
+    from tests.support import small_rooms_dataset
 
     small_rooms_dataset(tmp_path, train=2, test=1, size=(24, 32))
     view = open_dataset(tmp_path / "data").split("train")

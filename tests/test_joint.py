@@ -46,6 +46,7 @@ def one_epoch_run(train_data, tmp_path_factory):
 # -- architecture ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_encoder_matches_densenet201_through_transition_3():
     """REFERENCE.md section 6: 11,110,528 parameters, and the shapes of Table I at 512 x 512."""
     enc = Encoder(PAPER)
@@ -67,7 +68,7 @@ def test_encoder_matches_densenet201_through_transition_3():
 
 
 @pytest.mark.parametrize("size", [(64, 64), (96, 128), (128, 64)])
-@pytest.mark.parametrize("cfg", [SMALL, PAPER], ids=["small", "paper"])
+@pytest.mark.parametrize("cfg", [SMALL, pytest.param(PAPER, marks=pytest.mark.slow)], ids=["small", "paper"])
 def test_output_shapes_and_ranges(cfg, size):
     net = JointNet(cfg).eval()
     x = torch.rand(2, 3, *size)
@@ -94,6 +95,7 @@ def test_error_input_not_a_multiple_of_32():
         JointNet(SMALL)(torch.rand(1, 3, 50, 64))
 
 
+@pytest.mark.slow
 def test_densenet_weights_in_torchvision_layout_load():
     """A state dict in torchvision's densenet201 layout, old key names (``norm.1``), the
     ``features.`` prefix and a classifier, built here since weights cannot be downloaded."""
@@ -261,6 +263,7 @@ def test_task_loss_reaches_every_parameter(train_data):
     assert not no_grad, no_grad
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_and_exact_resume(train_data, tmp_path):
     data = train_data
     cfg = TrainConfig(epochs=2, batch_size=2, size=SIZE, limit=4)
@@ -285,6 +288,7 @@ def test_checkpoint_round_trip_and_exact_resume(train_data, tmp_path):
     np.testing.assert_allclose(p1.dehazed, ref, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_resume_refuses_another_configuration(train_data, tmp_path):
     data = train_data
     train(JointTask("small"), data, tmp_path / "run", TrainConfig(epochs=1, size=SIZE, limit=2))
@@ -296,6 +300,7 @@ def test_resume_refuses_another_configuration(train_data, tmp_path):
     assert done["epoch"] == 0, "resuming a finished run returns its state"
 
 
+@pytest.mark.slow
 def test_best_checkpoint_is_the_lowest_validation_loss(train_data, tmp_path):
     state = train(JointTask("small"), train_data, tmp_path / "run", TrainConfig(epochs=3, size=SIZE, limit=4, lr=3e-3))
     vals = [r["val_total"] for r in state["history"]]
@@ -317,6 +322,7 @@ def test_cli_train_joint(train_data, tmp_path):
     assert bad.exit_code == 2 and "multiples of 32" in bad.output
 
 
+@pytest.mark.slow
 def test_checkpoint_loads_with_weights_only_and_evaluates(one_epoch_run, train_data, tmp_path):
     state = torch.load(one_epoch_run / "best.pt", weights_only=True)
     assert state["task"]["variant"] == "small" and state["train_config"]["size"] == [32, 32]

@@ -15,7 +15,7 @@ from hazebench.cli import main
 from hazebench.harness import evaluate
 from hazebench.leaderboard import KEY, leaderboard_row, read_leaderboard, reported_rows, update_leaderboard
 from hazebench.models import load_model
-from tests.test_generate import small_rooms_dataset
+from tests.support import small_rooms_dataset
 
 LEADERBOARDS = Path(__file__).resolve().parents[1] / "leaderboards"
 
@@ -59,6 +59,7 @@ def _update_many(args):
         update_leaderboard(Path(board), row)
 
 
+@pytest.mark.slow
 def test_concurrent_updates_lose_nothing(data, tmp_path):
     rec = evaluate("hazy", data, out=tmp_path / "a", limit=2).record
     board = tmp_path / "lb.csv"

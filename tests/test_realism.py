@@ -303,6 +303,7 @@ def _rgbd_folder(root):
     return root
 
 
+@pytest.mark.slow
 def test_cli_on_a_folder_source(tmp_path):
     shared = require_shared_root()
     folder = _rgbd_folder(tmp_path / "mine")

@@ -11,7 +11,7 @@ from hazebench import open_dataset
 from hazebench.cli import main
 from hazebench.harness import evaluate
 from hazebench.report import _LABEL_H, comparison_grid
-from tests.test_generate import small_rooms_dataset
+from tests.support import small_rooms_dataset
 
 
 @pytest.fixture(scope="module")
@@ -135,6 +135,7 @@ def test_two_runs_of_one_model_are_told_apart(runs, tmp_path):
     assert _run_labels(results, [hazy, again]) == ["hazy (hazy)", "hazy (hazy-again)"]
 
 
+@pytest.mark.slow
 def test_demo_again_with_another_limit_says_so(tmp_path):
     from hazebench.demo import demo_models, run_demo
 

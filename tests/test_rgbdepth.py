@@ -27,6 +27,7 @@ def test_encoder_parameters_equal_torchvisions_resnet_without_fc(arch, count):
     assert sum(p.numel() for p in ResNetEncoder(arch).parameters()) == count
 
 
+@pytest.mark.slow
 def test_resnet50_upproj_has_fcrns_size():
     """Laina et al. (FCRN, 3DV 2016) give 63.6 M parameters for ResNet-50 with up-projections,
     the decoder Ma and Karaman reuse."""
@@ -34,7 +35,8 @@ def test_resnet50_upproj_has_fcrns_size():
     assert round(n / 1e6, 1) == 63.6
 
 
-@pytest.mark.parametrize("encoder,decoder", [("resnet18", "upproj"), ("resnet18", "deconv3"), ("resnet50", "upproj")])
+@pytest.mark.parametrize("encoder,decoder", [("resnet18", "upproj"), ("resnet18", "deconv3"),
+                                             pytest.param("resnet50", "upproj", marks=pytest.mark.slow)])
 def test_output_is_one_channel_at_the_input_size(encoder, decoder):
     net = RGBDepthNet(encoder, decoder).eval()
     with torch.no_grad():
@@ -82,6 +84,7 @@ def test_task_loss_reaches_every_parameter(train_data):
     assert not no_grad, no_grad
 
 
+@pytest.mark.slow
 def test_checkpoint_evaluates_as_metric_depth(train_data, tmp_path):
     data = train_data
     train(RGBDepthTask("resnet18", "deconv3"), data, tmp_path / "run", TrainConfig(epochs=1, size=(32, 32), limit=2))

@@ -261,7 +261,7 @@ def test_rooms_pixels_do_not_depend_on_the_band_size(band_rows):
     np.testing.assert_array_equal(depth, ref_depth)
 
 
-@pytest.mark.parametrize("index", range(12))
+@pytest.mark.parametrize("index", [*range(3), *(pytest.param(i, marks=pytest.mark.slow) for i in range(3, 12))])
 def test_rooms_depth_is_exact(index):
     """Back-project every pixel with the camera's intrinsics and pose: each point must lie on a
     wall, the floor, the ceiling or a furniture box of the scene, to float32 precision."""

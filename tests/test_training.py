@@ -29,7 +29,11 @@ OVERFIT = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(OVERFIT))
+# the same loop, once more with the biggest network: in the full suite only (about 9 s)
+SLOW = {"rgbdepth-resnet18-deconv3"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in sorted(OVERFIT)])
 def test_a_few_steps_overfit_four_tuples(name, train_data, tmp_path):
     """Without augmentation or validation, a few epochs over the same four tuples must more
     than halve the mean training loss of the first epoch."""
