@@ -46,7 +46,9 @@ def test_guided_filter_properties():
     rng = np.random.default_rng(2)
     guide = rng.random((30, 30)).astype(np.float32)
     # a constant input stays constant
-    np.testing.assert_allclose(guided_filter(guide, np.full((30, 30), 0.3, np.float32), radius=4, eps=1e-3), 0.3, atol=1e-5)
+    np.testing.assert_allclose(
+        guided_filter(guide, np.full((30, 30), 0.3, np.float32), radius=4, eps=1e-3), 0.3, atol=1e-5
+    )
     # with a tiny eps, filtering the guide by itself returns the guide (a ~ 1, b ~ 0)
     np.testing.assert_allclose(guided_filter(guide, guide, radius=4, eps=1e-8), guide, atol=1e-3)
     # a large eps turns it into a box mean of the box mean
@@ -185,7 +187,9 @@ def test_cap_uses_the_published_coefficients():
 
 def _real_photos():
     folder = SHARED_DATA / "real_hazy"
-    return sorted(p for p in folder.glob("*") if p.suffix.lower() in (".png", ".jpg", ".bmp")) if folder.is_dir() else []
+    return (
+        sorted(p for p in folder.glob("*") if p.suffix.lower() in (".png", ".jpg", ".bmp")) if folder.is_dir() else []
+    )
 
 
 @pytest.mark.parametrize("model", [Hazy(), DarkChannelPrior(), ColourAttenuationPrior()], ids=lambda m: m.name)

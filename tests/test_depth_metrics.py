@@ -190,7 +190,9 @@ def test_error_empty_valid_mask():
 
 
 def test_error_integer_depth_is_not_taken_as_metres():
-    with pytest.raises(ValueError, match=r"gt must be a floating-point depth map in metres, got dtype uint16.*millimetres"):
+    with pytest.raises(
+        ValueError, match=r"gt must be a floating-point depth map in metres, got dtype uint16.*millimetres"
+    ):
         depth_metrics(np.ones((2, 2)), np.full((2, 2), 1500, np.uint16))
 
 

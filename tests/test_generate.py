@@ -396,7 +396,9 @@ def test_cli_generate_nyu(nyu_full_mat, tmp_path):
 def test_cli_generate_usage_errors(tmp_path):
     r = CliRunner().invoke(main, ["generate", "--source", "nyu", "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and "--source nyu needs --nyu PATH" in r.output
-    r = CliRunner().invoke(main, ["generate", "--protocol", "lee2020", "--source", "rooms", "--out", str(tmp_path / "x")])
+    r = CliRunner().invoke(
+        main, ["generate", "--protocol", "lee2020", "--source", "rooms", "--out", str(tmp_path / "x")]
+    )
     assert r.exit_code == 2 and "indexes frames of the 'nyu' source" in r.output
     r = CliRunner().invoke(main, ["generate", "--nyu", str(tmp_path / "none.mat"), "--out", str(tmp_path / "x")])
     assert r.exit_code == 2 and r.output.startswith("hazebench: error: NYU file not found")
@@ -570,7 +572,9 @@ def test_resume_refuses_a_source_changed_under_the_kept_shards(tmp_path):
     with pytest.raises(BadFrameError):
         generate(load_protocol("folder"), FolderSource(folder), tmp_path / "out", frames_per_shard=1)
     np.save(folder / "a_depth.npy", np.load(folder / "a_depth.npy") * 1.5)
-    with pytest.raises(GenerateError, match=r"frame 0 \(a\) of the source is not the one shard test/shard-0000 was made from"):
+    with pytest.raises(
+        GenerateError, match=r"frame 0 \(a\) of the source is not the one shard test/shard-0000 was made from"
+    ):
         generate(load_protocol("folder"), FolderSource(folder), tmp_path / "out", frames_per_shard=1,
                  resume=True, skip_bad=True)
 

@@ -121,7 +121,9 @@ def test_scale_free_depth_is_median_scaled_and_says_so(data, tmp_path):
 def test_dcp_predicts_everything(data, tmp_path):
     result = evaluate("dcp", data, out=tmp_path / "dcp")
     t = result.tuples
-    for column in ("ssim_dehazed", "psnr_dehazed", "ssim_transmission", "airlight_abs_error", "depth_rmse", "depth_delta3"):
+    for column in (
+        "ssim_dehazed", "psnr_dehazed", "ssim_transmission", "airlight_abs_error", "depth_rmse", "depth_delta3"
+    ):
         assert t[column].notna().all(), column
     assert (t.depth_scaling == "median").all()
     assert set(result.record["model"]["outputs"]) == {"dehazed", "transmission", "airlight", "depth"}
@@ -287,7 +289,8 @@ def test_readme_example_model_is_scored(data, tmp_path):
     assert len(code.strip().splitlines()) <= 12
     command = re.search(r"hazebench evaluate --model my_model\.py:(\w+) --data demo", text).group(1)
     (tmp_path / "my_model.py").write_text(code)
-    result = CliRunner().invoke(main, ["evaluate", "--model", f"{tmp_path / 'my_model.py'}:{command}", "--data", str(data),
+    result = CliRunner().invoke(main, ["evaluate", "--model", f"{tmp_path / 'my_model.py'}:{command}",
+                                       "--data", str(data),
                                        "--out", str(tmp_path / "res"), "--leaderboard", str(tmp_path / "lb.csv")])
     assert result.exit_code == 0, result.output
     assert "ssim_dehazed" in result.output
@@ -383,7 +386,9 @@ class Raises:
 
 
 def test_a_model_that_raises_is_named_with_the_tuple(data, tmp_path):
-    with pytest.raises(PredictionError, match=r"model 'raises', tuple 00002_0: predict failed: RuntimeError: out of memory"):
+    with pytest.raises(
+        PredictionError, match=r"model 'raises', tuple 00002_0: predict failed: RuntimeError: out of memory"
+    ):
         evaluate("x", data, model=Raises(), out=tmp_path / "r")
 
 

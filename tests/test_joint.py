@@ -105,7 +105,10 @@ def test_densenet_weights_in_torchvision_layout_load():
         p.data.normal_()
     state = {}
     for k, v in src.features.state_dict().items():
-        k = k.replace("norm1.", "norm.1.").replace("norm2.", "norm.2.").replace("conv1.", "conv.1.").replace("conv2.", "conv.2.")
+        k = (
+            k.replace("norm1.", "norm.1.").replace("norm2.", "norm.2.")
+            .replace("conv1.", "conv.1.").replace("conv2.", "conv.2.")
+        )
         state["features." + k] = v
     state["classifier.weight"] = torch.zeros(1000, 1920)
     # keys and shapes of torchvision's densenet201-c1103571.pth (REFERENCE.md section 6)
@@ -155,7 +158,8 @@ def test_depth_loss_ignores_missing_depth():
     b = _truth()
     b["depth"][:, :, :4] = 0  # missing measurements
     out = JointOutput(j_direct=b["clear"], airlight=b["airlight"], transmission=b["transmission"],
-                      depth=torch.where(b["depth"] > 0, b["depth"], torch.full_like(b["depth"], 7.0)), j_recon=b["clear"])
+                      depth=torch.where(b["depth"] > 0, b["depth"], torch.full_like(b["depth"], 7.0)),
+                      j_recon=b["clear"])
     assert float(joint_loss(out, b)["depth"]) == 0.0
 
 
@@ -277,7 +281,10 @@ def test_checkpoint_round_trip_and_exact_resume(train_data, tmp_path):
     assert [r["total"] for r in resumed["history"]] == [r["total"] for r in full["history"]]
     assert (tmp_path / "full" / "log.csv").read_text().count("\n") == 3
     # save, load, predict: identical
-    m1, m2 = JointModel(weights=str(tmp_path / "full" / "last.pt")), JointModel(weights=str(tmp_path / "full" / "last.pt"))
+    m1, m2 = (
+        JointModel(weights=str(tmp_path / "full" / "last.pt")),
+        JointModel(weights=str(tmp_path / "full" / "last.pt")),
+    )
     x = np.random.default_rng(0).random((64, 64, 3)).astype(np.float32)
     p1, p2 = m1.predict(x), m2.predict(x)
     np.testing.assert_array_equal(p1.dehazed, p2.dehazed)
@@ -318,7 +325,9 @@ def test_cli_train_joint(train_data, tmp_path):
                                        "--variant", "small", "--epochs", "1", "--size", "32", "32", "--limit", "2"])
     assert result.exit_code == 0, result.output
     assert "epoch 1/1: total" in result.output and "Jd " in result.output and (tmp_path / "run" / "best.pt").exists()
-    bad = CliRunner().invoke(main, ["train", "joint", "--data", str(data), "--out", str(tmp_path / "x"), "--size", "50", "64"])
+    bad = CliRunner().invoke(
+        main, ["train", "joint", "--data", str(data), "--out", str(tmp_path / "x"), "--size", "50", "64"]
+    )
     assert bad.exit_code == 2 and "multiples of 32" in bad.output
 
 
@@ -354,7 +363,8 @@ def test_distributed_training_with_two_cpu_processes(train_data, tmp_path):
         "import sys\n"
         "from hazebench.baselines.joint.model import JointTask\n"
         "from hazebench.train import TrainConfig, train\n"
-        "train(JointTask('small'), sys.argv[1], sys.argv[2], TrainConfig(epochs=2, batch_size=4, size=(32, 32), limit=5,"
+        "train(JointTask('small'), sys.argv[1], sys.argv[2],"
+        " TrainConfig(epochs=2, batch_size=4, size=(32, 32), limit=5,"
         " device='cpu'))\n"
     )
     env = dict(os.environ, OMP_NUM_THREADS="1")

@@ -101,7 +101,9 @@ def test_cli_evaluate_writes_table_results_and_leaderboard(data, tmp_path, monke
     assert (tmp_path / "results" / "dcp_small_test" / "tuples.parquet").exists()
     assert (tmp_path / "leaderboards" / "small.csv").exists() and (tmp_path / "leaderboards" / "small.parquet").exists()
     shown = CliRunner().invoke(main, ["leaderboard", "show", "small", "--sort", "ssim_dehazed", "--markdown"])
-    assert shown.exit_code == 0 and shown.output.startswith("| model | source |") and "| dcp | measured |" in shown.output
+    assert (
+        shown.exit_code == 0 and shown.output.startswith("| model | source |") and "| dcp | measured |" in shown.output
+    )
 
 
 def test_default_weights_are_recorded_and_key_the_row(data, tmp_path):

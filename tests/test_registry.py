@@ -17,7 +17,9 @@ def test_registry_holds_the_baselines():
 
 
 def test_unknown_model_lists_and_suggests():
-    with pytest.raises(ModelError, match=r"unknown model 'dpc'; did you mean 'dcp'\? Registered models: .*cap, dcp, hazy"):
+    with pytest.raises(
+        ModelError, match=r"unknown model 'dpc'; did you mean 'dcp'\? Registered models: .*cap, dcp, hazy"
+    ):
         load_model("dpc")
 
 

@@ -96,11 +96,16 @@ def test_error_nyu_missing_dataset(tmp_path):
 @pytest.mark.parametrize(
     "images,depths,match",
     [
-        (np.zeros((2, 480, 640, 3), np.uint8), np.zeros((2, 640, 480), np.float32), r"'images' must be \(N, 3, 640, 480\) uint8"),
-        (np.zeros((2, 3, 640, 480), np.float32), np.zeros((2, 640, 480), np.float32), r"'images' must be .* got \(2, 3, 640, 480\) float32"),
-        (np.zeros((2, 3, 640, 480), np.uint8), np.zeros((2, 480, 640), np.float32), r"'depths' must be \(N, 640, 480\)"),
-        (np.zeros((2, 3, 640, 480), np.uint8), np.zeros((2, 640, 480), np.uint16), r"'depths' must be .* floating point"),
-        (np.zeros((2, 3, 640, 480), np.uint8), np.zeros((3, 640, 480), np.float32), r"'images' has 2 frames but 'depths' has 3"),
+        (np.zeros((2, 480, 640, 3), np.uint8), np.zeros((2, 640, 480), np.float32),
+         r"'images' must be \(N, 3, 640, 480\) uint8"),
+        (np.zeros((2, 3, 640, 480), np.float32), np.zeros((2, 640, 480), np.float32),
+         r"'images' must be .* got \(2, 3, 640, 480\) float32"),
+        (np.zeros((2, 3, 640, 480), np.uint8), np.zeros((2, 480, 640), np.float32),
+         r"'depths' must be \(N, 640, 480\)"),
+        (np.zeros((2, 3, 640, 480), np.uint8), np.zeros((2, 640, 480), np.uint16),
+         r"'depths' must be .* floating point"),
+        (np.zeros((2, 3, 640, 480), np.uint8), np.zeros((3, 640, 480), np.float32),
+         r"'images' has 2 frames but 'depths' has 3"),
     ],
 )
 def test_error_nyu_wrong_layout(tmp_path, images, depths, match):
