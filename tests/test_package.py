@@ -104,3 +104,19 @@ def test_a_source_checkout_imports_without_an_install(tmp_path):
         "assert hazebench.baselines.cap.__file__.startswith(sys.argv[1])\n"
     )
     subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True, cwd=tmp_path)
+
+
+def test_the_code_passes_the_linter():
+    """ruff with the configuration in pyproject.toml, over the package, the baselines, the tests
+    and the benchmarks (the test extra installs it)."""
+    import importlib.util
+    from pathlib import Path
+
+    import pytest
+
+    if importlib.util.find_spec("ruff") is None:
+        pytest.skip("ruff is not installed (pip install -e '.[test]')")
+    repo = Path(hazebench.__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "hazebench", "baselines", "tests",
+                          "benchmarks"], capture_output=True, text=True, cwd=repo)
+    assert out.returncode == 0, out.stdout + out.stderr
