@@ -77,7 +77,7 @@ MATLAB73_HEADER = (
 
 
 def write_nyu_mat(path: Path, frames: list[tuple[np.ndarray, np.ndarray]], *, n_frames: int | None = None) -> Path:
-    """A small ``nyu_depth_v2_labeled.mat`` in the real layout (REFERENCE.md section 1): HDF5 with
+    """A small ``nyu_depth_v2_labeled.mat`` in the real layout (docs/references.md, section 1): HDF5 with
     MATLAB's 512-byte user block and header text, ``images`` (N, 3, 640, 480) uint8 and ``depths``
     (N, 640, 480) float32, i.e. MATLAB's column-major arrays as h5py sees them.
 

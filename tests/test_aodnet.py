@@ -16,7 +16,7 @@ from tests.support import generate_rooms, tensor_batch  # noqa: E402
 
 
 def test_parameter_count_is_the_published_1761():
-    """Li et al. 2017: 1,761 parameters (REFERENCE.md section 6)."""
+    """Li et al. 2017: 1,761 parameters (docs/references.md, section 6)."""
     assert sum(p.numel() for p in AODNet().parameters()) == 1761
 
 

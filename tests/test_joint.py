@@ -48,7 +48,7 @@ def one_epoch_run(train_data, tmp_path_factory):
 
 @pytest.mark.slow
 def test_encoder_matches_densenet201_through_transition_3():
-    """REFERENCE.md section 6: 11,110,528 parameters, and the shapes of Table I at 512 x 512."""
+    """docs/references.md, section 6: 11,110,528 parameters, and the shapes of Table I at 512 x 512."""
     enc = Encoder(PAPER)
     assert sum(p.numel() for p in enc.features.parameters()) == 11_110_528
     x = torch.zeros(1, 3, 512, 512)
@@ -111,7 +111,7 @@ def test_densenet_weights_in_torchvision_layout_load():
         )
         state["features." + k] = v
     state["classifier.weight"] = torch.zeros(1000, 1920)
-    # keys and shapes of torchvision's densenet201-c1103571.pth (REFERENCE.md section 6)
+    # keys and shapes of torchvision's densenet201-c1103571.pth (docs/references.md, section 6)
     for key, shape in (("features.conv0.weight", (64, 3, 7, 7)), ("features.norm0.running_var", (64,)),
                        ("features.denseblock1.denselayer1.norm.1.weight", (64,)),
                        ("features.denseblock3.denselayer48.conv.2.weight", (32, 128, 3, 3)),

@@ -120,3 +120,16 @@ def test_the_code_passes_the_linter():
     out = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "hazebench", "baselines", "tests",
                           "benchmarks"], capture_output=True, text=True, cwd=repo)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_citations_point_inside_the_repository():
+    """Comments and docs cite docs/references.md for outside facts, never a file beside the
+    repository that a clone does not have."""
+    from pathlib import Path
+
+    repo = Path(hazebench.__file__).resolve().parents[1]
+    outside = "REFERENCE" + ".md"  # spelt in two pieces so that this file does not cite it
+    files = [p for d in ("hazebench", "baselines", "tests", "benchmarks", "docs", "protocols")
+             for p in (repo / d).rglob("*") if p.suffix in (".py", ".md", ".toml")] + [repo / "README.md"]
+    citing = [str(p.relative_to(repo)) for p in files if outside in p.read_text(errors="replace")]
+    assert not citing, citing

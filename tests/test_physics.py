@@ -57,7 +57,7 @@ def test_transmission_in_unit_interval_and_monotone():
 
 
 def test_transmission_does_not_change_when_depth_is_scaled():
-    """Depth is normalised by its own maximum (REFERENCE.md section 2)."""
+    """Depth is normalised by its own maximum (docs/references.md, section 2)."""
     _, depth = _scene()
     np.testing.assert_allclose(
         physics.transmission(depth, beta=1.0), physics.transmission(depth * 3.7, beta=1.0), rtol=TOL_F32

@@ -19,7 +19,7 @@ def test_builtin_protocols_load():
 
 
 def test_lee2020_is_the_paper_protocol():
-    """REFERENCE.md section 2: 1000 train / 100 test labeled frames, 4 draws, alpha ~ U[0.5, 1]
+    """docs/references.md, section 2: 1000 train / 100 test labeled frames, 4 draws, alpha ~ U[0.5, 1]
     grey, beta ~ U[0.4, 1.6], haze at native size, input 512 x 512, depth scored at 640 x 480."""
     p = load_protocol("lee2020")
     train, test = p.splits["train"], p.splits["test"]
