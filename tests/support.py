@@ -168,3 +168,20 @@ def tensor_batch(data: Path, n: int = 2, size=(32, 32)) -> dict:
             "clear": stack("clear").permute(0, 3, 1, 2).contiguous(),
             "transmission": stack("transmission")[:, None], "depth": stack("depth")[:, None],
             "airlight": stack("airlight")}
+
+
+def task_loss_on_a_real_batch(task, data: Path, size=(32, 32)):
+    """Build ``task``'s network (seed 0), take its loss on two train tuples of ``data``, check
+    that the total is finite and positive, and that its gradient reaches every parameter;
+    returns (net, batch, terms) for the task's own checks."""
+    import torch
+
+    torch.manual_seed(0)
+    net = task.build().train()
+    batch = tensor_batch(data, 2, size)
+    terms = task.loss(net, batch)
+    assert all(torch.isfinite(v.detach()) for v in terms.values()) and float(terms["total"].detach()) > 0, terms
+    terms["total"].backward()
+    no_grad = [n for n, p in net.named_parameters() if p.grad is None or not bool(p.grad.abs().sum() > 0)]
+    assert not no_grad, f"no gradient reaches {no_grad}"
+    return net, batch, terms

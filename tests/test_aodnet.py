@@ -12,7 +12,7 @@ from hazebench.harness import evaluate  # noqa: E402
 from hazebench.models import load_model  # noqa: E402
 from hazebench.protocol import load_protocol  # noqa: E402
 from hazebench.train import TrainConfig, export_weights, load_checkpoint, train  # noqa: E402
-from tests.support import generate_rooms, tensor_batch  # noqa: E402
+from tests.support import generate_rooms, task_loss_on_a_real_batch  # noqa: E402
 
 
 def test_parameter_count_is_the_published_1761():
@@ -75,17 +75,10 @@ def test_output_keeps_the_shape_and_is_non_negative():
 def test_task_loss_is_the_mse_and_reaches_every_parameter(train_data):
     """The task's loss is the MSE between J and the clear image (the paper's), and gives every
     parameter a gradient (that the shared loop lowers it is tested in test_training.py)."""
-    task = AODNetTask()
-    torch.manual_seed(0)
-    net = task.build().train()
-    batch = tensor_batch(train_data, 2, (32, 32))
-    terms = task.loss(net, batch)
+    net, batch, terms = task_loss_on_a_real_batch(AODNetTask(), train_data, (32, 32))
     with torch.no_grad():
         mse = ((net(batch["hazy"]) - batch["clear"]) ** 2).mean()
     torch.testing.assert_close(terms["total"].detach(), mse)
-    terms["total"].backward()
-    no_grad = [n for n, p in net.named_parameters() if p.grad is None or not bool(p.grad.abs().sum() > 0)]
-    assert not no_grad, no_grad
 
 
 def test_checkpoint_round_trip_and_export(train_data, tmp_path):

@@ -27,7 +27,7 @@ from hazebench.harness import evaluate  # noqa: E402
 from hazebench.models import ModelError  # noqa: E402
 from hazebench.protocol import load_protocol  # noqa: E402
 from hazebench.train import TrainConfig, augment_batch, load_checkpoint, train  # noqa: E402
-from tests.support import generate_rooms, small_rooms_protocol, tensor_batch  # noqa: E402
+from tests.support import generate_rooms, small_rooms_protocol, task_loss_on_a_real_batch  # noqa: E402
 
 # The training tests below train at 32 x 32 (the least the network takes) on the session's
 # small rooms dataset (conftest.train_data); that the loop overfits is tested for every network
@@ -256,15 +256,8 @@ def test_task_loss_reaches_every_parameter(train_data):
     """The joint task's loss on a real batch is finite, has every term, and gives every
     parameter of all four decoders and the encoder a gradient (the loop itself is tested in
     test_training.py)."""
-    task = JointTask("small")
-    torch.manual_seed(0)
-    net = task.build().train()
-    terms = task.loss(net, tensor_batch(train_data, 2, SIZE))
+    _, _, terms = task_loss_on_a_real_batch(JointTask("small"), train_data, SIZE)
     assert set(terms) >= {"dehaze_direct", "rehaze", "depth", "consistency", "total"}
-    assert all(torch.isfinite(v.detach()) for v in terms.values()) and float(terms["total"].detach()) > 0
-    terms["total"].backward()
-    no_grad = [n for n, p in net.named_parameters() if p.grad is None or not bool(p.grad.abs().sum() > 0)]
-    assert not no_grad, no_grad
 
 
 @pytest.mark.slow

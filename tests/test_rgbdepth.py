@@ -17,7 +17,7 @@ from hazebench.baselines.rgbdepth import (  # noqa: E402
 from hazebench.harness import evaluate  # noqa: E402
 from hazebench.models import ModelError  # noqa: E402
 from hazebench.train import TrainConfig, train  # noqa: E402
-from tests.support import tensor_batch  # noqa: E402
+from tests.support import task_loss_on_a_real_batch  # noqa: E402
 
 
 @pytest.mark.parametrize("arch,count", [("resnet50", 23_508_032), ("resnet18", 11_176_512)])
@@ -74,14 +74,7 @@ def test_l1_ignores_missing_depth():
 def test_task_loss_reaches_every_parameter(train_data):
     """On a real batch the task's loss is finite and gives every parameter of encoder and
     decoder a gradient (that the shared loop lowers it is tested in test_training.py)."""
-    task = RGBDepthTask("resnet18", "deconv3")
-    torch.manual_seed(0)
-    net = task.build().train()
-    terms = task.loss(net, tensor_batch(train_data, 2, (32, 32)))
-    assert torch.isfinite(terms["total"].detach()) and float(terms["total"].detach()) > 0
-    terms["total"].backward()
-    no_grad = [n for n, p in net.named_parameters() if p.grad is None or not bool(p.grad.abs().sum() > 0)]
-    assert not no_grad, no_grad
+    task_loss_on_a_real_batch(RGBDepthTask("resnet18", "deconv3"), train_data, (32, 32))
 
 
 @pytest.mark.slow
