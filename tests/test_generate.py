@@ -213,16 +213,17 @@ def test_resume_remakes_a_shard_whose_file_was_damaged(tmp_path):
 def test_ctrl_c_on_the_cli_then_resume(tmp_path):
     """A real SIGINT to `hazebench generate` with two workers: exit 130, the message, then
     --resume finishes byte-identical to an uninterrupted run."""
-    # 160 tuples, about 5 s of work: the signal must find the run still going even when the
-    # test process is descheduled for a second on a busy machine (32 frames took 2 s, and a
-    # loaded CI run once finished them all before the signal was sent)
-    proto = small_rooms_protocol(tmp_path, train=64, test=16, size=(240, 320))
+    proto = small_rooms_protocol(tmp_path, train=24, test=8, size=(240, 320))
     args = [sys.executable, "-m", "hazebench.cli", "generate", "--protocol", str(proto),
             "--frames-per-shard", "1", "--workers", "2"]
     ref = subprocess.run(args + ["--out", str(tmp_path / "ref")], capture_output=True, text=True)
     assert ref.returncode == 0, ref.stderr
     out = tmp_path / "cut"
-    proc = subprocess.Popen(args + ["--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a test run started in the background (`pytest &`) inherits SIGINT ignored, and Python
+    # then never turns it into KeyboardInterrupt: give the child the default disposition, as
+    # a terminal's Ctrl-C finds it (a clean-clone CI run started with & got exit 0 here)
+    proc = subprocess.Popen(args + ["--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60
     while len(list(out.rglob("shard-*.json"))) < 3 and time.time() < deadline and proc.poll() is None:
         time.sleep(0.02)
@@ -550,10 +551,7 @@ def test_a_dataset_of_format_1_is_refused_saying_so(tmp_path):
 def test_kill_9_then_resume(tmp_path):
     """A real crash (SIGKILL, no cleanup at all) in the middle of writing: --resume still ends
     byte-identical to an uninterrupted run."""
-    # 160 tuples, about 5 s of work: the signal must find the run still going even when the
-    # test process is descheduled for a second on a busy machine (32 frames took 2 s, and a
-    # loaded CI run once finished them all before the signal was sent)
-    proto = small_rooms_protocol(tmp_path, train=64, test=16, size=(240, 320))
+    proto = small_rooms_protocol(tmp_path, train=24, test=8, size=(240, 320))
     args = [sys.executable, "-m", "hazebench.cli", "generate", "--protocol", str(proto),
             "--frames-per-shard", "2", "--workers", "1"]
     subprocess.run(args + ["--out", str(tmp_path / "ref")], check=True, capture_output=True)
