@@ -11,7 +11,9 @@ The paper's published numbers stand in the ``lee2020`` leaderboard as rows with
 from __future__ import annotations
 
 import contextlib
+import csv
 import fcntl
+import io
 import math
 import os
 import tomllib
@@ -122,13 +124,45 @@ def read_leaderboard(path: str | os.PathLike):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no leaderboard at {path}")
-    df = pd.read_csv(path, keep_default_na=True)
+    text = path.read_text()
+    _check_intact(path, text)
+    df = pd.read_csv(io.StringIO(text), keep_default_na=True)
     missing = [c for c in KEY if c not in df.columns]
     if missing:
         raise ValueError(f"{path} is not a hazebench leaderboard (no column(s) {', '.join(missing)})")
     for c in ("model_spec", "weights_sha256", "dataset_fingerprint"):  # empty strings come back from CSV as NaN
         df[c] = df[c].astype(object).where(df[c].notna(), "")
     return df
+
+
+def _check_intact(path: Path, text: str) -> None:
+    """Refuse a leaderboard CSV that is cut short or damaged, or that disagrees with its parquet
+    twin: both are written from one table (:func:`_write`), so the twin's table written as CSV
+    is byte for byte the CSV. Nothing is written after a refusal, so the good copy survives."""
+    import pandas as pd
+
+    twin = path.with_suffix(".parquet")
+    restore = f"restore it from {twin.name} or from version control" if twin.exists() else "restore it"
+    if text and not text.endswith("\n"):
+        raise ValueError(f"{path} ends in the middle of a line (cut short?): {restore}; nothing was written")
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows:
+        raise ValueError(f"{path} is empty: {restore}; nothing was written")
+    bad = [(i + 1, len(r)) for i, r in enumerate(rows) if len(r) != len(rows[0])]
+    if bad:
+        line, n = bad[0]
+        raise ValueError(f"{path}: line {line} has {n} fields, the header {len(rows[0])} (damaged?): {restore}; "
+                         "nothing was written")
+    if twin.exists():
+        try:
+            twin_text = pd.read_parquet(twin).to_csv(index=False)
+        except Exception as exc:  # a damaged parquet: say which file, not pyarrow's internals
+            raise ValueError(f"{twin} cannot be read ({type(exc).__name__}): restore it from {path.name} or from "
+                             "version control; nothing was written") from None
+        if twin_text != text:
+            raise ValueError(f"{path} and {twin} disagree (one was changed or damaged since they were written "
+                             "together): restore the right one from the other or from version control; nothing "
+                             "was written")
 
 
 def _keys(df) -> list[tuple[str, ...]]:

@@ -156,3 +156,40 @@ def test_reported_numbers_are_data_beside_their_protocol(tmp_path, monkeypatch):
         '[[row]]\nmodel = "x"\nreference = "a paper"\nssim = 0.5\n')
     with pytest.raises(ValueError, match=r"row 'x' has unknown metrics \['ssim'\]"):
         reported_rows("mine")
+
+
+# -- damage: a board that does not parse completely, or disagrees with its twin, is refused -------
+
+
+def _damaged_copy(tmp_path, cut):
+    """The repository's rooms board and its parquet twin, copied; ``cut`` turns the CSV's text
+    into the damaged one. Returns the paths and the bytes of both files as damaged."""
+    import shutil
+
+    repo = Path(__file__).resolve().parents[1] / "leaderboards"
+    csv_path = tmp_path / "rooms.csv"
+    shutil.copy(repo / "rooms.parquet", tmp_path / "rooms.parquet")
+    csv_path.write_text(cut((repo / "rooms.csv").read_text()))
+    return csv_path, (csv_path.read_bytes(), (tmp_path / "rooms.parquet").read_bytes())
+
+
+@pytest.mark.parametrize("cut, message", [
+    (lambda t: t[: len(t) - 40], r"ends in the middle of a line \(cut short\?\)"),
+    (lambda t: "".join(t.splitlines(keepends=True)[:-1]), r"rooms.csv and .*rooms.parquet disagree"),
+    (lambda t: t.replace(t.splitlines()[1], ",".join(t.splitlines()[1].split(",")[:5])), r"line 2 has 5 fields"),
+], ids=["cut-mid-row", "last-row-lost", "fields-lost"])
+def test_a_damaged_board_is_refused_and_nothing_is_overwritten(tmp_path, cut, message):
+    path, before = _damaged_copy(tmp_path, cut)
+    with pytest.raises(ValueError, match=message):
+        read_leaderboard(path)
+    row = read_leaderboard(Path(__file__).resolve().parents[1] / "leaderboards" / "rooms.csv").iloc[0].to_dict()
+    with pytest.raises(ValueError, match=message):
+        update_leaderboard(path, row)
+    assert (path.read_bytes(), path.with_suffix(".parquet").read_bytes()) == before, "a refused update wrote"
+    result = CliRunner().invoke(main, ["leaderboard", "show", "--file", str(path)])
+    assert result.exit_code != 0 and result.output.count("\n") == 1 and "nothing was written" in result.output
+
+
+def test_an_intact_board_and_twin_read_as_before(tmp_path):
+    path, _ = _damaged_copy(tmp_path, lambda t: t)
+    assert len(read_leaderboard(path)) == len(pd.read_parquet(path.with_suffix(".parquet")))
