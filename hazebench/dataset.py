@@ -100,6 +100,7 @@ class HazyDataset:
                 "only: regenerate the dataset with `hazebench generate` (the same protocol and source give the same "
                 "tuples and the same fingerprint)"
             )
+        _check_info_layout(info_path, self.info)
         m = self.info["manifest"]
         manifest_path = path / m["path"]
         if not manifest_path.exists() or _io.sha256_file(manifest_path) != m["sha256"]:
@@ -114,7 +115,10 @@ class HazyDataset:
                 )
         self.manifest = pd.read_parquet(manifest_path)
         self.format = self.info["format"]
-        self.protocol = Protocol.from_dict(self.info["protocol"])
+        try:
+            self.protocol = Protocol.from_dict(self.info["protocol"])
+        except ValueError as exc:
+            raise DatasetError(f"{info_path}: {exc}") from None
         self.fingerprint = self.info["fingerprint"]
 
     @property
@@ -152,6 +156,27 @@ class HazyDataset:
         counts = ", ".join(f"{k} {v['tuples']}" for k, v in self.info["splits"].items())
         p = self.protocol
         return f"<HazyDataset {self.path} protocol {p.name} v{p.version}, {self.format}: {counts} tuples>"
+
+
+# what dataset.json must hold, and of what kind (a hand-edited or damaged file is named, not a KeyError)
+_INFO_LAYOUT = {"format": str, "fingerprint": str, "protocol": dict, "splits": dict, "manifest": dict, "files": dict}
+
+
+def _check_info_layout(info_path: Path, info: Any) -> None:
+    if not isinstance(info, dict):
+        raise DatasetError(f"{info_path} does not hold a JSON object")
+    for key, kind in _INFO_LAYOUT.items():
+        if not isinstance(info.get(key), kind):
+            what = "has no" if key not in info else f"has a {type(info[key]).__name__} for"
+            raise DatasetError(f"{info_path} {what} {key!r} (a {kind.__name__} is needed): the file is damaged or "
+                               "was edited; regenerate the dataset")
+    m = info["manifest"]
+    if not (isinstance(m.get("path"), str) and isinstance(m.get("sha256"), str)):
+        raise DatasetError(f"{info_path}: 'manifest' needs a path and a sha256: the file is damaged or was edited")
+    bad = [rel for rel, e in info["files"].items() if not (isinstance(e, dict) and isinstance(e.get("bytes"), int))]
+    if bad:
+        raise DatasetError(f"{info_path}: the entry of data file {bad[0]} has no size: the file is damaged or was "
+                           "edited")
 
 
 def resize_unit(arr: np.ndarray, size: tuple[int, int], interpolation: int) -> np.ndarray:

@@ -154,7 +154,9 @@ def evaluate(
         t0 = time.perf_counter()
         try:
             raws = list(model.predict_batch([h for _, h in loaded])) if batched else [model.predict(loaded[0][1])]
-        except Exception as exc:  # the model's own failure: say which model and which tuple(s)
+        except KeyboardInterrupt:  # the user's Ctrl-C, not the model's failure
+            raise
+        except BaseException as exc:  # the model's own failure, SystemExit included: which model, which tuple(s)
             ids = ", ".join(s.tuple_id for s, _ in loaded)
             raise PredictionError(
                 f"model {name!r}, tuple{'s' if len(loaded) > 1 else ''} {ids}: "

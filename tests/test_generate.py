@@ -635,3 +635,21 @@ def test_resized_depth_keeps_missing_pixels_missing():
     dense = np.full((90, 120), 2.5, np.float32)
     np.testing.assert_array_equal(resize_depth(dense, (70, 90), cv2.INTER_LINEAR),
                                   cv2.resize(dense, (90, 70), interpolation=cv2.INTER_LINEAR))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda info: info.pop("files"), r"dataset.json has no 'files' \(a dict is needed\)"),
+    (lambda info: info.pop("manifest"), r"dataset.json has no 'manifest'"),
+    (lambda info: info.update(files=[]), r"dataset.json has a list for 'files'"),
+    (lambda info: info["manifest"].pop("sha256"), r"'manifest' needs a path and a sha256"),
+], ids=["no-files", "no-manifest", "files-a-list", "manifest-without-sha256"])
+def test_a_damaged_dataset_json_is_named_in_one_line(tmp_path, edit, message):
+    summary, _ = rooms_run(tmp_path)
+    info_path = summary.out / "dataset.json"
+    info = json.loads(info_path.read_text())
+    edit(info)
+    info_path.write_text(json.dumps(info))
+    with pytest.raises(DatasetError, match=message):
+        open_dataset(summary.out)
+    result = CliRunner().invoke(main, ["evaluate", "--model", "hazy", "--data", str(summary.out), "--no-leaderboard"])
+    assert result.exit_code != 0 and result.output.count("\n") == 1 and "damaged or was edited" in result.output

@@ -392,6 +392,28 @@ def test_a_model_that_raises_is_named_with_the_tuple(data, tmp_path):
         evaluate("x", data, model=Raises(), out=tmp_path / "r")
 
 
+class Exits:
+    name = "exits"
+
+    def predict(self, hazy):
+        raise SystemExit(0)  # a plug-in that quits the interpreter must not end the run as a success
+
+
+def test_a_model_that_raises_system_exit_is_its_failure(data, tmp_path):
+    with pytest.raises(PredictionError, match=r"model 'exits', tuple 00002_0: predict failed: SystemExit: 0"):
+        evaluate("x", data, model=Exits(), out=tmp_path / "e")
+    assert not (tmp_path / "e" / "run.json").exists()
+
+    class Interrupted:
+        name = "interrupted"
+
+        def predict(self, hazy):
+            raise KeyboardInterrupt  # the user's Ctrl-C stays a Ctrl-C
+
+    with pytest.raises(KeyboardInterrupt):
+        evaluate("x", data, model=Interrupted(), out=tmp_path / "i")
+
+
 def test_file_specs_are_recorded_with_an_absolute_path(data, tmp_path, monkeypatch):
     (tmp_path / "mine.py").write_text(
         "import numpy as np\nfrom hazebench.models import Prediction\n"
