@@ -206,6 +206,25 @@ def generate(protocol_name, source_kind, nyu, folder, depth_scale, depth_suffix,
     )
 
 
+@main.command()
+@click.argument("data", type=click.Path(file_okay=False, path_type=str))
+def verify(data) -> None:
+    """Check a generated dataset completely: every data file against its checksum in
+    dataset.json, then every tuple read back with its arrays against the manifest's checksums
+    and its haze against the shard's own record. Exit 0 only when all of it holds."""
+    from hazebench.dataset import open_dataset
+    from hazebench.progress import Progress
+
+    ds = open_dataset(data)
+    bar = Progress(f"verify {data}", "items")
+    try:
+        n = ds.verify(on_progress=bar.update)
+    finally:
+        bar.close()
+    click.echo(f"{data}: intact ({len(ds.info['files'])} data files and {n} tuples checked; fingerprint "
+               f"{ds.fingerprint[:12]})")
+
+
 # -- fetch-nyu ------------------------------------------------------------------------------
 
 

@@ -146,11 +146,30 @@ class HazyDataset:
         rows = self.manifest[self.manifest["split"] == name].reset_index(drop=True)
         return SplitView(self, name, rows, size)
 
-    def verify(self) -> None:
-        """Hash every data file and compare with dataset.json (reads the whole dataset)."""
-        for rel, entry in self.info["files"].items():
+    def verify(self, on_progress=None) -> int:
+        """The full check (``hazebench verify``): every data file against its checksum in
+        dataset.json, then every tuple of every split read with its arrays checked against the
+        manifest's checksums and its haze against the shard's own record. Returns the number of
+        tuples read; raises :class:`DatasetError` naming the first damage found.
+        ``on_progress(done, total)`` counts files, then tuples."""
+        files = list(self.info["files"].items())
+        total = len(files) + len(self.manifest)
+        for k, (rel, entry) in enumerate(files):
             if _io.sha256_file(self.path / rel) != entry["sha256"]:
                 raise DatasetError(f"{self.path}: data file {rel} does not match its checksum in dataset.json")
+            if on_progress:
+                on_progress(k + 1, total)
+        checked = HazyDataset(self.path, check_pixels=True)
+        done = len(files)
+        for name in self.splits:
+            view = checked.split(name)
+            for i in range(len(view)):
+                view[i]
+                done += 1
+                if on_progress:
+                    on_progress(done, total)
+            view.close()
+        return done - len(files)
 
     def __repr__(self) -> str:
         counts = ", ".join(f"{k} {v['tuples']}" for k, v in self.info["splits"].items())
@@ -213,6 +232,7 @@ class SplitView(Sequence):
     def __init__(self, ds: HazyDataset, name: str, rows, size: tuple[int, int] | None):
         self.ds, self.name, self.rows, self.size = ds, name, rows, size
         self._files: dict[str, h5py.File] = {}
+        self._index: dict[str, dict[str, np.ndarray]] = {}  # per shard file: its tuple index arrays
         self._pid = os.getpid()
         self._frame_cache: tuple[Any, Any] = (None, None)
         self._image_interp = INTERPOLATION[ds.protocol.scoring.image_resize]
@@ -229,15 +249,45 @@ class SplitView(Sequence):
     def __getstate__(self):
         # open HDF5 files cannot be pickled (DataLoader workers started by spawn): reopen there
         state = self.__dict__.copy()
-        state["_files"], state["_frame_cache"] = {}, (None, None)
+        state["_files"], state["_frame_cache"], state["_index"] = {}, (None, None), {}
         return state
 
     def _h5(self, rel: str) -> h5py.File:
         if self._pid != os.getpid():  # h5py handles must not cross a fork (DataLoader workers)
             self._files, self._pid = {}, os.getpid()
         if rel not in self._files:
-            self._files[rel] = h5py.File(self.ds.path / rel, "r")
+            try:
+                self._files[rel] = h5py.File(self.ds.path / rel, "r")
+            except OSError as exc:
+                raise DatasetError(f"{self.ds.path / rel} cannot be opened as HDF5, the file is damaged ({exc}); "
+                                   "regenerate the dataset or restore the file") from None
         return self._files[rel]
+
+    def _check_index(self, r) -> None:
+        """The shard's own record of tuple ``r`` (frame, draw, airlight, beta) against the
+        manifest's: a manifest that says other haze than the pixels were made with, or a damaged
+        index array, is refused here."""
+        if r.file not in self._index:
+            f = self._h5(r.file)
+            try:
+                self._index[r.file] = {k: f[k][()] for k in ("frame", "tuple_frame", "draw", "airlight", "beta")}
+            except (KeyError, OSError, ValueError) as exc:
+                raise DatasetError(f"{self.ds.path / r.file}: its tuple index cannot be read ({exc}); the file is "
+                                   "damaged") from None
+        idx = self._index[r.file]
+        row, frame_row = int(r.row), int(r.frame_row)
+        try:
+            shard = (int(idx["tuple_frame"][row]), int(idx["draw"][row]), [float(a) for a in idx["airlight"][row]],
+                     float(idx["beta"][row]), int(idx["frame"][frame_row]))
+        except IndexError:
+            shard = None
+        manifest = (int(r.frame), int(r.draw), [float(r.airlight_r), float(r.airlight_g), float(r.airlight_b)],
+                    float(r.beta), int(r.frame))
+        if shard != manifest:
+            names = ("frame", "draw", "airlight", "beta", "frame of its frame row")
+            what = "its row is missing" if shard is None else ", ".join(
+                f"{n} {a} in the shard, {b} in the manifest" for n, a, b in zip(names, shard, manifest) if a != b)
+            raise DatasetError(f"{self.ds.path}: tuple {r.tuple_id} in {r.file} does not match the manifest ({what})")
 
     def _read(self, r) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         if self.ds.format == "hdf5":
@@ -250,6 +300,7 @@ class SplitView(Sequence):
                     self._check(f"depth of frame {r.frame}", depth, r.stored_depth_sha256)
                     self._frame_cache = (key, (clear, depth))
                 clear, depth = self._frame_cache[1]
+                self._check_index(r)
                 # clear is converted (copied) by the caller; depth is handed out, so copy it
                 return store.read_chunk(self._h5(r.file)["hazy"], r.row), clear, depth.copy(), None
             except store.StoreError as exc:

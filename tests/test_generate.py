@@ -653,3 +653,32 @@ def test_a_damaged_dataset_json_is_named_in_one_line(tmp_path, edit, message):
         open_dataset(summary.out)
     result = CliRunner().invoke(main, ["evaluate", "--model", "hazy", "--data", str(summary.out), "--no-leaderboard"])
     assert result.exit_code != 0 and result.output.count("\n") == 1 and "damaged or was edited" in result.output
+
+
+def test_verify_finds_damage_the_reader_alone_would_not(tmp_path):
+    """`hazebench verify` checks every file and every tuple: a flipped byte anywhere in a shard
+    fails it with one line; a manifest whose haze differs from the shard's record is refused
+    on reading."""
+    summary, _ = rooms_run(tmp_path)
+    ok = CliRunner().invoke(main, ["verify", str(summary.out)])
+    assert ok.exit_code == 0 and "intact" in ok.output and "tuples checked" in ok.output, ok.output
+    shard = summary.out / "test" / "shard-0000.h5"
+    with h5py.File(shard, "r") as f:  # a byte of the beta array, which no pixel checksum covers
+        offset = f["beta"].id.get_offset()
+    blob = bytearray(shard.read_bytes())
+    blob[offset] ^= 0xFF
+    shard.write_bytes(bytes(blob))
+    bad = CliRunner().invoke(main, ["verify", str(summary.out)])
+    assert bad.exit_code != 0 and "test/shard-0000.h5 does not match its checksum" in bad.output
+    assert bad.output.count("\n") == 1, bad.output
+    with pytest.raises(DatasetError, match=r"tuple 00006_0 in test/shard-0000.h5 does not match the manifest "
+                                           r"\(beta .* in the shard, .* in the manifest\)"):
+        open_dataset(summary.out)["test"][0]
+
+
+def test_a_manifest_that_says_other_haze_is_refused_on_reading(tmp_path):
+    summary, _ = rooms_run(tmp_path)
+    view = open_dataset(summary.out)["test"]
+    view.rows.loc[0, "beta"] = view.rows.loc[0, "beta"] + 0.1
+    with pytest.raises(DatasetError, match=r"tuple 00006_0 .* does not match the manifest \(beta "):
+        view[0]
