@@ -30,7 +30,8 @@ from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
 __all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION", "resize_depth",
            "resize_unit"]
 
-INTERPOLATION = RESIZE_METHODS  # a resize method's name -> its OpenCV interpolation
+# a resize method's name -> its OpenCV interpolation flag
+INTERPOLATION = {name: getattr(cv2, flag) for name, flag in RESIZE_METHODS.items()}
 
 
 class DatasetError(ValueError):
@@ -159,10 +160,10 @@ class HazyDataset:
                 raise DatasetError(f"{self.path}: data file {rel} does not match its checksum in dataset.json")
             if on_progress:
                 on_progress(k + 1, total)
-        checked = HazyDataset(self.path, check_pixels=True)
         done = len(files)
         for name in self.splits:
-            view = checked.split(name)
+            view = self.split(name)
+            view.check_pixels = True  # whatever this dataset was opened with
             for i in range(len(view)):
                 view[i]
                 done += 1
@@ -231,6 +232,7 @@ class SplitView(Sequence):
 
     def __init__(self, ds: HazyDataset, name: str, rows, size: tuple[int, int] | None):
         self.ds, self.name, self.rows, self.size = ds, name, rows, size
+        self.check_pixels = ds.check_pixels
         self._files: dict[str, h5py.File] = {}
         self._index: dict[str, dict[str, np.ndarray]] = {}  # per shard file: its tuple index arrays
         self._pid = os.getpid()
@@ -243,7 +245,7 @@ class SplitView(Sequence):
 
     def _check(self, what: str, arr: np.ndarray, expected: str) -> None:
         """An array read back against its checksum in the manifest (when checking pixels)."""
-        if self.ds.check_pixels and _io.sha256_array(arr) != expected:
+        if self.check_pixels and _io.sha256_array(arr) != expected:
             raise DatasetError(f"{self.ds.path}: {what} does not match its checksum")
 
     def __getstate__(self):

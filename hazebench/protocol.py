@@ -22,10 +22,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import cv2
-
 from hazebench.physics import BETA_MAX
-from hazebench.sources import SOURCES
 
 __all__ = [
     "Protocol",
@@ -40,13 +37,15 @@ __all__ = [
 ]
 
 PROTOCOL_DIR = Path(str(importlib.resources.files("hazebench.protocols")))
-SOURCE_KINDS = tuple(SOURCES)  # the kinds of frame source a protocol may name
-# the resize methods a protocol may name, and the OpenCV interpolation each is
+# the kinds of frame source a protocol may name (hazebench.sources.SOURCES maps each to its class)
+SOURCE_KINDS = ("nyu", "folder", "rooms")
+# the resize methods a protocol may name, and the OpenCV interpolation flag each is (by name:
+# reading a protocol needs no OpenCV; hazebench.dataset.INTERPOLATION holds the flags)
 RESIZE_METHODS = {
-    "bilinear": cv2.INTER_LINEAR,
-    "area": cv2.INTER_AREA,
-    "nearest": cv2.INTER_NEAREST,
-    "bicubic": cv2.INTER_CUBIC,
+    "bilinear": "INTER_LINEAR",
+    "area": "INTER_AREA",
+    "nearest": "INTER_NEAREST",
+    "bicubic": "INTER_CUBIC",
 }
 _SPLIT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 

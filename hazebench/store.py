@@ -26,14 +26,17 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import cv2
-import h5py
 import numpy as np
-from isal import isal_zlib
 
 from hazebench import _io
+
+if TYPE_CHECKING:
+    import h5py
+
+# OpenCV, h5py and ISA-L are imported where they are used: the CLI imports this module for
+# FORMATS, and `hazebench --help` should not pay for them.
 
 __all__ = ["DATASET_FORMAT_VERSION", "FORMATS", "PLAN_FILE", "GZIP_LEVEL", "DEPTH_PNG_SCALE",
            "TRANSMISSION_PNG_SCALE", "FINGERPRINT_COLUMNS", "dataset_fingerprint", "StoreError"]
@@ -110,12 +113,16 @@ _UNIT_LUT = np.arange(256, dtype=np.float32) / np.float32(255.0)
 
 def unit_from_uint8(img: np.ndarray) -> np.ndarray:
     """An 8-bit image as float32 in [0, 1]."""
+    import cv2
+
     return cv2.LUT(img, _UNIT_LUT)
 
 
 def png_bytes(img: np.ndarray) -> bytes:
     """PNG file bytes of an 8-bit RGB image (H, W, 3; stored as BGR, as PNG readers expect of
     OpenCV) or a 16-bit map (H, W)."""
+    import cv2
+
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
     ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
@@ -126,6 +133,8 @@ def png_bytes(img: np.ndarray) -> bytes:
 
 def read_png(path: Path, colour: bool) -> np.ndarray:
     """A PNG written by :func:`png_bytes`: RGB uint8 (``colour``) or the 16-bit map."""
+    import cv2
+
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise StoreError(f"{path} cannot be read")
@@ -138,6 +147,8 @@ def read_png(path: Path, colour: bool) -> np.ndarray:
 def deflate(data) -> bytes:
     # ISA-L's deflate writes standard zlib streams (what HDF5's gzip filter reads) about 8x
     # faster than zlib at level 1, for files about 7% larger.
+    from isal import isal_zlib
+
     return isal_zlib.compress(data, GZIP_LEVEL)
 
 
@@ -161,6 +172,8 @@ class HDF5Writer:
     """
 
     def __init__(self, path: Path, n_frames: int, n_tuples: int, shape: tuple[int, int], attrs: dict[str, Any]):
+        import h5py
+
         h, w = shape
         self.f = h5py.File(path, "w", libver="earliest", track_order=False)
         self.f.attrs["hazebench_format"] = DATASET_FORMAT_VERSION
@@ -210,6 +223,8 @@ def read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
     """Row ``row`` of a one-image-per-chunk dataset, inflated with ISA-L (several times faster
     than HDF5's zlib); falls back to h5py for any other layout. A damaged chunk raises
     :class:`StoreError` naming the file, the dataset and the row."""
+    from isal import isal_zlib
+
     shape = ds.shape[1:]
     try:
         if ds.chunks == (1, *shape) and ds.compression == "gzip" and ds.scaleoffset is None and not ds.fletcher32:

@@ -682,3 +682,12 @@ def test_a_manifest_that_says_other_haze_is_refused_on_reading(tmp_path):
     view.rows.loc[0, "beta"] = view.rows.loc[0, "beta"] + 0.1
     with pytest.raises(DatasetError, match=r"tuple 00006_0 .* does not match the manifest \(beta "):
         view[0]
+
+
+def test_verify_checks_pixels_even_when_the_dataset_was_opened_without(tmp_path):
+    summary, _ = rooms_run(tmp_path)
+    ds = open_dataset(summary.out, check_pixels=False)
+    assert ds.verify() == len(ds.manifest)
+    ds.manifest.loc[ds.manifest.tuple_id == "00006_1", "hazy_sha256"] = "0" * 64
+    with pytest.raises(DatasetError, match=r"hazy image of tuple 00006_1 does not match its checksum"):
+        ds.verify()

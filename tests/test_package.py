@@ -133,3 +133,12 @@ def test_citations_point_inside_the_repository():
              for p in (repo / d).rglob("*") if p.suffix in (".py", ".md", ".toml")] + [repo / "README.md"]
     citing = [str(p.relative_to(repo)) for p in files if outside in p.read_text(errors="replace")]
     assert not citing, citing
+
+
+def test_the_cli_starts_without_opencv_or_hdf5():
+    """`hazebench --help` and friends load the CLI only: OpenCV, h5py and ISA-L are imported by
+    the commands that use them (they tripled the CLI's start-up when imported for two lists)."""
+    code = ("import sys, hazebench.cli\n"
+            "heavy = {'cv2', 'h5py', 'isal', 'torch', 'pandas'} & {m.split('.')[0] for m in sys.modules}\n"
+            "assert not heavy, heavy\n")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -204,4 +204,7 @@ def test_source_kinds_and_resize_methods_are_listed_once():
     from hazebench.sources import SOURCES
 
     assert SOURCE_KINDS == tuple(SOURCES) == ("nyu", "folder", "rooms")
-    assert RESIZE_METHODS["bilinear"] == cv2.INTER_LINEAR and RESIZE_METHODS["nearest"] == cv2.INTER_NEAREST
+    from hazebench.dataset import INTERPOLATION
+
+    assert set(INTERPOLATION) == set(RESIZE_METHODS)
+    assert INTERPOLATION["bilinear"] == cv2.INTER_LINEAR and INTERPOLATION["nearest"] == cv2.INTER_NEAREST
