@@ -549,7 +549,6 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
     import datetime
 
     from hazebench import _io
-    from hazebench.harness import git_commit
     from hazebench.progress import Progress
     from hazebench.protocol import load_protocol
     from hazebench.realism import (
@@ -561,6 +560,7 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
         reference_frames,
         write_histograms,
     )
+    from hazebench.results import git_commit
 
     if source_kind is None:
         source_kind = "nyu" if nyu else "folder" if folder else "rooms"

@@ -107,13 +107,12 @@ class HazyDataset:
         if not manifest_path.exists() or _io.sha256_file(manifest_path) != m["sha256"]:
             raise DatasetError(f"{manifest_path} is missing or does not match the checksum in dataset.json")
         for rel, entry in self.info["files"].items():
-            p = path / rel
-            if not p.exists():
-                raise DatasetError(f"{path}: data file {rel} is missing")
-            if p.stat().st_size != entry["bytes"]:
-                raise DatasetError(
-                    f"{path}: data file {rel} has {p.stat().st_size} bytes, dataset.json records {entry['bytes']}"
-                )
+            try:
+                size = (path / rel).stat().st_size
+            except FileNotFoundError:
+                raise DatasetError(f"{path}: data file {rel} is missing") from None
+            if size != entry["bytes"]:
+                raise DatasetError(f"{path}: data file {rel} has {size} bytes, dataset.json records {entry['bytes']}")
         self.manifest = pd.read_parquet(manifest_path)
         self.format = self.info["format"]
         try:

@@ -17,7 +17,8 @@ run record go to a results folder (:mod:`hazebench.results`); aggregates are mea
 tuples with 95 % percentile-bootstrap confidence intervals that resample frames
 (:mod:`hazebench.bootstrap`: 1000 resamples, fixed seed).
 
-This module is the run loop; the names below it re-exports are where they always were.
+This module is the run loop; it also offers the names its callers (the README, the docs, the
+CLI) import from it, which live in the modules above.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from hazebench.bootstrap import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, bootstrap_ci, paired_bootstrap_ci
+from hazebench.bootstrap import bootstrap_ci
 from hazebench.dataset import HazyDataset, open_dataset
 from hazebench.metrics.records import METRICS, PSNR_CAP_DB
 from hazebench.models import ModelError, canonical_spec, load_model
@@ -40,8 +41,6 @@ from hazebench.results import (
     compare,
     git_commit,
     load_results,
-    machine_description,
-    scored_fingerprint,
     weights_entry,
     write_results,
 )
@@ -53,9 +52,8 @@ __all__ = [
     "METRICS",
     "bootstrap_ci",
     "PredictionError",
-    # where they always were, for callers of hazebench.harness
-    "BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED", "PSNR_CAP_DB", "aggregate", "check_prediction", "compare", "git_commit",
-    "load_results", "machine_description", "paired_bootstrap_ci", "score_tuple", "scored_fingerprint",
+    # for callers of hazebench.harness; they live in scoring, results and metrics.records
+    "PSNR_CAP_DB", "aggregate", "check_prediction", "compare", "git_commit", "load_results", "score_tuple",
 ]
 
 
@@ -168,9 +166,7 @@ def evaluate(
                 f"model {name!r}: predict_batch returned {len(raws)} predictions for {len(loaded)} images"
             )
         for i, (sample, _), raw in zip(range(start, n), loaded, raws):
-            pred = check_prediction(name, sample.tuple_id, raw, in_size)
-            if model_scale_free and pred.depth is not None:
-                pred.depth_scale_free = True
+            pred = check_prediction(name, sample.tuple_id, raw, in_size, scale_free=model_scale_free)
             rows.append(score(i, sample, pred))
         if on_progress:
             on_progress(len(rows), n)

@@ -155,7 +155,8 @@ def dehaze_photo(model, photo: np.ndarray, *, max_side: int = 1024, name: str = 
     scale = min(1.0, max_side / max(h, w))
     work = cv2.resize(photo, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) if scale < 1 else photo
     hazy = work.astype(np.float32) / 255
-    pred = check_prediction(model.name, name, model.predict(hazy), hazy.shape[:2])
+    pred = check_prediction(model.name, name, model.predict(hazy), hazy.shape[:2],
+                            scale_free=bool(getattr(model, "depth_scale_free", False)))
 
     def back(a: np.ndarray) -> np.ndarray:
         return cv2.resize(a, (w, h), interpolation=cv2.INTER_LINEAR) if a.shape[:2] != (h, w) else a
@@ -184,7 +185,7 @@ def dehaze_photos(model, photos, out_dir: str | os.PathLike, *, max_side: int = 
         Two photographs of one stem (their outputs would overwrite each other; checked before
         anything is written) or a file OpenCV cannot read as an image.
     """
-    from hazebench._io import atomic_path
+    from hazebench._io import atomic_path, atomic_write_bytes
 
     photos = [Path(p) for p in photos]
     stems: dict[str, Path] = {}
@@ -201,8 +202,7 @@ def dehaze_photos(model, photos, out_dir: str | os.PathLike, *, max_side: int = 
         ok, buf = cv2.imencode(".png", img)
         if not ok:  # pragma: no cover
             raise OSError(f"cannot encode {path}")
-        with atomic_path(path) as tmp:
-            tmp.write_bytes(buf.tobytes())
+        atomic_write_bytes(path, buf.tobytes())
         written.append(path)
 
     for i, photo in enumerate(photos):

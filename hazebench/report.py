@@ -18,7 +18,6 @@ from hazebench.bootstrap import bootstrap_ci
 from hazebench.dataset import open_dataset
 from hazebench.metrics.records import headline, metric_record
 from hazebench.models import load_model
-from hazebench.protocol import Protocol
 from hazebench.results import load_results
 from hazebench.scoring import check_prediction, depth_as_scored, unit_at
 
@@ -153,9 +152,8 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
         hazy_in = unit_at(sample.hazy, in_size, scoring.image_resize)  # as evaluate feeds it
         preds = []
         for model, table, label in models:
-            p = check_prediction(model.name, tid, model.predict(hazy_in), in_size)
-            if getattr(model, "depth_scale_free", False):
-                p.depth_scale_free = True
+            p = check_prediction(model.name, tid, model.predict(hazy_in), in_size,
+                                 scale_free=bool(getattr(model, "depth_scale_free", False)))
             preds.append((label, p, table.loc[tid, metric] if tid in table.index else math.nan))
         fit = lambda a: cv2.resize(a, (pw, ph), interpolation=cv2.INTER_AREA)  # noqa: E731
         cells = [_label(fit(_u8(sample.hazy)), f"hazy  {sample.tuple_id}  beta {sample.beta:.2f}")]
@@ -176,16 +174,12 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
                         text += " (median-scaled)"
                     img = _colour(d, lo, hi)
             cells.append(_label(fit(img), text))
-        # one branch per kind, evaluated now (lo, hi exist only for depth); an unknown kind is a
-        # KeyError, as the lookup table this replaces raised
-        if kind == "dehazed":
+        if kind == "dehazed":  # kind is one of KINDS, checked above
             truth = _u8(sample.clear)
         elif kind == "transmission":
             truth = _grey(sample.transmission)
-        elif kind == "depth":
-            truth = _colour(sample.depth, lo, hi)
         else:
-            raise KeyError(kind)
+            truth = _colour(sample.depth, lo, hi)
         cells.append(_label(fit(truth), "ground truth"))
         row = np.hstack(cells)
         if kind == "depth":
@@ -239,8 +233,8 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    protocol = Protocol.from_dict(results[0][1]["protocol"])
-    fig.suptitle(f"{metric} against haze: {protocol.name} v{protocol.version}, "
+    protocol = results[0][1]["protocol"]  # the run record's, as written
+    fig.suptitle(f"{metric} against haze: {protocol['name']} v{protocol['version']}, "
                  f"{results[0][1]['dataset']['split']} split (95% intervals)", fontsize=10)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

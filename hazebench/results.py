@@ -113,11 +113,12 @@ def aggregate(tuples, *, depth_aggregation: str = "image-mean") -> dict[str, dic
     protocol's ``depth_aggregation``: the mean of per-tuple values (``image-mean``) or pooled
     over all valid pixels (``pixel-pooled``)."""
     out = {}
+    all_frames = tuples["frame"].to_numpy()
     for m in METRIC_RECORDS:
         values = tuples[m.name].to_numpy(dtype=np.float64)
         keep = ~np.isnan(values)
         values = m.capped(values[keep])
-        frames = tuples["frame"].to_numpy()[keep]
+        frames = all_frames[keep]
         kw = _pooling(m, depth_aggregation, tuples, keep, weights="depth_n_valid")
         mean, lo, hi = bootstrap_ci(values, groups=frames, **kw)
         out[m.name] = {"mean": mean, "ci_low": lo, "ci_high": hi, "n": int(values.size)}
@@ -207,7 +208,9 @@ def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> li
         raise ModelError("the two runs were scored on different data: tuples with the same id have different "
                          "hazy images")
     frames = joined["frame_a"].to_numpy()
-    depth_aggregation = Protocol.from_dict(ra["protocol"]).scoring.depth_aggregation
+    # a run record's protocol, as written (records of older versions may lack newer keys)
+    depth_aggregation = ra["protocol"]["scoring"].get("depth_aggregation", "image-mean")
+    names = ra["model"]["name"], rb["model"]["name"]
     rows = []
     for m in METRIC_RECORDS:
         a = joined[f"{m.name}_a"].to_numpy(dtype=np.float64)
@@ -219,7 +222,6 @@ def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> li
         # pooled over pixels: the difference of the two runs' pooled values
         kw = _pooling(m, depth_aggregation, joined, keep, weights_a="depth_n_valid_a", weights_b="depth_n_valid_b")
         mean, lo, hi = paired_bootstrap_ci(a, b, groups=frames[keep], resamples=resamples, **kw)
-        names = ra["model"]["name"], rb["model"]["name"]
         rows.append({"metric": m.name, "mean_a_minus_b": mean, "ci_low": lo, "ci_high": hi, "n": int(keep.sum()),
                      "better": m.better, "model_a": names[0], "model_b": names[1], "paired_tuples": len(joined),
                      "verdict": verdict(mean, lo, hi, m.better, names)})

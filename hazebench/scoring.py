@@ -57,8 +57,11 @@ def _check_array(model_name, tuple_id, field, arr, shape) -> np.ndarray:
     return arr.astype(np.float32, copy=False)
 
 
-def check_prediction(model_name: str, tuple_id: str, pred, size: tuple[int, int]) -> Prediction:
-    """Validate a model's output for one tuple; returns it with float32 arrays."""
+def check_prediction(model_name: str, tuple_id: str, pred, size: tuple[int, int], *,
+                     scale_free: bool = False) -> Prediction:
+    """Validate a model's output for one tuple; returns it with float32 arrays. ``scale_free``:
+    the model declares (its ``depth_scale_free``) that all its depth is up to scale, so the
+    prediction's depth is marked so whatever the prediction itself says."""
     if not isinstance(pred, Prediction):
         raise PredictionError(
             f"model {model_name!r}, tuple {tuple_id}: predict() must return a hazebench.models.Prediction, "
@@ -72,6 +75,7 @@ def check_prediction(model_name: str, tuple_id: str, pred, size: tuple[int, int]
         out.transmission = _check_array(model_name, tuple_id, "transmission", pred.transmission, (h, w))
     if pred.depth is not None:
         out.depth = _check_array(model_name, tuple_id, "depth", pred.depth, (h, w))
+        out.depth_scale_free = bool(pred.depth_scale_free or scale_free)
     if pred.airlight is not None:
         a = np.asarray(pred.airlight, dtype=np.float64)
         if a.shape not in ((), (3,)) or not np.all(np.isfinite(a)) or a.min() < 0 or a.max() > 1:

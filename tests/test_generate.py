@@ -655,7 +655,7 @@ def test_a_damaged_dataset_json_is_named_in_one_line(tmp_path, edit, message):
     assert result.exit_code != 0 and result.output.count("\n") == 1 and "damaged or was edited" in result.output
 
 
-def test_verify_finds_damage_the_reader_alone_would_not(tmp_path):
+def test_verify_and_the_reader_find_a_flipped_byte_no_pixel_checksum_covers(tmp_path):
     """`hazebench verify` checks every file and every tuple: a flipped byte anywhere in a shard
     fails it with one line; a manifest whose haze differs from the shard's record is refused
     on reading."""

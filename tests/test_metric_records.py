@@ -210,8 +210,8 @@ def test_depth_panel_is_scaled_by_the_factor_behind_its_label(holed, monkeypatch
 
     model = load_model("dcp")
     pred = scoring.check_prediction("dcp", sample.tuple_id, model.predict(scoring.unit_at(sample.hazy, (512, 512),
-                                                                                          "bilinear")), (512, 512))
-    pred.depth_scale_free = pred.depth_scale_free or bool(getattr(model, "depth_scale_free", False))
+                                                                                          "bilinear")), (512, 512),
+                                    scale_free=bool(getattr(model, "depth_scale_free", False)))
     at_score_size = np.maximum(cv2.resize(pred.depth, (128, 96), interpolation=cv2.INTER_LINEAR), 0)
     np.testing.assert_array_equal(panel, at_score_size * np.float32(factor))
     gt = sample.depth

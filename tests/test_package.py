@@ -68,7 +68,6 @@ def _copy_checkout(dest):
     repo = Path(hazebench.__file__).resolve().parents[1]
     for name in ("hazebench", "protocols", "baselines"):
         shutil.copytree(repo / name, dest / name, ignore=shutil.ignore_patterns("__pycache__", "*.pt"))
-    return repo
 
 
 def test_a_second_clone_imports_only_its_own_code(tmp_path):
