@@ -132,12 +132,14 @@ def png_bytes(img: np.ndarray) -> bytes:
 
 
 def read_png(path: Path, colour: bool) -> np.ndarray:
-    """A PNG written by :func:`png_bytes`: RGB uint8 (``colour``) or the 16-bit map."""
+    """A PNG written by :func:`png_bytes`: RGB uint8 (``colour``) or the 16-bit map. A damaged
+    file is one :class:`StoreError` naming it, with no libpng lines on stderr (:func:`_io.read_image`)."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise StoreError(f"{path} cannot be read")
+    try:
+        img = _io.read_image(path, formats=("PNG",))
+    except _io.ImageError as exc:
+        raise StoreError(f"{path} cannot be read: {str(exc).removeprefix(f'{path}: ')}") from None
     if colour != (img.ndim == 3):
         raise StoreError(f"{path} holds a {'colour' if img.ndim == 3 else 'one-channel'} image where a "
                          f"{'colour' if colour else 'one-channel'} one belongs")

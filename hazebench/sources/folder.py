@@ -6,10 +6,13 @@ Two layouts are recognised:
 - a flat folder with ``NAME_rgb*.ext`` and ``NAME_depth*.ext`` (e.g. ``0001_rgb.png`` with
   ``0001_depth.png``).
 
-RGB files: 8-bit PNG / JPEG / BMP, or ``.npy`` H x W x 3 uint8 in RGB order. Depth files:
-16-bit PNG with ``depth_scale`` units per metre (1000 for millimetres, 10000 for NYU's
-0.1 mm), or ``.npy`` float metres. 0 means "no measurement". ``depth_suffix`` narrows the
-depth candidates (``"_depth_filled"``); when a frame still has both a ``.npy`` and a PNG
+RGB files: PNG / JPEG / BMP, or ``.npy`` H x W x 3 uint8 in RGB order. Images are read as
+:func:`hazebench._io.read_rgb` documents: 16-bit colour is scaled to 8 bits (rounded, 65535 ->
+255), grey is read as R = G = B, an alpha channel is dropped where it is fully opaque and
+refused where any pixel is not; a damaged or truncated file is one error naming it. Depth
+files: 16-bit single-channel PNG with ``depth_scale`` units per metre (1000 for millimetres,
+10000 for NYU's 0.1 mm), or ``.npy`` float metres. 0 means "no measurement".
+``depth_suffix`` narrows the depth candidates (``"_depth_filled"``); when a frame still has both a ``.npy`` and a PNG
 depth, the lossless ``.npy`` is used. Frames are numbered in sorted name order. RGB files
 without a depth are listed in :meth:`describe`, not used.
 """
@@ -20,9 +23,9 @@ import os
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
+from hazebench import _io
 from hazebench.sources.base import Frame, Source, SourceError
 
 __all__ = ["FolderSource"]
@@ -178,15 +181,10 @@ def _read_rgb(path: Path) -> np.ndarray:
         if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
             raise SourceError(f"{path}: an RGB .npy must be H x W x 3 uint8, got {arr.shape} {arr.dtype}")
         return np.ascontiguousarray(arr)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SourceError(f"{path}: not a readable image")
-    if img.dtype != np.uint8:
-        raise SourceError(f"{path}: RGB images must be 8-bit, got {img.dtype}")
-    if img.ndim == 2:
-        raise SourceError(f"{path}: a grey image, expected RGB")
-    code = cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB
-    return cv2.cvtColor(img, code)
+    try:
+        return _io.read_rgb(path)
+    except _io.ImageError as exc:
+        raise SourceError(str(exc)) from None
 
 
 def _read_depth(path: Path, scale: float | None) -> np.ndarray:
@@ -195,9 +193,10 @@ def _read_depth(path: Path, scale: float | None) -> np.ndarray:
         if arr.ndim != 2 or arr.dtype.kind != "f":
             raise SourceError(f"{path}: a depth .npy must be H x W float metres, got {arr.shape} {arr.dtype}")
         return arr.astype(np.float32)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SourceError(f"{path}: not a readable image")
+    try:
+        img = _io.read_image(path, formats=("PNG",))
+    except _io.ImageError as exc:
+        raise SourceError(str(exc)) from None
     if img.dtype != np.uint16 or img.ndim != 2:
         raise SourceError(f"{path}: depth PNGs must be single-channel 16-bit, got {img.dtype} with shape {img.shape}")
     assert scale is not None  # checked in FolderSource.__init__
