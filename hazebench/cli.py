@@ -236,37 +236,32 @@ def verify(data) -> None:
 def fetch_nyu(out_dir: str, labeled_url: str | None, splits_url: str | None) -> None:
     """Download the NYU-Depth V2 labeled set (2.8 GB) and its official split.
 
-    An interrupted download resumes where it stopped when run again.
+    An interrupted download resumes where it stopped when run again; a partial file that
+    cannot be the right one is removed (with a notice) and fetched again from the start.
     """
-    from pathlib import Path
-
-    from hazebench.fetch import KNOWN_FILES, NYU_LABELED_URL, NYU_SPLITS_URL, download
+    from hazebench import fetch
     from hazebench.progress import Progress
-    from hazebench.sources import NYUSource, read_nyu_splits
 
-    out = Path(out_dir)
-    paths = {}
-    for name, url in (("splits.mat", splits_url or NYU_SPLITS_URL),
-                      ("nyu_depth_v2_labeled.mat", labeled_url or NYU_LABELED_URL)):
-        known = KNOWN_FILES[name]
-        bar = Progress(f"fetch {name}", "MB")
-        try:
-            # the labeled .mat has no published checksum: HDF5 knows its own length, so opening it
-            # (with the layout checks) tells a cut transfer from a complete one
-            check = NYUSource if name == "nyu_depth_v2_labeled.mat" else read_nyu_splits
-            paths[name] = download(url, out / name, expected_bytes=known["bytes"], expected_sha256=known["sha256"],
-                                   on_progress=lambda done, total, bar=bar: bar.update(done // 1_000_000,
-                                                                                       total // 1_000_000),
-                                   validate=check)
-        except KeyboardInterrupt:
-            bar.close()
-            click.echo(f"hazebench: interrupted; run the same command again to resume {name}", err=True)
-            sys.exit(130)
-        bar.close()
-    read_nyu_splits(paths["splits.mat"])
-    n = len(NYUSource(paths["nyu_depth_v2_labeled.mat"]))  # the layout is checked on open
-    click.echo(f"{paths['nyu_depth_v2_labeled.mat']} ({n} frames) and {paths['splits.mat']} are ready:")
-    click.echo(f"  hazebench generate --protocol lee2020 --nyu {paths['nyu_depth_v2_labeled.mat']} --out nyu-haze")
+    bars: dict[str, Progress] = {}  # one per file; the newest is the one drawing
+
+    def progress(name: str, done: int, total: int) -> None:
+        if name not in bars:
+            if bars:
+                bars[next(reversed(bars))].close()
+            bars[name] = Progress(f"fetch {name}", "MB")
+        bars[name].update(done // 1_000_000, total // 1_000_000)
+
+    try:
+        files = fetch.fetch_nyu(out_dir, labeled_url=labeled_url, splits_url=splits_url, on_progress=progress,
+                                on_notice=lambda line: click.echo(f"hazebench: {line}", err=True))
+    except KeyboardInterrupt:
+        click.echo("hazebench: interrupted; run the same command again to resume", err=True)
+        sys.exit(130)
+    finally:
+        if bars:
+            bars[next(reversed(bars))].close()
+    for line in fetch.nyu_summary(files):
+        click.echo(line)
 
 
 # -- models, evaluate, leaderboards -----------------------------------------------------------
