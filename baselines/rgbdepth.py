@@ -22,8 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hazebench.inference import images_to_batch, load_for_inference
-from hazebench.models import Model, Prediction
+from hazebench.inference import images_to_batch, load_for_inference, load_state_into, read_state_dict
+from hazebench.models import Model, ModelError, Prediction
 
 __all__ = ["ResNetEncoder", "RGBDepthNet", "RGBDepthTask", "RGBDepthModel", "load_resnet_weights", "MA_KARAMAN"]
 
@@ -167,11 +167,29 @@ class RGBDepthTask:
     def __init__(self, encoder: str = "resnet50", decoder: str = "upproj", encoder_weights: str | None = None):
         self.encoder, self.decoder, self.encoder_weights = encoder, decoder, encoder_weights
         RGBDepthNet(encoder, decoder)  # reject bad names now
+        if encoder_weights is not None:
+            # refused now, before the training loop opens a dataset; read again in build() so
+            # the task holds no tensors
+            read_state_dict(encoder_weights)
 
     def build(self) -> RGBDepthNet:
+        """The network, its encoder initialised from ``encoder_weights`` where given.
+
+        Raises
+        ------
+        FileNotFoundError, ModelError
+            An ``encoder_weights`` file that is missing, unreadable
+            (:func:`hazebench.inference.read_state_dict`), or lacks tensors the encoder needs or
+            holds them in other shapes (naming the file and the encoder).
+        """
         net = RGBDepthNet(self.encoder, self.decoder)
         if self.encoder_weights is not None:
-            load_resnet_weights(net.encoder, torch.load(self.encoder_weights, map_location="cpu", weights_only=True))
+            state = read_state_dict(self.encoder_weights)
+            try:
+                load_resnet_weights(net.encoder, state)
+            except ValueError as exc:
+                raise ModelError(f"{self.encoder_weights} does not fit rgbdepth's {self.encoder} "
+                                 f"encoder: {exc}") from None
         return net
 
     def loss(self, model, batch) -> dict[str, torch.Tensor]:
@@ -197,8 +215,13 @@ class RGBDepthModel(Model):
     def __init__(self, weights: str | None = None, device: str = "auto"):
         self.device, state = load_for_inference(weights, "rgbdepth", device)
         task = state["task"]
-        self.net = RGBDepthNet(task["encoder"], task["decoder"]).to(self.device).eval()
-        self.net.load_state_dict(state["model"])
+        try:
+            net = RGBDepthNet(task["encoder"], task["decoder"])
+        except (KeyError, ValueError) as exc:
+            raise ModelError(f"{weights} holds an 'rgbdepth' checkpoint whose network this version cannot build: "
+                             f"{type(exc).__name__}: {exc}") from None
+        self.net = net.to(self.device).eval()
+        load_state_into(self.net, state["model"], weights, "rgbdepth")  # tensors already on the device
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:

@@ -10,6 +10,10 @@ serve the classical baselines too, without torch.
 from __future__ import annotations
 
 import os
+import re
+import warnings
+import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -24,8 +28,11 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "CHECKPOINT_FORMAT",
     "resolve_device",
+    "read_torch_file",
+    "read_state_dict",
     "load_checkpoint",
     "load_for_inference",
+    "load_state_into",
     "images_to_batch",
     "dehaze_photo",
     "dehaze_photos",
@@ -57,27 +64,163 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """A checkpoint written by :func:`hazebench.train.train`, loaded with ``weights_only=True``.
+# Magic numbers of files that are passed as weights by mistake, for saying what a file is.
+_MAGIC = {b"\x89HDF\r\n\x1a\n": "an HDF5 file", b"\x93NUMPY": "a NumPy .npy array", b"\x89PNG": "a PNG image",
+          b"\xff\xd8\xff": "a JPEG image", b"\x1f\x8b": "a gzip file"}
+_SNIFF = 4096  # bytes read to say what a file that torch refused is
+_GLOBAL = re.compile(r"GLOBAL ([\w.]+)")
+
+
+def read_torch_file(path: str | os.PathLike, what: str = "checkpoint",
+                    map_location: str | torch.device = "cpu") -> Any:
+    """What ``torch.save`` wrote to ``path``, loaded with ``weights_only=True``: tensors, plain
+    containers and numbers, never an object whose loading could run code.
+
+    Parameters
+    ----------
+    path : path-like
+    what : str
+        What the file should be, for error messages ("checkpoint", "weights file").
+    map_location : str or torch.device
+        Where tensors are loaded.
 
     Raises
     ------
     FileNotFoundError
         No file at ``path``.
-    ValueError
-        A file torch cannot read, or one that is not a hazebench checkpoint.
+    ModelError
+        Any file torch cannot read that way, in one line naming the file and saying what it is
+        instead: empty, text, a zip archive that is not a torch save, a damaged save, a save that
+        holds objects beyond plain tensors (refused, not run), or data of some other kind.
     """
     import torch
 
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
+        raise FileNotFoundError(f"{what} not found: {path}")
     try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():
+            # torch warns about pickle protocols it may not read, then fails or not; either way
+            # the outcome is what this function reports
+            warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except OSError:
+        raise  # unreadable for the operating system (permissions, I/O): its own message names the file
     except Exception as exc:
-        raise ValueError(f"{path} is not a readable checkpoint: {exc}") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a hazebench checkpoint (format {CHECKPOINT_FORMAT})")
+        raise ModelError(f"{path} is not a readable {what}: {_why_unreadable(path, exc)}") from None
+
+
+def _why_unreadable(path: Path, exc: Exception) -> str:
+    """What the file at ``path`` is, given that ``torch.load(weights_only=True)`` raised ``exc``.
+
+    torch's own message is never quoted whole: it advises re-running with ``weights_only=False``,
+    which would run whatever code a hostile file holds."""
+    with open(path, "rb") as f:
+        head = f.read(_SNIFF)
+    refused = _GLOBAL.search(str(exc))
+    if refused:
+        return (f"it holds objects that weights_only loading refuses ({refused.group(1)}): hazebench loads only "
+                "plain tensors and never runs code from a checkpoint")
+    if not head:
+        return "it is an empty file"
+    if head.startswith(b"PK"):
+        if not zipfile.is_zipfile(path):
+            return "it is a cut-short or damaged zip archive (a torch save copied or downloaded in part?)"
+        with zipfile.ZipFile(path) as z:
+            if not any(n.endswith("data.pkl") for n in z.namelist()):
+                return "it is a zip archive that is not a torch save (it holds no data.pkl)"
+        return f"it is a damaged torch save{_torch_says(exc)}"
+    if head.startswith(b"\x80"):  # pickle's PROTO opcode: a legacy torch save, or a pickle of something else
+        return f"it is a Python pickle that is not a torch save, or a damaged one{_torch_says(exc)}"
+    for magic, kind in _MAGIC.items():
+        if head.startswith(magic):
+            return f"it is {kind}, not a PyTorch save"
+    if len(head) > 8 and head[8:9] == b"{" and int.from_bytes(head[:8], "little") < path.stat().st_size:
+        return "it is a safetensors file; hazebench reads PyTorch saves (torch.save, .pt or .pth)"
+    if _is_text(head):
+        return "it is a text file, not a PyTorch save"
+    return "it is not a PyTorch save (binary data of an unknown kind)"
+
+
+def _is_text(head: bytes) -> bool:
+    if b"\x00" in head:
+        return False
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as exc:  # a character cut at the end of the sample is still text
+        return len(head) == _SNIFF and exc.start >= _SNIFF - 3
+    return True
+
+
+def _torch_says(exc: Exception) -> str:
+    """`` (torch: ...)`` with the first sentence of torch's message, unless it is torch's advice
+    about ``weights_only``."""
+    text = re.sub(r"\[enforce fail at [^\]]*\]\s*", "", str(exc)).strip()
+    text = re.split(r"\n|\. ", text, maxsplit=1)[0].strip(" .")
+    if not text or "weights_only" in text or "Weights only" in text:
+        return ""
+    return f" (torch: {text[:200]})"
+
+
+def _holds(obj: Any) -> str:
+    """What a loaded file holds, in a few words."""
+    import torch
+
+    if isinstance(obj, Mapping):
+        if obj and all(isinstance(v, torch.Tensor) for v in obj.values()):
+            return f"a plain state dict of {len(obj)} tensor{'s' if len(obj) != 1 else ''}"
+        keys = list(obj)
+        return f"a dict with keys {keys[:5]}{' ...' if len(keys) > 5 else ''}" if keys else "an empty dict"
+    if isinstance(obj, torch.Tensor):
+        return f"a single tensor of shape {tuple(obj.shape)}"
+    return f"a {type(obj).__name__}"
+
+
+def read_state_dict(path: str | os.PathLike, what: str = "weights file") -> dict[str, torch.Tensor]:
+    """A state dict (names -> tensors, such as torchvision's ``.pth`` files) read from ``path``
+    with :func:`read_torch_file`.
+
+    Raises
+    ------
+    FileNotFoundError
+        No file at ``path``.
+    ModelError
+        A file :func:`read_torch_file` refuses, or one that holds anything but names -> tensors.
+    """
+    import torch
+
+    state = read_torch_file(path, what)
+    if not isinstance(state, Mapping) or not state or not all(
+            isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
+        raise ModelError(f"{path} holds {_holds(state)}, not a state dict of tensors (names -> tensors, "
+                         "as torch.save(module.state_dict()) writes)")
+    return dict(state)
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """A checkpoint written by :func:`hazebench.train.train`, loaded with ``weights_only=True``
+    (:func:`read_torch_file`).
+
+    Raises
+    ------
+    FileNotFoundError
+        No file at ``path``.
+    ModelError
+        A file torch cannot read (saying what it is instead), or one that is not a hazebench
+        checkpoint (saying what it holds), or one without its task or its model weights.
+    """
+    state = read_torch_file(path, "checkpoint", map_location)
+    fmt = state.get("format") if isinstance(state, Mapping) else None
+    if fmt != CHECKPOINT_FORMAT:
+        if isinstance(fmt, str) and fmt.startswith("hazebench-checkpoint-"):
+            raise ModelError(f"{path} is a {fmt} checkpoint; this version of hazebench reads {CHECKPOINT_FORMAT}")
+        raise ModelError(f"{path} holds {_holds(state)}, not a hazebench checkpoint "
+                         f"(format {CHECKPOINT_FORMAT}, as `hazebench train` writes)")
+    task, model = state.get("task"), state.get("model")
+    if not isinstance(task, Mapping) or not isinstance(task.get("name"), str):
+        raise ModelError(f"{path} is a damaged hazebench checkpoint: it does not name its task")
+    if not isinstance(model, Mapping):
+        raise ModelError(f"{path} is a damaged hazebench checkpoint: it holds no model weights")
     return state
 
 
@@ -87,16 +230,43 @@ def load_for_inference(weights: str | os.PathLike | None, task_name: str,
 
     Raises
     ------
+    FileNotFoundError
+        No file at ``weights``.
     ModelError
-        No ``weights``, or a checkpoint of another task than ``task_name``.
+        No ``weights``, a file :func:`load_checkpoint` refuses, or a checkpoint of another
+        task than ``task_name``.
     """
     if weights is None:
         raise ModelError(f"model {task_name!r} needs --weights (a checkpoint from `hazebench train {task_name}`)")
     dev = resolve_device(device)
     state = load_checkpoint(weights, map_location=dev)
-    if state["task"].get("name") != task_name:
-        raise ModelError(f"{weights} holds a {state['task'].get('name')!r} checkpoint, not {task_name!r}")
+    if state["task"]["name"] != task_name:
+        raise ModelError(f"{weights} holds a {state['task']['name']!r} checkpoint, not {task_name!r}")
     return dev, state
+
+
+def load_state_into(net: torch.nn.Module, state_dict: Mapping[str, Any], path: str | os.PathLike,
+                    model_name: str) -> None:
+    """``net.load_state_dict(state_dict)``, strictly, refusing weights that do not fit in one
+    line that names the file and the model.
+
+    Raises
+    ------
+    ModelError
+        Tensors the network needs and the file lacks, tensors it does not know, or tensors of
+        another shape (a few of each named).
+    """
+    own = net.state_dict()
+    missing = [k for k in own if k not in state_dict]
+    unknown = [k for k in state_dict if k not in own]
+    wrong = [f"{k} is {tuple(getattr(state_dict[k], 'shape', ()))}, needs {tuple(v.shape)}"
+             for k, v in own.items() if k in state_dict and getattr(state_dict[k], "shape", None) != v.shape]
+    problems = [f"{len(found)} {kind}, e.g. {', '.join(found[:2])}"
+                for found, kind in ((missing, "tensors missing"), (unknown, "unknown tensors"),
+                                    (wrong, "tensors of the wrong shape")) if found]
+    if problems:
+        raise ModelError(f"{path} does not fit model {model_name!r}: {'; '.join(problems)}")
+    net.load_state_dict(state_dict)
 
 
 def images_to_batch(images, device: torch.device, multiple: int = 1) -> tuple[torch.Tensor, int, int]:

@@ -153,20 +153,36 @@ def _instantiate(target, spec: str, weights: str | None):
         if weights is not None:
             if "weights" not in params:
                 raise ModelError(f"model {spec!r} takes no weights (its constructor has no 'weights' argument)")
-            model = target(weights=weights)
+            model = _built(spec, target, weights=weights)
         else:
-            model = target()
+            model = _built(spec, target)
     else:
         model = target
         if weights is not None:
             if not hasattr(model, "load_weights"):
                 raise ModelError(f"model {spec!r} is an instance without load_weights(): cannot use --weights")
-            model.load_weights(weights)
+            _built(spec, model.load_weights, weights)
     if not callable(getattr(model, "predict", None)):
         raise ModelError(f"{spec!r} gave {type(model).__name__}, which has no predict(hazy) method")
     if not getattr(model, "name", None):
         raise ModelError(f"model {spec!r} has no name")
     return model
+
+
+def _built(spec: str, make, *args, **kwargs):
+    """``make(*args, **kwargs)``: a model's constructor, factory or ``load_weights``, whose
+    failure (SystemExit included) becomes a :class:`ModelError` of one line that names the model
+    spec and the cause."""
+    try:
+        return make(*args, **kwargs)
+    except (Exception, SystemExit) as exc:
+        why = " ".join((str(exc) if isinstance(exc, ValueError | OSError) else _why(exc)).split())
+        why = why or type(exc).__name__
+        if len(why) > 400:  # torch's load_state_dict lists every key: the start says what is wrong
+            why = why[:400] + " ..."
+        if isinstance(exc, ModelError) and why.startswith(f"model {spec!r}"):
+            raise  # hazebench's own error for this model says so already
+        raise ModelError(f"model {spec!r} could not be built: {why}") from exc
 
 
 def _target(spec: str):
@@ -202,7 +218,9 @@ def load_model(spec: str, *, weights: str | None = None):
     ------
     ModelError
         Unknown names (listing the registered ones and suggesting the closest), targets that
-        do not import, or objects that are not models.
+        do not import, objects that are not models, or a constructor, factory or
+        ``load_weights`` that fails (naming ``spec`` and the cause: an unreadable weights file,
+        for one).
     """
     return _instantiate(_target(spec), spec, weights)
 

@@ -16,8 +16,8 @@ import torch
 
 from hazebench.baselines.joint.losses import LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
-from hazebench.inference import images_to_batch, load_for_inference
-from hazebench.models import Model, Prediction
+from hazebench.inference import images_to_batch, load_for_inference, load_state_into, read_state_dict
+from hazebench.models import Model, ModelError, Prediction
 
 __all__ = ["JointTask", "JointModel", "VARIANTS"]
 
@@ -41,12 +41,29 @@ class JointTask:
         self.variant, self.weights = variant, weights
         self.cfg = dataclasses.replace(VARIANTS[variant], depth_decoder=depth_decoder)
         self.encoder_weights = encoder_weights
+        if encoder_weights is not None:
+            # refused now, before the training loop opens a dataset; read again in build() so
+            # the task holds no tensors
+            read_state_dict(encoder_weights)
 
     def build(self) -> JointNet:
+        """The network, its encoder initialised from ``encoder_weights`` where given.
+
+        Raises
+        ------
+        FileNotFoundError, ModelError
+            An ``encoder_weights`` file that is missing, unreadable
+            (:func:`hazebench.inference.read_state_dict`), or lacks tensors the encoder needs or
+            holds them in other shapes (naming the file and the network).
+        """
         net = JointNet(self.cfg)
         if self.encoder_weights is not None:
-            state = torch.load(self.encoder_weights, map_location="cpu", weights_only=True)
-            load_densenet_weights(net.encoder, state)
+            state = read_state_dict(self.encoder_weights)
+            try:
+                load_densenet_weights(net.encoder, state)
+            except ValueError as exc:
+                raise ModelError(f"{self.encoder_weights} does not fit the {self.variant} joint network's "
+                                 f"DenseNet encoder: {exc}") from None
         return net
 
     def loss(self, model, batch):
@@ -69,12 +86,17 @@ class JointModel(Model):
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
         self.device, state = load_for_inference(weights, "joint", device)
-        cfg = dict(state["task"]["config"])
-        cfg["blocks"] = tuple(cfg["blocks"])
-        cfg["decoder"] = tuple(tuple(s) for s in cfg["decoder"])
-        self.cfg = JointConfig(**cfg)
-        self.net = JointNet(self.cfg).to(self.device).eval()
-        self.net.load_state_dict(state["model"])
+        try:
+            cfg = dict(state["task"]["config"])
+            cfg["blocks"] = tuple(cfg["blocks"])
+            cfg["decoder"] = tuple(tuple(s) for s in cfg["decoder"])
+            self.cfg = JointConfig(**cfg)
+            net = JointNet(self.cfg)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{weights} holds a 'joint' checkpoint whose network configuration this version "
+                             f"cannot build: {type(exc).__name__}: {exc}") from None
+        self.net = net.to(self.device).eval()
+        load_state_into(self.net, state["model"], weights, "joint")  # tensors already on the device
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
