@@ -258,15 +258,29 @@ def quantised_haze(clear, depth, *, airlight, beta) -> tuple[np.ndarray, np.ndar
     _checks.require_same_hw(clear, "clear", depth, "depth")
     a255 = _airlight64(airlight) * 255.0
     t = transmission(depth, beta=beta, dtype=np.float64)
-    one_minus_t = 1.0 - t
-    hazy = clear.astype(np.float64)
-    hazy *= t[..., None]
-    if a255[0] == a255[1] == a255[2]:
-        hazy += (one_minus_t * a255[0])[..., None]
-    else:
-        hazy += one_minus_t[..., None] * a255
-    np.rint(hazy, out=hazy)
-    return hazy.astype(np.uint8), t
+    import cv2
+
+    # in row bands that stay in the cache, with every value of the image beside its own
+    # transmission and veil as (rows, 3 W) planes (cv2.merge interleaves them): NumPy's
+    # loops over a trailing axis of 3 run several times slower than over whole rows
+    h, w = t.shape
+    grey = a255[0] == a255[1] == a255[2]
+    veil = np.multiply(1.0 - t, a255[0]) if grey else (1.0 - t)[..., None] * a255
+    flat = clear.reshape(h, 3 * w)
+    out = np.empty((h, 3 * w), np.uint8)
+    rows = max(1, _HAZE_BAND_VALUES // (3 * w))
+    band = np.empty((rows, 3 * w), np.float64)
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        b = band[: r1 - r0]
+        np.multiply(flat[r0:r1], cv2.merge([t[r0:r1]] * 3).reshape(r1 - r0, 3 * w), out=b)
+        b += cv2.merge([veil[r0:r1]] * 3).reshape(r1 - r0, 3 * w) if grey else veil[r0:r1].reshape(r1 - r0, 3 * w)
+        np.rint(b, out=b)
+        out[r0:r1] = b  # 0..255 after rounding: the cast is exact
+    return out.reshape(clear.shape), t
+
+
+_HAZE_BAND_VALUES = 1 << 16  # float64 values per band of quantised_haze (512 kB)
 
 
 def recover_radiance(hazy, transmission, *, airlight, t_min=0.1) -> np.ndarray:

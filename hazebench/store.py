@@ -35,7 +35,7 @@ from hazebench import _io
 if TYPE_CHECKING:
     import h5py
 
-# OpenCV, h5py and ISA-L are imported where they are used: the CLI imports this module for
+# OpenCV, h5py and libdeflate are imported where they are used: the CLI imports this module for
 # FORMATS, and `hazebench --help` should not pay for them.
 
 __all__ = ["DATASET_FORMAT_VERSION", "FORMATS", "PLAN_FILE", "GZIP_LEVEL", "DEPTH_PNG_SCALE",
@@ -44,7 +44,7 @@ __all__ = ["DATASET_FORMAT_VERSION", "FORMATS", "PLAN_FILE", "GZIP_LEVEL", "DEPT
 DATASET_FORMAT_VERSION = 2
 FORMATS = ("hdf5", "png")
 PLAN_FILE = ".hazebench-generate.json"  # an unfinished generation's plan, next to its shards
-GZIP_LEVEL = 1  # ISA-L's fastest useful level; 8-bit hazy images shrink to about three quarters
+GZIP_LEVEL = 1  # libdeflate's fastest level; 8-bit hazy images shrink to a half to three quarters
 DEPTH_PNG_SCALE = 1000  # 16-bit PNG depth is in millimetres
 PNG_DEPTH_LIMIT = 65535 / DEPTH_PNG_SCALE  # metres: the deepest a 16-bit millimetre PNG holds
 TRANSMISSION_PNG_SCALE = 65535  # 16-bit PNG transmission: t x 65535, rounded
@@ -83,7 +83,7 @@ def compression_id() -> str:
     """The HDF5 chunks' compressor and its version, recorded in the plan."""
     from importlib.metadata import version
 
-    return f"deflate level {GZIP_LEVEL} by isal {version('isal')}"
+    return f"deflate level {GZIP_LEVEL} by libdeflate (python package deflate {version('deflate')})"
 
 
 # -- arrays as stored ------------------------------------------------------------------------
@@ -147,11 +147,18 @@ def read_png(path: Path, colour: bool) -> np.ndarray:
 
 
 def deflate(data) -> bytes:
-    # ISA-L's deflate writes standard zlib streams (what HDF5's gzip filter reads) about 8x
-    # faster than zlib at level 1, for files about 7% larger.
-    from isal import isal_zlib
+    """``data`` as a zlib stream (what HDF5's gzip filter reads), made by libdeflate.
 
-    return isal_zlib.compress(data, GZIP_LEVEL)
+    libdeflate's output depends only on the input, the level and its own version (no state
+    carried between calls, no timing or memory-address effects; its author: "no version of
+    libdeflate has ever been non-deterministic", ebiggers/libdeflate#400), so the same data
+    give the same bytes in every run, process and machine. ISA-L, used before, was about 1.5x
+    faster per image but wrote one chunk a byte longer in about 1 generate run in 16
+    (intel/isa-l#140: it does not promise deterministic output); see issue 13's note and
+    ``benchmarks/generate.py`` for the cost."""
+    import deflate as libdeflate
+
+    return bytes(libdeflate.zlib_compress(data, GZIP_LEVEL))
 
 
 def byte_shuffle(arr: np.ndarray) -> bytes:
@@ -222,22 +229,23 @@ class HDF5Writer:
 
 
 def read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
-    """Row ``row`` of a one-image-per-chunk dataset, inflated with ISA-L (several times faster
-    than HDF5's zlib); falls back to h5py for any other layout. A damaged chunk raises
-    :class:`StoreError` naming the file, the dataset and the row."""
-    from isal import isal_zlib
+    """Row ``row`` of a one-image-per-chunk dataset, inflated with libdeflate (several times
+    faster than HDF5's zlib; the stream's Adler-32 and length are checked); falls back to
+    h5py for any other layout. A damaged chunk raises :class:`StoreError` naming the file,
+    the dataset and the row."""
+    import deflate as libdeflate
 
     shape = ds.shape[1:]
     try:
         if ds.chunks == (1, *shape) and ds.compression == "gzip" and ds.scaleoffset is None and not ds.fletcher32:
             mask, raw = ds.id.read_direct_chunk((int(row),) + (0,) * len(shape))
             if mask == 0:
-                data = isal_zlib.decompress(raw)
+                data = libdeflate.zlib_decompress(raw, int(np.prod(shape)) * ds.dtype.itemsize)
                 if ds.shuffle:
                     data = byte_unshuffle(data, ds.dtype.itemsize)
                 return np.frombuffer(data, ds.dtype).reshape(shape).copy()
         return ds[int(row)]
-    except (isal_zlib.error, ValueError, OSError) as exc:  # bad deflate stream or checksum, wrong length
+    except (libdeflate.DeflateError, ValueError, OSError) as exc:  # bad stream, checksum or length
         raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} row {row} cannot be read, the file is "
                          f"damaged ({exc}); regenerate the dataset or restore the file") from None
 

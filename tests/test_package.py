@@ -138,6 +138,6 @@ def test_the_cli_starts_without_opencv_or_hdf5():
     """`hazebench --help` and friends load the CLI only: OpenCV, h5py and ISA-L are imported by
     the commands that use them (they tripled the CLI's start-up when imported for two lists)."""
     code = ("import sys, hazebench.cli\n"
-            "heavy = {'cv2', 'h5py', 'isal', 'torch', 'pandas'} & {m.split('.')[0] for m in sys.modules}\n"
+            "heavy = {'cv2', 'h5py', 'deflate', 'torch', 'pandas'} & {m.split('.')[0] for m in sys.modules}\n"
             "assert not heavy, heavy\n")
     subprocess.run([sys.executable, "-c", code], check=True)
