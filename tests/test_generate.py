@@ -164,6 +164,29 @@ def test_output_is_byte_identical_across_runs_and_worker_counts(tmp_path):
     assert sum(name.endswith(".h5") for name in a) == 5  # 3 train + 2 test shards
 
 
+@pytest.mark.slow  # 20 s
+def test_twenty_runs_write_the_same_bytes(tmp_path):
+    """The README's promise, tried the way it once failed (ISA-L wrote one chunk a byte longer in
+    about 1 run in 16): 20 generations of the same data, in this process and in spawned
+    workers, with the heap in a different state each time, compared file by file. Frames of
+    240 x 320 make chunks of tens of kB, as real ones are."""
+    proto = load_protocol(small_rooms_protocol(tmp_path, train=4, test=2, draws=2, size=(240, 320)))
+    source = RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size)
+    reference = None
+    clutter = []
+    for run in range(20):
+        clutter.append(np.full(int(1e5 * (run + 1)) % 700_001 + 1, run, np.uint8))  # a different heap
+        out = tmp_path / f"run{run}"
+        generate(proto, source, out, frames_per_shard=2, workers=2 if run % 5 == 4 else 1)
+        files = data_files(out)
+        if reference is None:
+            reference = files
+            assert sum(name.endswith(".h5") for name in files) == 3
+        assert files.keys() == reference.keys()
+        differ = [name for name in files if files[name] != reference[name]]
+        assert not differ, f"run {run} wrote different bytes in {differ}"
+
+
 def test_a_subset_gives_the_same_tuples(tmp_path):
     full, _ = rooms_run(tmp_path, "full")
     part, _ = rooms_run(tmp_path, "part", limit=3)
