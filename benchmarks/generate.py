@@ -13,6 +13,11 @@
 
 Prints tuples per second, bytes written per tuple, and the ratio. The target is the whole
 protocol in under a minute on 2 cores, at least 3x faster than the loop.
+
+4. The compressor: the 1-worker run again with the HDF5 chunks deflated by stdlib zlib (what
+   h5py's gzip filter does) and, where the `isal` package is installed, by ISA-L (what
+   hazebench used before libdeflate; faster per image but not deterministic), interleaved
+   with libdeflate, as tuples per second and the ratio to libdeflate.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ import cv2
 import h5py
 import numpy as np
 
+from hazebench import store
 from hazebench.generate import draw_parameters, generate
 from hazebench.protocol import load_protocol
 from hazebench.sources import NYUSource
@@ -76,6 +82,36 @@ def straightforward_loop(mat: Path, protocol, frames: list[int], out: Path) -> t
     return n, sum(p.stat().st_size for p in out.iterdir())
 
 
+def compare_compressors(protocol, mat: Path, work: Path, frames: int, repeat: int = 2) -> None:
+    """1-worker generate (in this process, so the compressor can be swapped) with each deflate."""
+    import zlib
+
+    codecs = {"libdeflate (hazebench)": store.deflate, "zlib (h5py's gzip filter)": lambda d: zlib.compress(d, 1)}
+    try:
+        from isal import isal_zlib
+
+        codecs["ISA-L (not deterministic)"] = lambda d: isal_zlib.compress(d, 1)
+    except ImportError:
+        print("(ISA-L: `pip install isal` to compare with it too)")
+    rates: dict[str, list[float]] = {name: [] for name in codecs}
+    ours = store.deflate
+    try:
+        for _ in range(repeat):
+            for name, codec in codecs.items():
+                store.deflate = codec
+                out = work / "codec-out"
+                shutil.rmtree(out, ignore_errors=True)
+                run = generate(protocol, NYUSource(mat), out, workers=1, splits=["train"], limit=frames)
+                rates[name].append(run.tuples / run.seconds)
+    finally:
+        store.deflate = ours
+    best = {name: max(r) for name, r in rates.items()}
+    first = best["libdeflate (hazebench)"]
+    print(f"compressor, 1 worker, {frames} frames, best of {repeat} (interleaved):")
+    for name, rate in best.items():
+        print(f"  {name:<28} {rate:6.1f} tuples/s   {rate / first:5.2f}x libdeflate's")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workdir", type=Path, help="Where to put the .mat and outputs [default: a temp dir].")
@@ -122,6 +158,7 @@ def main() -> None:
         print(f"ratio: {ours_rate / base_rate:.1f}x faster with {args.workers} workers, {one_rate / base_rate:.1f}x on "
               f"one core; the whole protocol takes {summary.seconds:.0f} s (the loop would take "
               f"{4400 / base_rate:.0f} s)")
+        compare_compressors(protocol, mat, work, args.baseline_frames)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
