@@ -24,7 +24,7 @@ import h5py
 import numpy as np
 
 from hazebench import _io, physics, store
-from hazebench.protocol import RESIZE_METHODS, Protocol
+from hazebench.protocol import RESIZE_METHODS, Protocol, ProtocolError, draw_parameters, recorded_protocol
 from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
 
 __all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION", "resize_depth",
@@ -116,10 +116,11 @@ class HazyDataset:
         self.manifest = pd.read_parquet(manifest_path)
         self.format = self.info["format"]
         try:
-            self.protocol = Protocol.from_dict(self.info["protocol"])
-        except ValueError as exc:
-            raise DatasetError(f"{info_path}: {exc}") from None
+            self.protocol: Protocol = recorded_protocol(self.info["protocol"], str(info_path))
+        except ProtocolError as exc:
+            raise DatasetError(str(exc)) from None
         self.fingerprint = self.info["fingerprint"]
+        _check_manifest(self.path, self.manifest, self.protocol, self.fingerprint)
 
     @property
     def splits(self) -> list[str]:
@@ -179,6 +180,32 @@ class HazyDataset:
 
 # what dataset.json must hold, and of what kind (a hand-edited or damaged file is named, not a KeyError)
 _INFO_LAYOUT = {"format": str, "fingerprint": str, "protocol": dict, "splits": dict, "manifest": dict, "files": dict}
+
+
+def _check_manifest(path: Path, manifest, protocol: Protocol, fingerprint: str) -> None:
+    """The manifest against what made it: the fingerprint in dataset.json is the manifest's,
+    and every tuple is one of the protocol's, once, with the airlight and beta the protocol
+    draws for it (``draw_parameters``): a manifest edited to claim other haze, other frames
+    or a subset of another protocol is refused, whatever checksums were updated with it."""
+    if store.dataset_fingerprint(manifest) != fingerprint:
+        raise DatasetError(f"{path}: the fingerprint in dataset.json is not the manifest's: one of them was edited")
+    if manifest.duplicated(["split", "frame", "draw"]).any() or manifest["tuple_id"].duplicated().any():
+        raise DatasetError(f"{path}: the manifest lists a tuple twice")
+    p = protocol
+    for split, rows in manifest.groupby("split", sort=False):
+        if split not in p.splits:
+            raise DatasetError(f"{path}: the manifest has split {split!r}, which protocol {p.name!r} does not")
+        allowed = None if p.splits[split] is None else set(p.splits[split])
+        for r in rows.itertuples(index=False):
+            if (allowed is not None and r.frame not in allowed) or not 0 <= r.draw < p.haze.draws_per_frame:
+                raise DatasetError(f"{path}: tuple {r.tuple_id} (frame {r.frame}, draw {r.draw}) is not one of "
+                                   f"protocol {p.name!r}'s {split} tuples")
+            air, beta = draw_parameters(p, r.frame, r.draw)
+            if [r.airlight_r, r.airlight_g, r.airlight_b] != air.tolist() or r.beta != beta:
+                raise DatasetError(
+                    f"{path}: tuple {r.tuple_id} has airlight {[r.airlight_r, r.airlight_g, r.airlight_b]} and beta "
+                    f"{r.beta} in the manifest, but protocol {p.name!r} draws {air.tolist()} and {beta} for it"
+                )
 
 
 def _check_info_layout(info_path: Path, info: Any) -> None:

@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from hazebench import __version__, _io, physics, store
-from hazebench.protocol import Protocol
+from hazebench.protocol import Protocol, draw_parameters
 from hazebench.sources.base import Frame, Source, SourceError
 from hazebench.store import DATASET_FORMAT_VERSION, FORMATS, PLAN_FILE, file_entry, shard_stem
 
@@ -68,24 +68,6 @@ class GenerateSummary:
     seconds: float
     bytes_written: int
     already_complete: bool
-
-
-def draw_parameters(protocol: Protocol, frame: int, draw: int) -> tuple[np.ndarray, float]:
-    """Airlight (RGB triple, float64) and beta of tuple ``(frame, draw)``.
-
-    Drawn from ``numpy.random.Generator(PCG64(SeedSequence([protocol.seed, frame, draw])))``:
-    first the airlight (one uniform value, or three for ``airlight_channels = "rgb"``), then
-    beta, each uniform in the protocol's range. Nothing else enters the seed, so a tuple's
-    haze never depends on which other tuples are made, in which order, or by which worker.
-    """
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([protocol.seed, int(frame), int(draw)])))
-    lo, hi = protocol.haze.airlight
-    if protocol.haze.airlight_channels == "grey":
-        airlight = np.full(3, rng.uniform(lo, hi))
-    else:
-        airlight = rng.uniform(lo, hi, 3)
-    beta = float(rng.uniform(*protocol.haze.beta))
-    return airlight, beta
 
 
 # -- one shard, in whichever process runs it ----------------------------------------------------

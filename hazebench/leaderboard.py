@@ -34,7 +34,7 @@ KEY = ("source", "model", "model_spec", "weights_sha256", "protocol", "protocol_
        "split")
 
 COLUMNS = [
-    *KEY[:3], "reference", "weights", *KEY[3:], "n_tuples",
+    *KEY[:3], "reference", "weights", *KEY[3:6], "protocol_sha256", *KEY[6:], "n_tuples",
     *[c for m in METRICS for c in (m, f"{m}_ci_low", f"{m}_ci_high", f"{m}_n")],
     "depth_scaling", "seconds_per_image", "hazebench_version", "git_commit", "date", "machine",
 ]
@@ -66,7 +66,7 @@ def reported_rows(protocol: str = "lee2020", version: int | None = None) -> list
         row = {c: None for c in COLUMNS}
         row.update(source="reported", model=entry["model"], model_spec="", reference=entry["reference"], weights=None,
                    weights_sha256="", protocol=protocol, protocol_version=table["protocol_version"],
-                   dataset_fingerprint="", split=table["split"], n_tuples=table["n_tuples"])
+                   protocol_sha256="", dataset_fingerprint="", split=table["split"], n_tuples=table["n_tuples"])
         for m in METRICS:
             row[m] = entry.get(m, math.nan)
             row[f"{m}_ci_low"] = row[f"{m}_ci_high"] = math.nan
@@ -88,6 +88,7 @@ def leaderboard_row(record: dict[str, Any]) -> dict[str, Any]:
         "weights_sha256": record["model"]["weights"]["sha256"] or "",
         "protocol": record["protocol"]["name"],
         "protocol_version": record["protocol"]["version"],
+        "protocol_sha256": record["protocol"]["sha256"],
         "dataset_fingerprint": record["dataset"]["scored_fingerprint"],
         "split": record["dataset"]["split"],
         "n_tuples": record["dataset"]["tuples_scored"],
@@ -130,7 +131,9 @@ def read_leaderboard(path: str | os.PathLike):
     missing = [c for c in KEY if c not in df.columns]
     if missing:
         raise ValueError(f"{path} is not a hazebench leaderboard (no column(s) {', '.join(missing)})")
-    for c in ("model_spec", "weights_sha256", "dataset_fingerprint"):  # empty strings come back from CSV as NaN
+    for c in ("model_spec", "weights_sha256", "protocol_sha256", "dataset_fingerprint"):  # "" comes back as NaN
+        if c not in df.columns:
+            continue
         df[c] = df[c].astype(object).where(df[c].notna(), "")
     return df
 
@@ -183,6 +186,7 @@ def update_leaderboard(path: str | os.PathLike, row: dict[str, Any]) -> Path:
             df = read_leaderboard(path)
         else:
             df = pd.DataFrame(reported_rows(row["protocol"], row["protocol_version"]), columns=COLUMNS)
+        _check_belongs(path, df, row)
         df = df.reindex(columns=list(dict.fromkeys(COLUMNS + list(df.columns))))
         new = pd.DataFrame([row]).reindex(columns=df.columns)
         if len(df):
@@ -193,13 +197,63 @@ def update_leaderboard(path: str | os.PathLike, row: dict[str, Any]) -> Path:
     return path
 
 
+def _check_belongs(path: Path, df, row: dict[str, Any]) -> None:
+    """Refuse a measured row that does not belong on this board: a board holds one protocol
+    (name, version and sha256 of its text: those of the measured rows already there, and for a
+    board named after a built-in protocol, that protocol's file), and beside published
+    numbers only a row scored on the whole split they were measured on."""
+    from hazebench.protocol import ProtocolError, builtin_protocols, load_protocol
+
+    name, version, sha = row["protocol"], int(row["protocol_version"]), str(row.get("protocol_sha256") or "")
+    theirs = f"{name} v{version} (sha256 {sha[:12] or 'unknown'})"
+    builtin = builtin_protocols()
+    if path.stem in builtin and name != path.stem:
+        raise ValueError(f"{path} is the leaderboard of protocol {path.stem!r}; this row is {theirs}: write it to "
+                         f"leaderboards/{name}.csv (or pass another --leaderboard); nothing was written")
+    if name in builtin:
+        try:
+            p = load_protocol(name)
+        except ProtocolError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+        if (version, sha) != (p.version, p.sha256):
+            raise ValueError(f"{path}: this row is {theirs}, but the built-in {name!r} is v{p.version} (sha256 "
+                             f"{p.sha256[:12]}): score a dataset made with it; nothing was written")
+        published = reported_rows(name, p.version)
+        frames = p.splits.get(row["split"])
+        if published and frames is not None:
+            expected = len(frames) * p.haze.draws_per_frame
+            if int(row["n_tuples"]) != expected:
+                raise ValueError(
+                    f"{path}: a {name} row beside the published numbers must score all {expected} {row['split']} "
+                    f"tuples of the protocol; this one scored {int(row['n_tuples'])} (a --limit run, or a dataset made "
+                    "with --limit?); nothing was written"
+                )
+    measured = df[df["source"] == "measured"] if len(df) else df
+    if len(measured):
+        shas = measured["protocol_sha256"] if "protocol_sha256" in measured.columns else None
+        for r in measured.itertuples(index=False):
+            board_sha = "" if shas is None else str(getattr(r, "protocol_sha256", "") or "")
+            if r.protocol != name or int(r.protocol_version) != version or (board_sha and sha and board_sha != sha):
+                raise ValueError(
+                    f"{path} holds rows of protocol {r.protocol} v{int(r.protocol_version)} (sha256 "
+                    f"{board_sha[:12] or 'unknown'}); this row is {theirs}: one board holds one protocol, so write it "
+                    "to another --leaderboard (or move the old board away); nothing was written"
+                )
+
+
 def _write(df, path: Path) -> None:
-    """Both files, each replaced atomically (callers hold the lock)."""
+    """Both files, each replaced atomically (callers hold the lock). The CSV is written from the
+    table as the parquet file holds it (types as parquet stores them: a count column that a row
+    left empty comes back as floats), so the two always agree (:func:`_check_intact`)."""
+    import pandas as pd
+
     df = df.sort_values(["source", "model", "date"], na_position="first", kind="stable").reset_index(drop=True)
+    buf = io.BytesIO()
+    df.to_parquet(buf, index=False)
     with _io.atomic_path(path) as tmp:
-        df.to_csv(tmp, index=False)
+        pd.read_parquet(io.BytesIO(buf.getvalue())).to_csv(tmp, index=False)
     with _io.atomic_path(path.with_suffix(".parquet")) as tmp:
-        df.to_parquet(tmp, index=False)
+        Path(tmp).write_bytes(buf.getvalue())
 
 
 def init_leaderboard(path: str | os.PathLike, protocol: str, version: int) -> Path:

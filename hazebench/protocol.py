@@ -22,6 +22,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hazebench.physics import BETA_MAX
 
 __all__ = [
@@ -31,6 +33,8 @@ __all__ = [
     "ProtocolError",
     "load_protocol",
     "builtin_protocols",
+    "recorded_protocol",
+    "draw_parameters",
     "PROTOCOL_DIR",
     "SOURCE_KINDS",
     "RESIZE_METHODS",
@@ -85,7 +89,9 @@ class RoomsSpec:
 @dataclasses.dataclass(frozen=True)
 class Protocol:
     """A loaded, validated protocol. ``splits`` maps a split name to its frame indices,
-    or to ``None`` for "every frame of the source"."""
+    or to ``None`` for "every frame of the source". ``text`` is the TOML it was read from
+    and ``sha256`` that text's checksum: both travel into datasets and run records, so a
+    recorded protocol can be checked against its own source (:func:`recorded_protocol`)."""
 
     name: str
     version: int
@@ -98,6 +104,7 @@ class Protocol:
     rooms: RoomsSpec | None
     path: str
     sha256: str
+    text: str = dataclasses.field(repr=False)
 
     def __post_init__(self) -> None:
         # frozen all the way down: the split lists cannot be replaced after loading
@@ -137,7 +144,7 @@ class Protocol:
                 haze=tuples(HazeSpec, d["haze"]), scoring=tuples(ScoringSpec, d["scoring"]),
                 splits={k: None if v == "all" else tuple(v) for k, v in d["splits"].items()},
                 rooms=tuples(RoomsSpec, d["rooms"]) if d.get("rooms") is not None else None,
-                path=d["path"], sha256=d["sha256"],
+                path=d["path"], sha256=d["sha256"], text=d["text"],
             )
         except KeyError as exc:
             raise ProtocolError(f"protocol {d.get('name')!r} as recorded has no {exc.args[0]!r}") from None
@@ -159,6 +166,24 @@ class Protocol:
                 f"but the source has only {n_source} frames (0-based indices 0..{n_source - 1})"
             )
         return frames
+
+
+def draw_parameters(protocol: Protocol, frame: int, draw: int) -> tuple[np.ndarray, float]:
+    """Airlight (RGB triple, float64) and beta of tuple ``(frame, draw)``.
+
+    Drawn from ``numpy.random.Generator(PCG64(SeedSequence([protocol.seed, frame, draw])))``:
+    first the airlight (one uniform value, or three for ``airlight_channels = "rgb"``), then
+    beta, each uniform in the protocol's range. Nothing else enters the seed, so a tuple's
+    haze never depends on which other tuples are made, in which order, or by which worker.
+    """
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([protocol.seed, int(frame), int(draw)])))
+    lo, hi = protocol.haze.airlight
+    if protocol.haze.airlight_channels == "grey":
+        airlight = np.full(3, rng.uniform(lo, hi))
+    else:
+        airlight = rng.uniform(lo, hi, 3)
+    beta = float(rng.uniform(*protocol.haze.beta))
+    return airlight, beta
 
 
 def _err(path, key, msg) -> ProtocolError:
@@ -247,7 +272,7 @@ def _frames(value, path, where) -> tuple[int, ...] | None:
     return tuple(value)
 
 
-def _parse(data: dict, path: str, sha256: str) -> Protocol:
+def _parse(data: dict, path: str, sha256: str, text: str) -> Protocol:
     top = _Table(data, path, "")
     name = top.get("name", str)
     version = top.get("version", int)
@@ -327,7 +352,7 @@ def _parse(data: dict, path: str, sha256: str) -> Protocol:
     top.done()
     return Protocol(
         name=name, version=version, description=description, source=source, seed=seed,
-        haze=haze, scoring=scoring, splits=splits, rooms=rooms, path=path, sha256=sha256,
+        haze=haze, scoring=scoring, splits=splits, rooms=rooms, path=path, sha256=sha256, text=text,
     )
 
 
@@ -360,7 +385,61 @@ def load_protocol(name_or_path: str | Path) -> Protocol:
         )
     raw = path.read_bytes()
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        text = raw.decode("utf-8")
+        data = tomllib.loads(text)
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ProtocolError(f"{path}: not a valid TOML file: {exc}") from None
-    return _parse(data, str(path), hashlib.sha256(raw).hexdigest())
+    protocol = _parse(data, str(path), hashlib.sha256(raw).hexdigest(), text)
+    _check_builtin_name(protocol, f"{path}")
+    return protocol
+
+
+def _check_builtin_name(protocol: Protocol, what: str) -> None:
+    """A protocol that bears a built-in protocol's name must be that protocol's file: a
+    leaderboard of ``lee2020`` holds the paper's numbers, and a row beside them has to mean
+    the same thing."""
+    builtin = builtin_protocols().get(protocol.name)
+    if builtin is None:
+        return
+    expected = hashlib.sha256(builtin.read_bytes()).hexdigest()
+    if protocol.sha256 != expected:
+        raise ProtocolError(
+            f"{what}: protocol {protocol.name!r} v{protocol.version} (sha256 {protocol.sha256[:12]}) is not this "
+            f"hazebench's built-in {protocol.name!r} (sha256 {expected[:12]}): a protocol of your own needs a name "
+            "of its own; a dataset made with an older hazebench's protocol needs `hazebench generate` again"
+        )
+
+
+def recorded_protocol(d: Mapping[str, Any], what: str) -> Protocol:
+    """The protocol recorded in a dataset or run record (:meth:`Protocol.as_dict`), checked:
+    its ``text`` must have its recorded ``sha256``, the recorded fields must be what that
+    text says (a hand-edited field is refused), and a built-in protocol's name must come
+    with that protocol's file. ``what`` names the record in the messages.
+
+    Raises
+    ------
+    ProtocolError
+        The first of these that fails, naming ``what`` and the field.
+    """
+    protocol = Protocol.from_dict(d)
+    if hashlib.sha256(protocol.text.encode("utf-8")).hexdigest() != protocol.sha256:
+        raise ProtocolError(f"{what}: the protocol's text does not have its recorded sha256: it was edited")
+    try:
+        parsed = _parse(tomllib.loads(protocol.text), protocol.path, protocol.sha256, protocol.text)
+    except (tomllib.TOMLDecodeError, ProtocolError) as exc:
+        raise ProtocolError(f"{what}: the protocol's recorded text is not a valid protocol ({exc})") from None
+    if parsed != protocol:
+        recorded, written = protocol.as_dict(), parsed.as_dict()
+        changed = sorted(k for k in written if recorded.get(k) != written[k])
+        details = []
+        for k in changed:
+            if isinstance(written[k], dict) and isinstance(recorded.get(k), dict):
+                details += [f"{k}.{f}" for f in written[k] if recorded[k].get(f) != written[k][f]]
+            else:
+                details.append(k)
+        raise ProtocolError(
+            f"{what}: the recorded protocol differs from its own text in {', '.join(details)}: "
+            "the record was edited; regenerate it"
+        )
+    _check_builtin_name(protocol, what)
+    return protocol

@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 __all__ = ["DATASET_FORMAT_VERSION", "FORMATS", "PLAN_FILE", "GZIP_LEVEL", "DEPTH_PNG_SCALE",
            "TRANSMISSION_PNG_SCALE", "FINGERPRINT_COLUMNS", "dataset_fingerprint", "StoreError"]
 
-DATASET_FORMAT_VERSION = 2
+DATASET_FORMAT_VERSION = 3  # 3: the protocol's own text in dataset.json
 FORMATS = ("hdf5", "png")
 PLAN_FILE = ".hazebench-generate.json"  # an unfinished generation's plan, next to its shards
 GZIP_LEVEL = 1  # libdeflate's fastest level; 8-bit hazy images shrink to a half to three quarters

@@ -560,12 +560,12 @@ def test_reader_reads_where_the_manifest_says(tmp_path):
         np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
 
 
-def test_a_dataset_of_format_1_is_refused_saying_so(tmp_path):
+def test_a_dataset_of_an_older_format_is_refused_saying_so(tmp_path):
     summary, _ = rooms_run(tmp_path)
     info = json.loads((summary.out / "dataset.json").read_text())
     info["hazebench_dataset"] = 1
     (summary.out / "dataset.json").write_text(json.dumps(info))
-    with pytest.raises(DatasetError, match=r"dataset format version 1; this hazebench reads version 2 only: "
+    with pytest.raises(DatasetError, match=r"dataset format version 1; this hazebench reads version 3 only: "
                                            r"regenerate the dataset with `hazebench generate`"):
         open_dataset(summary.out)
 
