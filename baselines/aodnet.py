@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hazebench.inference import images_to_batch, load_for_inference
+from hazebench.inference import images_to_batch, load_for_inference, load_state_into
 from hazebench.models import Model, Prediction
 
 __all__ = ["AODNet", "AODNetTask", "AODNetModel", "SHIPPED_WEIGHTS"]
@@ -80,7 +80,7 @@ class AODNetModel(Model):
             self.device, state = load_for_inference(weights, "aodnet", device)
         self.provenance = state.get("provenance", {})
         self.net = AODNet().to(self.device).eval()
-        self.net.load_state_dict(state["model"])
+        load_state_into(self.net, state["model"], weights or self.weights_path, "aodnet")
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:

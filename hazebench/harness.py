@@ -38,6 +38,7 @@ from hazebench.metrics.records import METRICS, PSNR_CAP_DB
 from hazebench.models import ModelError, canonical_spec, load_model
 from hazebench.results import (
     aggregate,
+    check_out_folder,
     compare,
     git_commit,
     load_results,
@@ -119,6 +120,14 @@ def evaluate(
     n = len(native) if limit is None else min(limit, len(native))
     if n == 0:
         raise ModelError(f"split {split!r} of {ds.path} has no tuples")
+    protocol = ds.protocol
+    if out is None:  # one folder per distinct run: other weights or a --limit must not overwrite it
+        tag = (f"_w{weights_info['sha256'][:8]}" if weights is not None and weights_info["sha256"] else "") + (
+            f"_limit{n}" if n < len(native) else "")
+        out = Path("results") / f"{name}_{protocol.name}_{split}{tag}"
+    model_entry = {"name": name, "spec": model_spec, "weights": weights_info}
+    check_out_folder(Path(out), ds.path, model=model_entry, protocol=protocol, fingerprint=ds.fingerprint,
+                     split=split, tuples=n)
     in_size = scoring.input_size
     # a model may declare once that its depth is up to scale instead of flagging every prediction
     model_scale_free = bool(getattr(model, "depth_scale_free", False))
@@ -174,13 +183,8 @@ def evaluate(
     tuples = pd.DataFrame(rows)
     tuples.insert(0, "model", name)
 
-    protocol = ds.protocol
-    if out is None:  # one folder per distinct run: other weights or a --limit must not overwrite it
-        tag = (f"_w{weights_info['sha256'][:8]}" if weights is not None and weights_info["sha256"] else "") + (
-            f"_limit{n}" if n < len(native) else "")
-        out = Path("results") / f"{name}_{protocol.name}_{split}{tag}"
     record = write_results(
-        Path(out), tuples, model={"name": name, "spec": model_spec, "weights": weights_info}, protocol=protocol,
+        Path(out), tuples, model=model_entry, protocol=protocol,
         dataset={"path": str(ds.path.resolve()), "fingerprint": ds.fingerprint, "format": ds.format, "split": split,
                  "tuples_in_split": len(native), "tuples_scored": n},
         rows=native.rows.iloc[:n], model_seconds=model_seconds, total_seconds=total_seconds)

@@ -353,9 +353,10 @@ def dehaze_photos(model, photos, out_dir: str | os.PathLike, *, max_side: int = 
     ------
     ValueError
         Two photographs of one stem (their outputs would overwrite each other; checked before
-        anything is written) or a file OpenCV cannot read as an image.
+        anything is written), or a photograph that is not a readable PNG, JPEG or BMP, or
+        has transparency (:func:`hazebench._io.read_rgb`).
     """
-    from hazebench._io import atomic_path, atomic_write_bytes
+    from hazebench._io import ImageError, atomic_path, atomic_write_bytes, read_rgb
 
     photos = [Path(p) for p in photos]
     stems: dict[str, Path] = {}
@@ -376,10 +377,11 @@ def dehaze_photos(model, photos, out_dir: str | os.PathLike, *, max_side: int = 
         written.append(path)
 
     for i, photo in enumerate(photos):
-        raw = cv2.imread(str(photo), cv2.IMREAD_COLOR)
-        if raw is None:
-            raise ValueError(f"{photo} is not a readable image")
-        pred = dehaze_photo(model, cv2.cvtColor(raw, cv2.COLOR_BGR2RGB), max_side=max_side, name=photo.name)
+        try:
+            rgb = read_rgb(photo)  # alpha, 16 bits and grey handled as documented there
+        except ImageError as exc:
+            raise ValueError(str(exc)) from None
+        pred = dehaze_photo(model, rgb, max_side=max_side, name=photo.name)
         stem = str(out_dir / photo.stem)
         if pred.dehazed is not None:
             write_png(Path(f"{stem}_dehazed.png"),

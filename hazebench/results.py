@@ -11,6 +11,7 @@ pooled over valid pixels, each with a 95 % bootstrap interval that resamples fra
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import math
@@ -29,8 +30,10 @@ from hazebench.metrics.records import METRIC_RECORDS, OUTPUTS, Metric, headline
 from hazebench.models import ModelError
 from hazebench.protocol import Protocol
 
-__all__ = ["aggregate", "compare", "load_results", "write_results", "git_commit", "machine_description",
-           "weights_entry", "scored_fingerprint"]
+__all__ = ["aggregate", "compare", "load_results", "write_results", "check_out_folder", "git_commit",
+           "machine_description", "weights_entry", "scored_fingerprint"]
+
+RESULT_FILES = ("tuples.parquet", "run.json")
 
 
 # -- provenance ----------------------------------------------------------------------------------
@@ -137,7 +140,8 @@ def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: Protoco
     which the fingerprint of the scored ``rows`` of the manifest is added.
     """
     out.mkdir(parents=True, exist_ok=True)
-    with _io.atomic_path(out / "tuples.parquet") as tmp:
+    (out / "run.json").unlink(missing_ok=True)  # an earlier run's record never stands beside new tuples
+    with _writing(out / "tuples.parquet"), _io.atomic_path(out / "tuples.parquet") as tmp:
         tuples.to_parquet(tmp, index=False)
     scaling = sorted({s for s in tuples["depth_scaling"].dropna()})
     n = len(tuples)
@@ -157,8 +161,71 @@ def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: Protoco
         "machine": machine_description(),
         "tuples_sha256": _io.sha256_file(out / "tuples.parquet"),
     }
-    _io.atomic_write_json(out / "run.json", record)
+    try:
+        with _writing(out / "run.json"):
+            _io.atomic_write_json(out / "run.json", record)
+    except OSError:
+        (out / "tuples.parquet").unlink(missing_ok=True)  # no run.json: the tuples alone look like a result
+        raise
     return record
+
+
+@contextlib.contextmanager
+def _writing(path: Path):
+    """Name the file in a write's OSError (a full disk says only "[Errno 28] No space left on
+    device"); nothing half-written is left (atomic_path)."""
+    try:
+        yield
+    except OSError as exc:
+        why = os.strerror(exc.errno) if exc.errno else str(exc)
+        error = OSError(f"cannot write {path}: {why}; nothing of this run was kept")
+        error.errno = exc.errno
+        raise error from None
+
+
+def check_out_folder(out: Path, dataset: Path, *, model: dict[str, Any], protocol: Protocol, fingerprint: str,
+                     split: str, tuples: int) -> None:
+    """Refuse a results folder that would overwrite something else: the dataset (or a folder
+    inside it, or another dataset), a folder of other files, or the results of another
+    configuration (model, weights, protocol, data, split or tuple count). The same
+    configuration's folder is a rerun and is replaced.
+
+    Raises
+    ------
+    ModelError
+        Naming the folder and what it holds.
+    """
+    out, dataset = Path(out).resolve(), Path(dataset).resolve()
+    if out == dataset or dataset in out.parents:
+        raise ModelError(f"--out {out} is {'the' if out == dataset else 'inside the'} dataset {dataset}: results go "
+                         "in a folder of their own")
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ModelError(f"--out {out} is a file, not a folder")
+    from hazebench.store import PLAN_FILE
+
+    if (out / "dataset.json").exists() or (out / PLAN_FILE).exists():
+        raise ModelError(f"--out {out} holds a dataset: results go in a folder of their own")
+    others = sorted(p.name for p in out.iterdir() if p.name not in RESULT_FILES and ".tmp-" not in p.name)
+    if others:
+        raise ModelError(f"--out {out} is not a results folder (it holds {', '.join(others[:3])}"
+                         f"{' ...' if len(others) > 3 else ''}): pass another --out")
+    if not (out / "run.json").exists():
+        return  # the tuples of a run that did not finish: replaced
+    try:
+        rec = json.loads((out / "run.json").read_text())
+        theirs = (rec["model"]["spec"], rec["model"]["weights"]["sha256"], rec["protocol"]["name"],
+                  rec["protocol"]["version"], rec["dataset"]["fingerprint"], rec["dataset"]["split"],
+                  rec["dataset"]["tuples_scored"])
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ModelError(f"--out {out}: its run.json cannot be read: pass another --out or remove the folder") from None
+    ours = (model["spec"], model["weights"]["sha256"], protocol.name, protocol.version, fingerprint, split, tuples)
+    if theirs != ours:
+        names = ("model", "weights", "protocol", "protocol version", "dataset", "split", "tuples")
+        diff = next(f"{n} {a!r} there, {b!r} now" for n, a, b in zip(names, theirs, ours) if a != b)
+        raise ModelError(f"--out {out} holds the results of another run ({diff}): pass another --out, or remove "
+                         "the folder to replace them")
 
 
 def scored_fingerprint(rows) -> str:

@@ -12,7 +12,7 @@ from tests.support import SHARED_DATA, require_shared
 
 def test_dehaze_real_photos_any_size(tmp_path):
     require_shared()
-    photos = [SHARED_DATA / "real_hazy" / n for n in ("berman_train_input.png", "anhenghuang_trees.png",
+    photos = [SHARED_DATA / "real_hazy" / n for n in ("berman_train_input.png", "anhenghuang_city.png",
                                                        "mayank_test17.bmp")]
     result = CliRunner().invoke(main, ["dehaze", *map(str, photos), "--model", "dcp", "--out", str(tmp_path),
                                        "--max-side", "700"])
@@ -41,7 +41,18 @@ def test_dehaze_errors(tmp_path):
     bad = tmp_path / "x.png"
     bad.write_bytes(b"not an image")
     result = CliRunner().invoke(main, ["dehaze", str(bad), "--model", "hazy", "--out", str(tmp_path / "o")])
-    assert result.exit_code == 2 and "not a readable image" in result.output
+    assert result.exit_code == 2 and "x.png: not a PNG, JPEG or BMP image" in result.output, result.output
+
+
+def test_dehaze_refuses_a_photo_with_transparency(tmp_path):
+    """A soft alpha edge (3594 pixels): flattened onto some background, those pixels would show a
+    colour no camera saw, so the photo is refused, saying how to fix it."""
+    require_shared()
+    photo = SHARED_DATA / "real_hazy" / "anhenghuang_trees.png"
+    result = CliRunner().invoke(main, ["dehaze", str(photo), "--model", "hazy", "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "anhenghuang_trees.png: has transparency (3594 of 777948 pixels not fully opaque); flatten it" in (
+        result.output)
 
 
 def test_dehaze_refuses_two_photos_of_one_name(tmp_path):

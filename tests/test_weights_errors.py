@@ -202,6 +202,14 @@ def test_an_rgbdepth_checkpoint_of_wrong_shapes_names_the_model_and_the_file(tmp
         load_model("rgbdepth", weights=str(path))
 
 
+def test_an_aodnet_checkpoint_of_wrong_shapes_names_the_model_and_the_file(tmp_path):
+    from baselines.aodnet import AODNet, AODNetTask
+
+    path = _checkpoint(tmp_path / "aod.pt", AODNetTask().describe(), AODNet())
+    with pytest.raises(ModelError, match=r"aod\.pt does not fit model 'aodnet': \d+ tensors of the wrong shape"):
+        load_model("aodnet", weights=str(path))
+
+
 def test_encoder_weights_of_wrong_shapes_name_the_network_and_the_file(tmp_path):
     dense = tmp_path / "densenet201.pth"
     torch.save({f"features.{k}": torch.zeros(1) for k in Encoder(SMALL).features.state_dict()}, dense)
