@@ -182,13 +182,13 @@ def train(
             device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
             torch.cuda.set_device(device)
     out = Path(out)
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
     last, best_path, log_path = out / "last.pt", out / "best.pt", out / "log.csv"
     if not resume and rank == 0 and last.exists():
         raise ValueError(f"{out} already holds a training run (last.pt): pass --resume to continue it")
 
-    ds = open_dataset(data)
+    ds = open_dataset(data)  # a bad dataset is refused before anything is made
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
     view = ds.split(split, size=tuple(cfg.size))
     train_idx, val_idx = _split_train_val(view, cfg.val_fraction)
     if cfg.limit is not None:
@@ -300,6 +300,11 @@ def export_weights(src: str | os.PathLike, dest: str | os.PathLike, *, note: str
     from hazebench import __version__
 
     state = load_checkpoint(src)
+    keys = ("format", "task", "train_config", "epoch", "model", "best", "dataset_fingerprint", "protocol")
+    missing = [k for k in keys if k not in state]
+    if missing:
+        raise ValueError(f"{src} is not a training checkpoint of `hazebench train` (no {', '.join(missing)}): only "
+                         "last.pt or best.pt of a training run can be exported")
     provenance = {
         "protocol": f"{state['protocol']['name']} v{state['protocol']['version']}",
         "dataset_fingerprint": state["dataset_fingerprint"],
@@ -310,8 +315,7 @@ def export_weights(src: str | os.PathLike, dest: str | os.PathLike, *, note: str
         "exported": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "note": note,
     }
-    slim = {k: state[k] for k in ("format", "task", "train_config", "epoch", "model", "best", "dataset_fingerprint",
-                                  "protocol")}
+    slim = {k: state[k] for k in keys}
     slim.update(optimizer={}, scheduler={}, scaler={}, history=[], provenance=provenance)
     _save(Path(dest), slim)
     return provenance

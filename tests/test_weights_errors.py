@@ -314,3 +314,23 @@ def test_a_factory_that_raises_names_the_model(failing_plugins):
     with pytest.raises(ModelError, match=r"^model 'joint' needs --weights"):
         load_model("joint")
 
+
+
+def test_exporting_a_checkpoint_that_is_no_training_run_is_one_line(tmp_path):
+    from hazebench.train import export_weights
+
+    path = _checkpoint(tmp_path / "bare.pt", JointTask("small").describe(), JointNet(SMALL))
+    with pytest.raises(ValueError, match=r"bare\.pt is not a training checkpoint of `hazebench train` \(no "
+                                         r"train_config, epoch, best, dataset_fingerprint, protocol\)"):
+        export_weights(path, tmp_path / "slim.pt")
+    assert not (tmp_path / "slim.pt").exists()
+
+
+def test_training_on_a_folder_that_is_no_dataset_makes_no_run_folder(tmp_path):
+    from hazebench.dataset import DatasetError
+    from hazebench.train import train
+
+    (tmp_path / "data").mkdir()
+    with pytest.raises(DatasetError, match=r"is not a complete hazebench dataset"):
+        train(JointTask("small"), tmp_path / "data", tmp_path / "run")
+    assert not (tmp_path / "run").exists()
