@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hazebench.inference import images_to_batch, load_for_inference, load_state_into, read_state_dict
+from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
 from hazebench.models import Model, ModelError, Prediction
 
 __all__ = ["ResNetEncoder", "RGBDepthNet", "RGBDepthTask", "RGBDepthModel", "load_resnet_weights", "MA_KARAMAN"]
@@ -184,12 +184,7 @@ class RGBDepthTask:
         """
         net = RGBDepthNet(self.encoder, self.decoder)
         if self.encoder_weights is not None:
-            state = read_state_dict(self.encoder_weights)
-            try:
-                load_resnet_weights(net.encoder, state)
-            except ValueError as exc:
-                raise ModelError(f"{self.encoder_weights} does not fit rgbdepth's {self.encoder} "
-                                 f"encoder: {exc}") from None
+            init_encoder(net.encoder, self.encoder_weights, load_resnet_weights, f"rgbdepth's {self.encoder} encoder")
         return net
 
     def loss(self, model, batch) -> dict[str, torch.Tensor]:

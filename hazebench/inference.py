@@ -197,6 +197,24 @@ def read_state_dict(path: str | os.PathLike, what: str = "weights file") -> dict
     return dict(state)
 
 
+def init_encoder(encoder, path: str | os.PathLike, load, what: str) -> None:
+    """Initialise ``encoder`` from the pretrained weights file ``path`` with ``load(encoder,
+    state_dict)`` (a network's own name mapping, which raises ``ValueError`` for tensors that
+    are missing or of other shapes); ``what`` names the encoder in the error.
+
+    Raises
+    ------
+    FileNotFoundError, ModelError
+        A file :func:`read_state_dict` refuses, or weights that do not fit (naming the file and
+        ``what``).
+    """
+    state = read_state_dict(path)
+    try:
+        load(encoder, state)
+    except ValueError as exc:
+        raise ModelError(f"{path} does not fit {what}: {exc}") from None
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """A checkpoint written by :func:`hazebench.train.train`, loaded with ``weights_only=True``
     (:func:`read_torch_file`).

@@ -16,7 +16,7 @@ import torch
 
 from hazebench.baselines.joint.losses import LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
-from hazebench.inference import images_to_batch, load_for_inference, load_state_into, read_state_dict
+from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
 from hazebench.models import Model, ModelError, Prediction
 
 __all__ = ["JointTask", "JointModel", "VARIANTS"]
@@ -58,12 +58,8 @@ class JointTask:
         """
         net = JointNet(self.cfg)
         if self.encoder_weights is not None:
-            state = read_state_dict(self.encoder_weights)
-            try:
-                load_densenet_weights(net.encoder, state)
-            except ValueError as exc:
-                raise ModelError(f"{self.encoder_weights} does not fit the {self.variant} joint network's "
-                                 f"DenseNet encoder: {exc}") from None
+            init_encoder(net.encoder, self.encoder_weights, load_densenet_weights,
+                         f"the {self.variant} joint network's DenseNet encoder")
         return net
 
     def loss(self, model, batch):
