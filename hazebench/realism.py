@@ -39,7 +39,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazebench import physics
+from hazebench import _io, physics
 from hazebench.dataset import resize_unit
 from hazebench.metrics.image import ssim
 
@@ -207,25 +207,17 @@ def _depth_scale(name: str) -> float:
     raise ValueError(f"{name}: no depth unit in the file name (one of {[t for t, _ in _DEPTH_UNITS]})")
 
 
-def _load(path: Path, flags: int) -> np.ndarray:
-    """A ``.npy`` array, or an image read by OpenCV with ``flags`` (BGR for colour)."""
-    if path.suffix == ".npy":
-        return np.load(path, allow_pickle=False)
-    img = cv2.imread(str(path), flags)
-    if img is None:
-        raise ValueError(f"{path}: not a readable image")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if flags == cv2.IMREAD_COLOR else img
-
-
 def _read_rgb(path: Path) -> np.ndarray:
-    rgb = _load(path, cv2.IMREAD_COLOR)
+    """A reference frame's colour image (``.npy`` H x W x 3 uint8, or a photo read by
+    :func:`hazebench._io.read_rgb`)."""
+    rgb = np.load(path, allow_pickle=False) if path.suffix == ".npy" else _io.read_rgb(path)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"{path}: expected an H x W x 3 uint8 image, got {rgb.shape} {rgb.dtype}")
     return rgb
 
 
 def _read_depth(path: Path) -> np.ndarray:
-    raw = _load(path, cv2.IMREAD_UNCHANGED)
+    raw = np.load(path, allow_pickle=False) if path.suffix == ".npy" else _io.read_image(path)
     return (raw.astype(np.float64) / _depth_scale(path.name)).astype(np.float32)
 
 
