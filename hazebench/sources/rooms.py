@@ -16,7 +16,7 @@ each pixel's ray meets, as Kinect depth is, so it is exact: the renderer casts r
 (vectorised numpy), it does not rasterise; the blur and noise touch the colours only.
 
 Frame ``i`` is a pure function of ``(seed, i)``. Rendering one 640 x 480 frame on one core
-costs 1.5-2 times one 512 x 512 colour SSIM: 45-67 ms on our shared 2-core machines,
+costs 1.25-1.5 times one 512 x 512 colour SSIM: 40-58 ms on our shared 2-core machines,
 whose speed drifts with their load (``benchmarks/rooms.py`` prints both). Shading runs in
 bands of rows that stay in the cache; whole-frame scratch maps are kept between frames.
 :data:`RENDERER_VERSION` changes whenever the pictures would; ``tests/test_sources.py`` pins
@@ -321,6 +321,12 @@ _WALL_PAINTS = np.array([
     [0.72, 0.58, 0.28], [0.70, 0.50, 0.38], [0.16, 0.22, 0.32], [0.42, 0.18, 0.12], [0.80, 0.80, 0.80],
 ])
 _WOODS = np.array([[0.10, 0.05, 0.025], [0.40, 0.24, 0.11], [0.60, 0.46, 0.30], [0.22, 0.11, 0.05]])
+# the palettes :meth:`_Builder.colour` draws from, as lists of (r, g, b) lists (what ``tolist`` gives)
+_WOOD_RGB, _VIVID_RGB, _PAINT_RGB = _WOODS.tolist(), _VIVID.tolist(), _WALL_PAINTS.tolist()
+_POT_RGB = [[0.45, 0.18, 0.08], [0.05, 0.05, 0.05], [0.7, 0.7, 0.68]]
+_CHAIR_RGB = np.concatenate([_WOODS, _VIVID[[0, 1, 4, 10]]]).tolist()
+_SKIRTING_RGB = [[0.75, 0.75, 0.72], [0.05, 0.04, 0.03], [0.3, 0.2, 0.1]]
+_FLOOR_RGB = [[0.5, 0.48, 0.44], [0.3, 0.28, 0.25], [0.15, 0.15, 0.18], [0.45, 0.3, 0.2], [0.2, 0.25, 0.4]]
 
 
 class _Builder:
@@ -329,16 +335,24 @@ class _Builder:
 
     def __init__(self, rng: np.random.Generator, room: list[float]):
         self.rng, self.room = rng, room
+        self._room_hi = [r - 1e-3 for r in room]
         self.boxes: list[tuple[list[float], list[float]]] = []
         self.materials: list[Material] = []
         self.casters: list[int] = []
         self.fronts: dict[int, tuple[int, Material]] = {}  # box -> (axis, material of its face on that axis)
 
     def add(self, lo, hi, material: Material, casts: bool = True, front: tuple[int, Material] | None = None) -> None:
-        lo = [max(0.0, min(a, b)) for a, b in zip(lo, hi)]
-        hi = [min(r - 1e-3, max(a, b)) for a, b, r in zip(lo, hi, self.room)]
-        if any(high - low <= 1e-3 for low, high in zip(lo, hi)):
+        # lo = max(0.0, min(lo, hi)), hi = min(room - 1e-3, max(new lo, hi)) per axis, written
+        # out: the builtins' picks (min(a, b) is b only where b < a, max(a, b) b only where b > a)
+        (a0, a1, a2), (b0, b1, b2) = lo, hi
+        r0, r1, r2 = self._room_hi
+        m0, m1, m2 = (b0 if b0 < a0 else a0), (b1 if b1 < a1 else a1), (b2 if b2 < a2 else a2)
+        l0, l1, l2 = (m0 if m0 > 0.0 else 0.0), (m1 if m1 > 0.0 else 0.0), (m2 if m2 > 0.0 else 0.0)
+        m0, m1, m2 = (b0 if b0 > l0 else l0), (b1 if b1 > l1 else l1), (b2 if b2 > l2 else l2)
+        h0, h1, h2 = (m0 if m0 < r0 else r0), (m1 if m1 < r1 else r1), (m2 if m2 < r2 else r2)
+        if h0 - l0 <= 1e-3 or h1 - l1 <= 1e-3 or h2 - l2 <= 1e-3:
             return
+        lo, hi = [l0, l1, l2], [h0, h1, h2]
         if casts:
             self.casters.append(len(self.boxes))
         if front is not None:
@@ -360,16 +374,22 @@ class _Builder:
         else:  # right: x = W
             self.add([W - z1, y0, start + x0], [W - z0, y1, start + x1], material, casts, face)
 
-    def colour(self, palette: np.ndarray, jitter: float = 0.15) -> tuple[float, float, float]:
-        c = palette[self.rng.integers(len(palette))].tolist()
+    def colour(self, palette: list[list[float]], jitter: float = 0.15) -> tuple[float, float, float]:
+        c0, c1, c2 = palette[self.rng.integers(len(palette))]
         f = self.rng.uniform(1 - jitter, 1 + jitter)
-        return tuple(min(0.95, max(0.005, v * f)) for v in c)
+        c0, c1, c2 = c0 * f, c1 * f, c2 * f  # then min(0.95, max(0.005, c)), written out
+        c0, c1, c2 = (c0 if c0 > 0.005 else 0.005), (c1 if c1 > 0.005 else 0.005), (c2 if c2 > 0.005 else 0.005)
+        return (c0 if c0 < 0.95 else 0.95), (c1 if c1 < 0.95 else 0.95), (c2 if c2 < 0.95 else 0.95)
 
     def mat(self, texture: str, tint, scale: float = 1.0, **kw) -> Material:
         """A material with a random offset, ``scale`` texture tiles per metre."""
-        tpm = kw.pop("texels_per_metre", (256.0 * scale, 256.0 * scale))
-        off = kw.pop("offset", tuple(float(x) for x in self.rng.uniform(0, _TEX, 2)))
-        return Material(texture, tuple(float(v) for v in tint), tpm, off, **kw)
+        tpm = (256.0 * scale, 256.0 * scale)
+        off = tuple(self.rng.uniform(0, _TEX, 2).tolist())  # drawn even where ``offset`` is given
+        if kw:
+            tpm = kw.pop("texels_per_metre", tpm)
+            off = kw.pop("offset", off)
+        t0, t1, t2 = tint
+        return Material(texture, (float(t0), float(t1), float(t2)), tpm, off, **kw)
 
     def decal(self, wall: str, start: float, width: float, y0: float, height: float, texture: str, tint,
               emission: float = 0.0, thickness: float = 0.01) -> None:
@@ -405,7 +425,7 @@ def _furnish_wall(b: _Builder, wall: str, begin: float, end: float, kinds: list[
 def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
     """One piece of furniture of ``kind`` against ``wall`` from ``x``; returns its depth."""
     rng = b.rng
-    wood = b.mat("wood", b.colour(_WOODS, 0.2), rng.uniform(0.8, 1.6))
+    wood = b.mat("wood", b.colour(_WOOD_RGB, 0.2), rng.uniform(0.8, 1.6))
     if kind == "gap":
         return 0.0
     if kind == "shelf":
@@ -417,7 +437,7 @@ def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
         return d
     if kind == "cabinet":
         h, d = rng.uniform(0.5, 1.1), rng.uniform(0.4, 0.6)
-        tint = b.colour(_WOODS, 0.2) if rng.random() < 0.6 else b.colour(_VIVID, 0.1)
+        tint = b.colour(_WOOD_RGB, 0.2) if rng.random() < 0.6 else b.colour(_VIVID_RGB, 0.1)
         b.local(wall, x, [0, 0, 0], [width, h, d], b.mat("cabinet", tint, rng.uniform(0.9, 1.3)))
         _clutter(b, wall, x, width, h, d)
         if rng.random() < 0.3:
@@ -425,7 +445,7 @@ def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
         return d
     if kind == "tv":
         h, d = rng.uniform(0.4, 0.6), 0.45
-        b.local(wall, x, [0, 0, 0], [width, h, d], b.mat("cabinet", b.colour(_WOODS, 0.2)))
+        b.local(wall, x, [0, 0, 0], [width, h, d], b.mat("cabinet", b.colour(_WOOD_RGB, 0.2)))
         _monitor(b, wall, x + 0.1, h, width - 0.2, 0.1)
         return d
     if kind == "desk":
@@ -437,12 +457,13 @@ def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
         return d + 0.6
     if kind == "sofa":
         d = rng.uniform(0.8, 0.95)
-        fabric = b.mat(["stripes", "checks", "carpet"][int(rng.integers(3))], b.colour(_VIVID, 0.2), rng.uniform(2, 4))
+        fabric = b.mat(["stripes", "checks", "carpet"][int(rng.integers(3))], b.colour(_VIVID_RGB, 0.2),
+                       rng.uniform(2, 4))
         b.local(wall, x, [0, 0, 0], [width, 0.42, d], fabric)
         b.local(wall, x, [0, 0.42, 0], [width, 0.85, 0.22], fabric)
         for side in (0.0, width - 0.18):
             b.local(wall, x, [side, 0.42, 0.22], [side + 0.18, 0.62, d], fabric)
-        cushion = b.mat("stripes", b.colour(_VIVID, 0.2), rng.uniform(3, 6))
+        cushion = b.mat("stripes", b.colour(_VIVID_RGB, 0.2), rng.uniform(3, 6))
         for _ in range(int(rng.integers(1, 4))):
             c = rng.uniform(0.2, width - 0.6)
             b.local(wall, x, [c, 0.42, 0.22], [c + 0.4, 0.8, 0.36], cushion)
@@ -450,15 +471,15 @@ def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
     if kind == "bed":
         length = rng.uniform(1.9, 2.1)
         b.local(wall, x, [0, 0, 0], [width, 0.35, length], wood)
-        duvet = b.mat(["checks", "stripes"][int(rng.integers(2))], b.colour(_VIVID, 0.2), rng.uniform(1.5, 3))
+        duvet = b.mat(["checks", "stripes"][int(rng.integers(2))], b.colour(_VIVID_RGB, 0.2), rng.uniform(1.5, 3))
         b.local(wall, x, [0.02, 0.35, 0.3], [width - 0.02, 0.58, length + 0.03], duvet)
         b.local(wall, x, [0, 0, 0], [width, 1.0, 0.06], wood)  # headboard
-        pillow = b.mat("plain", b.colour(_VIVID, 0.1))
+        pillow = b.mat("plain", b.colour(_VIVID_RGB, 0.1))
         for p in (0.1, width / 2 + 0.05):
             b.local(wall, x, [p, 0.35, 0.08], [p + width / 2 - 0.15, 0.5, 0.45], pillow)
         return length
     if kind == "plant":
-        pot = b.mat("plain", b.colour(np.array([[0.45, 0.18, 0.08], [0.05, 0.05, 0.05], [0.7, 0.7, 0.68]]), 0.1))
+        pot = b.mat("plain", b.colour(_POT_RGB, 0.1))
         s = width
         b.local(wall, x, [0.05, 0, 0.05], [s - 0.05, 0.35, s - 0.05], pot)
         b.local(wall, x, [0, 0.35, 0], [s, 0.35 + rng.uniform(0.4, 1.2), s],
@@ -466,7 +487,7 @@ def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
         return s
     if kind == "bin":
         b.local(wall, x, [0, 0, 0.05], [width, rng.uniform(0.3, 0.5), 0.05 + width],
-                b.mat("plain", b.colour(_VIVID, 0.1)))
+                b.mat("plain", b.colour(_VIVID_RGB, 0.1)))
         return width
     raise AssertionError(kind)
 
@@ -489,7 +510,7 @@ def _clutter(b: _Builder, wall: str, x: float, width: float, y: float, depth: fl
         w, d, h = rng.uniform(0.06, 0.35), rng.uniform(0.06, 0.3), rng.uniform(0.04, 0.35)
         x0, z0 = rng.uniform(0, max(0.01, width - w)), rng.uniform(0.02, max(0.03, depth - d))
         tex = ["plain", "books", "stripes", "plain"][int(rng.integers(4))]
-        b.local(wall, x, [x0, y, z0], [x0 + w, y + h, z0 + d], b.mat(tex, b.colour(_VIVID, 0.2), rng.uniform(1, 4)),
+        b.local(wall, x, [x0, y, z0], [x0 + w, y + h, z0 + d], b.mat(tex, b.colour(_VIVID_RGB, 0.2), rng.uniform(1, 4)),
                 casts=h > 0.15)
 
 
@@ -504,7 +525,7 @@ def _table(b: _Builder, wall: str, x: float, width: float, h: float, d: float, t
 def _chair(b: _Builder, wall: str, x: float, z: float, facing_wall: bool = True) -> None:
     rng = b.rng
     m = b.mat(["wood", "plain", "stripes"][int(rng.integers(3))],
-              b.colour(np.concatenate([_WOODS, _VIVID[[0, 1, 4, 10]]]), 0.2), rng.uniform(1.5, 3))
+              b.colour(_CHAIR_RGB, 0.2), rng.uniform(1.5, 3))
     s, h, leg = 0.46, 0.46, 0.035
     b.local(wall, x, [0, h - 0.05, z], [s, h, z + s], m)
     for lx in (0, s - leg):
@@ -557,10 +578,10 @@ def room_scene(seed: int, index: int) -> RoomScene:
             if kind == "window":
                 b.decal(wall, x0, w, y0, h, "window", (1, 1, 1), emission=float(rng.uniform(1.5, 4.0)))
             elif kind == "door":
-                b.decal(wall, x0, w, y0, h, "door", b.colour(_WOODS, 0.2), thickness=0.03)
+                b.decal(wall, x0, w, y0, h, "door", b.colour(_WOOD_RGB, 0.2), thickness=0.03)
             else:
                 b.decal(wall, x0, w, y0, h, str(kind), (1, 1, 1))
-    skirting = b.mat("plain", b.colour(np.array([[0.75, 0.75, 0.72], [0.05, 0.04, 0.03], [0.3, 0.2, 0.1]]), 0.05))
+    skirting = b.mat("plain", b.colour(_SKIRTING_RGB, 0.05))
     for x0 in np.arange(0.0, W, 1.0):  # along the far wall, in pieces: a long box's screen rectangle is large
         b.local("far", float(x0), [0, 0, 0], [min(1.0, W - x0), 0.08, 0.015], skirting, casts=False)
 
@@ -573,10 +594,10 @@ def room_scene(seed: int, index: int) -> RoomScene:
         tz = rng.uniform(z_lo + 0.3, max(z_lo + 0.3, z_hi - td - 0.3))
         th = rng.uniform(0.45, 0.78)
         if rng.random() < 0.5:
-            rug = b.mat(["checks", "stripes", "carpet"][int(rng.integers(3))], b.colour(_VIVID, 0.2),
+            rug = b.mat(["checks", "stripes", "carpet"][int(rng.integers(3))], b.colour(_VIVID_RGB, 0.2),
                         rng.uniform(1, 2.5))
             b.add([tx - 0.5, 0.0, tz - 0.5], [tx + tw + 0.5, 0.01, tz + td + 0.5], rug, casts=False)
-        top = b.mat("wood", b.colour(_WOODS, 0.2), rng.uniform(0.8, 1.5))
+        top = b.mat("wood", b.colour(_WOOD_RGB, 0.2), rng.uniform(0.8, 1.5))
         b.add([tx, th - 0.04, tz], [tx + tw, th, tz + td], top)
         for lx in (tx + 0.03, tx + tw - 0.08):
             for lz in (tz + 0.03, tz + td - 0.08):
@@ -584,7 +605,7 @@ def room_scene(seed: int, index: int) -> RoomScene:
         for _ in range(int(rng.integers(1, 6))):
             w, d, h = rng.uniform(0.06, 0.3), rng.uniform(0.06, 0.3), rng.uniform(0.03, 0.3)
             ox, oz = rng.uniform(tx, tx + tw - w), rng.uniform(tz, tz + td - d)
-            b.add([ox, th, oz], [ox + w, th + h, oz + d], b.mat("plain", b.colour(_VIVID, 0.2)), casts=h > 0.15)
+            b.add([ox, th, oz], [ox + w, th + h, oz + d], b.mat("plain", b.colour(_VIVID_RGB, 0.2)), casts=h > 0.15)
         if th > 0.6:
             for cz in (tz - 0.35, tz + td - 0.1):
                 if rng.random() < 0.7:
@@ -603,22 +624,27 @@ def room_scene(seed: int, index: int) -> RoomScene:
               Material("plain", (1.0, 0.9, 0.7), emission=float(rng.uniform(1.5, 3.0))), casts=False)
 
     # keep the camera out of (and not glued to) any box
+    c0, c1, c2 = cam
     keep = [k for k, (lo, hi) in enumerate(b.boxes)
-            if not all(low - 0.35 < c < high + 0.35 for low, c, high in zip(lo, cam, hi))]
+            if not (lo[0] - 0.35 < c0 < hi[0] + 0.35 and lo[1] - 0.35 < c1 < hi[1] + 0.35
+                    and lo[2] - 0.35 < c2 < hi[2] + 0.35)]
     keep = keep[:_MAX_BOXES]
     boxes = tuple((tuple(b.boxes[k][0]), tuple(b.boxes[k][1])) for k in keep)
     # only boxes of some size cast shadows (small clutter's would be a few pixels at most)
-    cast = {k for k in b.casters if math.prod(high - low for low, high in zip(*b.boxes[k])) > 0.02}
+    cast = set()
+    for k in b.casters:
+        lo, hi = b.boxes[k]
+        if (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2]) > 0.02:  # math.prod's order
+            cast.add(k)
     casters = tuple(i for i, k in enumerate(keep) if k in cast)
     front_of = [(i, b.fronts[k]) for i, k in enumerate(keep) if k in b.fronts]
     fronts = tuple((i, axis, 6 + len(keep) + j) for j, (i, (axis, _)) in enumerate(front_of))
 
     # room surfaces: walls (an accent wall now and then), floor, ceiling
-    paint = b.colour(_WALL_PAINTS, 0.1)
-    accent = b.colour(_WALL_PAINTS, 0.1) if rng.random() < 0.35 else paint
+    paint = b.colour(_PAINT_RGB, 0.1)
+    accent = b.colour(_PAINT_RGB, 0.1) if rng.random() < 0.35 else paint
     floor_kind = rng.choice(["planks", "tiles", "carpet"], p=[0.5, 0.25, 0.25])
-    floor_tint = b.colour(_WOODS, 0.2) if floor_kind == "planks" else b.colour(
-        np.array([[0.5, 0.48, 0.44], [0.3, 0.28, 0.25], [0.15, 0.15, 0.18], [0.45, 0.3, 0.2], [0.2, 0.25, 0.4]]), 0.15)
+    floor_tint = b.colour(_WOOD_RGB, 0.2) if floor_kind == "planks" else b.colour(_FLOOR_RGB, 0.15)
     floor_scale = {"planks": 1.0, "tiles": rng.uniform(0.4, 1.0), "carpet": rng.uniform(2.0, 4.0)}[str(floor_kind)]
     ceiling = b.mat("paint", (0.8, 0.8, 0.78), 0.5)
     room_mats = (b.mat("paint", paint, 0.6), b.mat("paint", paint, 0.6),
@@ -654,39 +680,50 @@ def _chair_world(b: _Builder, x: float, z: float, facing_far: bool) -> None:
 _BAND = 48  # rows shaded at a time: a band's float32 maps (120 kB each) stay in the L2 cache
 
 
+# corner i of a box takes hi on the axes of its bits 4, 2, 1; the 12 edges join corners differing in one bit
+_CORNER_BITS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], bool)
+_EDGES = np.array([(i, i ^ bit) for i in range(8) for bit in (1, 2, 4) if i < i ^ bit])
+
+
+def _corners(boxes) -> np.ndarray:
+    """(n, 8, 3) float64: the boxes' corners, corner i taking hi on the axes of its bits 4, 2, 1."""
+    lo_hi = np.array(boxes, np.float64).reshape(-1, 2, 3)
+    return np.where(_CORNER_BITS, lo_hi[:, 1:2, :], lo_hi[:, 0:1, :])
+
+
 def _screen_windows(boxes, cam, rot, size) -> list[tuple[int, int, int, int]]:
     """The rows and columns of the screen each box can cover: the bounding rectangle of the
     projection of the part of the box in front of the camera's near plane (z = 0.05 m), whose
     vertices are the box's corners in front and the crossings of its edges with that plane;
-    (0, 0, 0, 0) for a box wholly behind. Plain Python: a few dozen boxes of 8 corners."""
+    (0, 0, 0, 0) for a box wholly behind. All boxes at once, in float64, each value by the
+    same operations as one box and one corner at a time would take."""
+    if not boxes:
+        return []
     h, w = size
     fx, fy, cx, cy = camera_intrinsics(size)
     r = rot.tolist()
     near = 0.05
-    windows = []
-    for lo, hi in boxes:
-        pts = []
-        for i in range(8):
-            x = (hi if i & 4 else lo)[0] - cam[0]
-            y = (hi if i & 2 else lo)[1] - cam[1]
-            z = (hi if i & 1 else lo)[2] - cam[2]
-            pts.append([x * r[0][a] + y * r[1][a] + z * r[2][a] for a in range(3)])  # camera coordinates
-        front = [p for p in pts if p[2] >= near]
-        if len(front) < 8:  # the 12 edges join corners whose indices differ in one bit
-            for i in range(8):
-                for bit in (1, 2, 4):
-                    j = i ^ bit
-                    if i < j and (pts[i][2] - near) * (pts[j][2] - near) < 0:
-                        f = (near - pts[i][2]) / (pts[j][2] - pts[i][2])
-                        front.append([pts[i][a] + f * (pts[j][a] - pts[i][a]) for a in range(3)])
-        if not front:
-            windows.append((0, 0, 0, 0))
-            continue
-        px = [p[0] / p[2] * fx + cx for p in front]
-        py = [p[1] / p[2] * fy + cy for p in front]
-        windows.append((min(h, max(0, math.floor(min(py)) - 1)), min(h, max(0, math.ceil(max(py)) + 2)),
-                        min(w, max(0, math.floor(min(px)) - 1)), min(w, max(0, math.ceil(max(px)) + 2))))
-    return windows
+    rel = _corners(boxes) - np.array(cam, np.float64)
+    x, y, z = rel[..., 0], rel[..., 1], rel[..., 2]
+    pts = np.stack([x * r[0][a] + y * r[1][a] + z * r[2][a] for a in range(3)], axis=-1)  # camera coordinates
+    front = pts[..., 2] >= near
+    pi, pj = pts[:, _EDGES[:, 0]], pts[:, _EDGES[:, 1]]
+    zi, zj = pi[..., 2], pj[..., 2]
+    crosses = (zi - near) * (zj - near) < 0  # the edge's ends lie either side of the plane
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = (near - zi) / (zj - zi)
+        cand = np.concatenate([pts, pi + f[..., None] * (pj - pi)], axis=1)
+        valid = np.concatenate([front, crosses], axis=1)
+        px = cand[..., 0] / cand[..., 2] * fx + cx
+        py = cand[..., 1] / cand[..., 2] * fy + cy
+        # rows floor(min y) - 1 to ceil(max y) + 2, columns likewise, within the screen
+        rect = np.stack([np.floor(np.where(valid, py, np.inf).min(axis=1)) - 1,
+                         np.ceil(np.where(valid, py, -np.inf).max(axis=1)) + 2,
+                         np.floor(np.where(valid, px, np.inf).min(axis=1)) - 1,
+                         np.ceil(np.where(valid, px, -np.inf).max(axis=1)) + 2], axis=1)
+    rect = np.clip(rect, 0, [h, h, w, w])
+    rect[~valid.any(axis=1)] = 0
+    return [tuple(win) for win in rect.astype(np.intp).tolist()]
 
 
 def _rays(rot: np.ndarray, size: tuple[int, int]):
@@ -726,19 +763,37 @@ def _render(seed: int, index: int, size: tuple[int, int], band_rows: int) -> tup
     d, inv = _directions(rays, ws["d"], ws["inv"])
     depth = np.empty((h, w), np.float32)
     windows = _screen_windows(scene.boxes, cam, rot, size)
-    surf, normal_axis = _cast(depth, d, inv, scene.room_size, cam, scene.boxes, windows,
-                              [_window_signs(rays, win) for win in windows], scene.fronts, ws)
+    bands = [(r0, min(h, r0 + band_rows), 0, w) for r0 in range(0, h, band_rows)]
+    surf, normal_axis = _cast(depth, d, inv, scene.room_size, cam, scene.boxes, windows, _window_signs(rays, windows),
+                              scene.fronts, ws, band_rows, _window_signs(rays, bands))
     if not np.isfinite(depth.max()):  # max is inf or NaN where any value is
         raise SourceError(f"rooms renderer produced an infinite depth (seed {seed}, frame {index})")
     tables = _tables(scene)
     direct, ambient = _light_maps(scene, depth, d, surf, normal_axis, tables, ws["vignette"], ws["light"])
     texels = _texture_atlas()
     linear = ws["linear"]  # planes: every later step is per value
+    glow_rows = _glow_rows(scene, tables, windows)
     for r0 in range(0, h, band_rows):
-        band = np.s_[r0: min(h, r0 + band_rows)]
+        r1 = min(h, r0 + band_rows)
+        band = np.s_[r0: r1]
         _shade(linear[:, band], depth[band], [da[band] for da in d], surf[band], normal_axis[band], direct[band],
-               ambient[band], scene, tables, texels)
+               ambient[band], scene, tables, texels, any(g0 < r1 and r0 < g1 for g0, g1 in glow_rows))
     return _camera_response(linear, scene, ws), depth
+
+
+def _glow_rows(scene: RoomScene, tables: _Tables, windows) -> list[tuple[int, int]]:
+    """The rows each light source (a surface with emission) may cover: its box's screen
+    rectangle's; all rows for a room plane."""
+    n_boxes = len(scene.boxes)
+    box_of = {sid: k for k, _, sid in scene.fronts}
+    rows = []
+    for sid in np.flatnonzero(tables.emission > 0).tolist():
+        if sid < 6:
+            return [(0, 1 << 30)]
+        r0, r1, c0, c1 = windows[sid - 6 if sid < 6 + n_boxes else box_of[sid]]
+        if r0 < r1 and c0 < c1:
+            rows.append((r0, r1))
+    return rows
 
 
 class _Workspaces(threading.local):
@@ -774,21 +829,27 @@ def _workspace(size: tuple[int, int]) -> dict[str, Any]:
     return _workspaces.by_size[size]
 
 
-def _window_signs(rays, window) -> tuple[int, int, int]:
-    """Per axis, the sign every ray direction in the screen rectangle ``window`` has (+1, -1),
-    or 0 where they may differ. From the 1-d terms of :func:`_rays`, which are monotonic in
-    the column and the row (a rotation's coefficient times an increasing coordinate), so their
-    bounds over the rectangle are at its edges; with a margin far above float32 rounding, and
-    above the 1e-7 that :func:`_directions` puts in for directions near 0."""
-    r0, r1, c0, c1 = window
-    if r0 >= r1 or c0 >= c1:
-        return (0, 0, 0)
+def _window_signs(rays, windows) -> list[tuple[int, int, int]]:
+    """Per screen rectangle of ``windows`` and per axis, the sign every ray direction in it
+    has (+1, -1), or 0 where they may differ. From the 1-d terms of :func:`_rays`, which are
+    monotonic in the column and the row (a rotation's coefficient times an increasing
+    coordinate), so their bounds over the rectangle are at its edges; with a margin far above
+    float32 rounding, and above the 1e-7 that :func:`_directions` puts in for directions
+    near 0. All rectangles at once, in float64."""
+    if not windows:
+        return []
+    win = np.array(windows, np.intp).reshape(-1, 4)
+    empty = (win[:, 0] >= win[:, 1]) | (win[:, 2] >= win[:, 3])
+    r0, r1, c0, c1 = (np.where(empty, 0, win[:, i]) for i in range(4))
+    r1, c1 = np.where(empty, 1, r1), np.where(empty, 1, c1)
     signs = []
     for ru, rv, rc, _ in rays:
-        u0, u1, v0, v1 = float(ru[c0]), float(ru[c1 - 1]), float(rv[r0]), float(rv[r1 - 1])
-        low, high = min(u0, u1) + min(v0, v1) + float(rc), max(u0, u1) + max(v0, v1) + float(rc)
-        signs.append(1 if low > 1e-5 else -1 if high < -1e-5 else 0)
-    return tuple(signs)
+        u0, u1 = ru[c0].astype(np.float64), ru[c1 - 1].astype(np.float64)
+        v0, v1 = rv[r0].astype(np.float64), rv[r1 - 1].astype(np.float64)
+        low = np.minimum(u0, u1) + np.minimum(v0, v1) + float(rc)
+        high = np.maximum(u0, u1) + np.maximum(v0, v1) + float(rc)
+        signs.append(np.where(empty, 0, np.where(low > 1e-5, 1, np.where(high < -1e-5, -1, 0))))
+    return list(zip(*(a.tolist() for a in signs)))
 
 
 def _directions(rays, out_d=None, out_inv=None):
@@ -798,16 +859,22 @@ def _directions(rays, out_d=None, out_inv=None):
     for a, (ru, rv, rc, (ru_min, ru_max)) in enumerate(rays):
         da = np.add(ru[None, :], rv[:, None], out=None if out_d is None else out_d[a])
         da += rc
-        # keep rays off 1 / 0; skipped where the rays all point well away from 0 on this axis
-        # (bounds from the 1-d terms, with a margin far above float32 rounding)
-        low, high = ru_min + float(rv.min()) + float(rc), ru_max + float(rv.max()) + float(rc)
-        if low < 1e-5 and high > -1e-5:
-            np.copyto(da, np.float32(1e-7), where=np.abs(da) < 1e-7)
+        # keep rays off 1 / 0, only in the rectangle of rows and columns where a direction may
+        # be near 0 on this axis: bounds from the 1-d terms, with a margin far above float32
+        # rounding (a row's values lie between its 1-d term plus the column term's extremes,
+        # a column's likewise)
+        rc64, rv64, ru64 = float(rc), rv.astype(np.float64), ru.astype(np.float64)
+        rows = np.flatnonzero((rv64 + (ru_min + rc64) < 1e-5) & (rv64 + (ru_max + rc64) > -1e-5))
+        cols = np.flatnonzero((ru64 + (float(rv.min()) + rc64) < 1e-5) & (ru64 + (float(rv.max()) + rc64) > -1e-5))
+        if len(rows) and len(cols):
+            part = da[rows[0]: rows[-1] + 1, cols[0]: cols[-1] + 1]
+            np.copyto(part, np.float32(1e-7), where=np.abs(part) < 1e-7)
         d.append(da)
     return d, [np.divide(np.float32(1.0), da, out=None if out_inv is None else out_inv[a]) for a, da in enumerate(d)]
 
 
-def _cast(t_out, d, inv, room_hi, cam, boxes, windows, signs, fronts, ws):
+def _cast(t_out, d, inv, room_hi, cam, boxes, windows, signs, fronts, ws, band_rows: int = _BAND,
+          band_signs=None):
     """First hits of the rays: writes the z-depth into ``t_out``; returns the surface id (0-5
     room planes: x lo/hi walls, floor, ceiling, z lo/hi walls; 6 + k box k; then the boxes'
     front faces, ``fronts`` as in :class:`RoomScene`) and the hit plane's normal axis, as
@@ -816,44 +883,82 @@ def _cast(t_out, d, inv, room_hi, cam, boxes, windows, signs, fronts, ws):
     ``windows`` are the boxes' screen rectangles, ``signs`` the signs of the rays' directions
     there (:func:`_window_signs`): where a sign is known, the slab's near plane along that axis
     is known too, and the two products need no min and max (a product with a positive number
-    keeps the order of its operands even after rounding, so the values are the same)."""
+    keeps the order of its operands even after rounding, so the values are the same).
+    ``band_signs`` are those signs for the bands of ``band_rows`` rows that the room's planes
+    are worked out in (None: unknown)."""
     planes, f32, u8, b8 = ws["planes"], ws["f32"], ws["u8"], ws["bool"]
+    h = t_out.shape[0]
+    normal_axis, surf = u8[0], u8[1]
+    t = t_out
     # Room: the ray starts inside, so it leaves through the nearest of the three far planes;
     # along each axis that is the plane ahead (the positive one of the two plane distances).
-    for a in range(3):
-        np.multiply(inv[a], np.float32(room_hi[a] - cam[a]), out=planes[a])
-        np.multiply(inv[a], np.float32(-cam[a]), out=t_out)
-        np.maximum(planes[a], t_out, out=planes[a])
-    t = np.minimum(planes[0], planes[1], out=t_out)
-    np.minimum(t, planes[2], out=t)
-    on0, on1, ahead, other = (np.equal(planes[0], t, out=b8[0]), np.equal(planes[1], t, out=b8[1]),
-                              np.greater(d[2], 0, out=b8[2]), b8[3])
-    np.greater(on1, on0, out=on1)  # on1 and not on0 (bools: a > b is a and not b)
-    np.logical_or(on0, on1, out=other)
-    np.greater(ahead, other, out=ahead)  # the ray runs in +axis: the high wall of that axis
-    for on, a in ((on0, 0), (on1, 1)):
-        np.greater(d[a], 0, out=other)
-        other &= on
-        ahead |= other
-    normal_axis = u8[0]
-    normal_axis.fill(2)
-    normal_axis -= on1.view(np.uint8)
-    normal_axis -= on0.view(np.uint8)
-    normal_axis -= on0.view(np.uint8)
-    surf = np.add(normal_axis, normal_axis, out=u8[1])
-    surf += ahead.view(np.uint8)
+    # Band by band (the values do not depend on the bands), each band's maps still in the
+    # cache for the next step; where a band's rays all run one way along an axis (``band_signs``,
+    # as :func:`_window_signs`), the plane ahead is known: the product with the positive
+    # distance (the two products have opposite signs, so the max is that one, bit for bit).
+    hi_cam = [np.float32(room_hi[a] - cam[a]) for a in range(3)]
+    lo_cam = [np.float32(-cam[a]) for a in range(3)]
+    for k, r0 in enumerate(range(0, h, band_rows)):
+        band = np.s_[r0: min(h, r0 + band_rows)]
+        sign = (0, 0, 0) if band_signs is None else band_signs[k]
+        tb = t[band]
+        pl = [planes[a][band] for a in range(3)]
+        for a in range(3):
+            if sign[a]:
+                np.multiply(inv[a][band], hi_cam[a] if sign[a] > 0 else lo_cam[a], out=pl[a])
+            else:
+                np.multiply(inv[a][band], hi_cam[a], out=pl[a])
+                np.multiply(inv[a][band], lo_cam[a], out=tb)
+                np.maximum(pl[a], tb, out=pl[a])
+        np.minimum(pl[0], pl[1], out=tb)
+        np.minimum(tb, pl[2], out=tb)
+        on0, on1, other = b8[0][band], b8[1][band], b8[3][band]
+        np.equal(pl[0], tb, out=on0)
+        np.equal(pl[1], tb, out=on1)
+        np.greater(on1, on0, out=on1)  # on1 and not on0 (bools: a > b is a and not b)
+        np.logical_or(on0, on1, out=other)
+        ahead = b8[2][band]
+        if sign[2] > 0:  # d[2] > 0: ahead is "not other"
+            np.logical_not(other, out=ahead)
+        elif sign[2] < 0:
+            ahead.fill(False)
+        else:
+            np.greater(d[2][band], 0, out=ahead)
+            np.greater(ahead, other, out=ahead)  # the ray runs in +axis: the high wall of that axis
+        for on, a in ((on0, 0), (on1, 1)):
+            if sign[a] > 0:
+                ahead |= on
+            elif sign[a] == 0:
+                np.greater(d[a][band], 0, out=other)
+                other &= on
+                ahead |= other
+        na = normal_axis[band]
+        na.fill(2)
+        na -= on1.view(np.uint8)
+        na -= on0.view(np.uint8)
+        na -= on0.view(np.uint8)
+        sb = np.add(na, na, out=surf[band])
+        sb += ahead.view(np.uint8)
 
     # Boxes: slab test, only over the box's screen rectangle, in views of flat scratch buffers.
+    # The hit plane's axis is the last axis whose entry is later than the ones before it:
+    # max(2 later2, later1) as uint8 (later1, later2: the y and z entries are later); masked
+    # writes go through cv2.copyTo (a mask's nonzero bytes; several times numpy's where=).
     front_of = {k: (axis, sid) for k, axis, sid in fronts}
+    t_bits = t.view(np.uint32)
+    f0, f1, f2, f3, f4 = f32
+    u2, u3 = u8[2].reshape(-1), u8[3].reshape(-1)
+    b3, b4, b5 = b8[3].reshape(-1), b8[4].reshape(-1), b8[5].reshape(-1)
     for k, ((lo, hi), (r0, r1, c0, c1), sign) in enumerate(zip(boxes, windows, signs)):
         if r0 >= r1 or c0 >= c1:
             continue
         win = np.s_[r0:r1, c0:c1]
         shape = (r1 - r0, c1 - c0)
         n = shape[0] * shape[1]
-        tmin, tmax, t1, t2, near = (f32[i][:n].reshape(shape) for i in range(5))
-        axis, ids = (u8[i].reshape(-1)[:n].reshape(shape) for i in (2, 3))
-        later, hit = (b8[i].reshape(-1)[:n].reshape(shape) for i in (4, 5))
+        tmin, tmax, t1, t2, near = (f0[:n].reshape(shape), f1[:n].reshape(shape), f2[:n].reshape(shape),
+                                    f3[:n].reshape(shape), f4[:n].reshape(shape))
+        axis, ids = u2[:n].reshape(shape), u3[:n].reshape(shape)
+        later2, later, hit = b3[:n].reshape(shape), b4[:n].reshape(shape), b5[:n].reshape(shape)
         for a in range(3):
             ia = inv[a][win]
             lo_a, hi_a = np.float32(lo[a] - cam[a]), np.float32(hi[a] - cam[a])
@@ -867,27 +972,31 @@ def _cast(t_out, d, inv, room_hi, cam, boxes, windows, signs, fronts, ws):
                 np.minimum(t1, t2, out=entry)
                 np.maximum(t1, t2, out=leave)
             if a == 0:
-                axis.fill(0)
                 continue
             np.minimum(tmax, t1, out=tmax)
-            np.greater(near, tmin, out=later)
+            np.greater(near, tmin, out=later if a == 1 else later2)
             np.maximum(tmin, near, out=tmin)
-            np.copyto(axis, np.uint8(a), where=later)
+        np.add(later2.view(np.uint8), later2.view(np.uint8), out=axis)
+        np.maximum(axis, later.view(np.uint8), out=axis)
+        # a hit: tmin <= tmax, 0 < tmin < t. Where tmin <= tmax, tmin is not 0 (nor -0): the
+        # camera is at least 0.35 m off the box along some axis (:func:`room_scene`), and that
+        # axis's two slab distances have one sign, so tmin > 0 there or tmax < 0. So
+        # 0 < tmin < t is tmin < t compared as unsigned bit patterns (t > 0: a negative
+        # tmin's pattern is above any positive float's)
         np.less_equal(tmin, tmax, out=hit)
-        np.greater(tmin, 0, out=later)
+        np.less(tmin.view(np.uint32), t_bits[win], out=later)
         hit &= later
-        np.less(tmin, t[win], out=later)
-        hit &= later
-        np.copyto(t[win], tmin, where=hit)
-        np.copyto(normal_axis[win], axis, where=hit)
-        if k in front_of:
+        mask = hit.view(np.uint8)
+        cv2.copyTo(tmin, mask, t[win])
+        cv2.copyTo(axis, mask, normal_axis[win])
+        if k in front_of:  # ids: the front's id on its axis, else the box's
             f_axis, f_id = front_of[k]
             np.equal(axis, f_axis, out=later)
-            ids.fill(6 + k)
-            np.copyto(ids, np.uint8(f_id), where=later)
-            np.copyto(surf[win], ids, where=hit)
+            np.multiply(later.view(np.uint8), np.uint8(f_id - 6 - k), out=ids)
+            ids += np.uint8(6 + k)
         else:
-            np.copyto(surf[win], np.uint8(6 + k), where=hit)
+            ids.fill(6 + k)
+        cv2.copyTo(ids, mask, surf[win])
     return surf, normal_axis
 
 
@@ -968,6 +1077,7 @@ class _Tables:
     extent_v: np.ndarray
     emission: np.ndarray  # radiance of lights (0 elsewhere)
     face_light: list[np.ndarray]  # per normal axis: power max(0, n . (lamp - p)) of each surface's face
+    face_light_by_key: np.ndarray | None  # the same, indexed 3 surface + axis (uint8: up to 85 surfaces)
     albedo: list[np.ndarray]  # per channel: linear albedo times the light's colour / 255 (texels are 0..255)
 
 
@@ -985,13 +1095,15 @@ def _tables(scene: RoomScene) -> _Tables:
     # x, z; z walls: x, y); boxes get a far one, so only the room's own planes darken them
     extent_u, extent_v = np.full(256, 1e3, np.float32), np.full(256, 1e3, np.float32)
     extent_u[:6], extent_v[:6] = [D, D, W, W, W, W], [H, H, D, D, H, H]
+    face_light = _face_light(scene)
     return _Tables(
         tex_base=table([_T[m.texture] << (2 * _TEX_BITS) for m in mats], np.intp),
         tpm_u=table([m.texels_per_metre[0] for m in mats]), tpm_v=table([m.texels_per_metre[1] for m in mats]),
         off_u=table([m.offset[0] for m in mats]), off_v=table([m.offset[1] for m in mats]),
         extent_u=extent_u, extent_v=extent_v,
         emission=table([m.emission for m in mats]),
-        face_light=[np.ascontiguousarray(_face_light(scene)[a::3]) for a in range(3)],
+        face_light=[np.ascontiguousarray(face_light[a::3]) for a in range(3)],
+        face_light_by_key=np.ascontiguousarray(face_light[:256]) if 3 * n <= 256 else None,
         albedo=[table([m.tint[c] * (1.0 if m.emission > 0 else scene.light_colour[c]) / 255.0 for m in mats])
                 for c in range(3)],
     )
@@ -1022,9 +1134,11 @@ def _face_light(scene: RoomScene) -> np.ndarray:
     return out
 
 
-def _shade(out, depth, d, surf, normal_axis, direct, ambient, scene: RoomScene, tables: _Tables, texels):
+def _shade(out, depth, d, surf, normal_axis, direct, ambient, scene: RoomScene, tables: _Tables, texels,
+           glow: bool = True):
     """Linear RGB radiance of a band's hits into ``out`` (3, rows, W), given the band's lamp
-    light but for each face's constant and its indirect light (:func:`_light_maps`)."""
+    light but for each face's constant and its indirect light (:func:`_light_maps`); ``glow``:
+    whether the band may show a light source (a surface with emission)."""
     n_rows, w = depth.shape
     cam = scene.camera
     on0 = normal_axis == 0
@@ -1037,9 +1151,9 @@ def _shade(out, depth, d, surf, normal_axis, direct, ambient, scene: RoomScene, 
     # texture coordinates: the two world axes that lie in the hit surface's plane, scaled and
     # shifted per surface
     first = p[0]
-    np.copyto(first, p[2], where=on0)
+    cv2.copyTo(p[2], on0.view(np.uint8), first)  # numpy's copyto(where=), several times faster
     second = p[1]
-    np.copyto(second, p[2], where=on1)
+    cv2.copyTo(p[2], on1.view(np.uint8), second)
     first *= cv2.LUT(surf, tables.tpm_u)
     first += cv2.LUT(surf, tables.off_u)
     second *= cv2.LUT(surf, tables.tpm_v)
@@ -1051,19 +1165,27 @@ def _shade(out, depth, d, surf, normal_axis, direct, ambient, scene: RoomScene, 
     jv <<= _TEX_BITS
     jv |= ju
     jv |= cv2.LUT(surf, tables.tex_base)
-    texel = cv2.split(np.take(texels, jv).view(np.uint8).reshape(n_rows, w, 4))
+    # (the indices are in range: "clip" only spares numpy's checks)
+    texel = cv2.split(np.take(texels, jv, mode="clip").view(np.uint8).reshape(n_rows, w, 4))
 
-    # the lamp's light: the face's n . (lamp - p) (:func:`_face_light`) times the rest
-    light = cv2.LUT(surf, tables.face_light[2])
-    np.copyto(light, cv2.LUT(surf, tables.face_light[0]), where=on0)
-    np.copyto(light, cv2.LUT(surf, tables.face_light[1]), where=on1)
+    # the lamp's light: the face's n . (lamp - p) (:func:`_face_light`) times the rest; one
+    # lookup by 3 surface + axis where that fits in a byte
+    if tables.face_light_by_key is not None:
+        key = np.multiply(surf, np.uint8(3))
+        key += normal_axis
+        light = cv2.LUT(key, tables.face_light_by_key)
+    else:
+        light = cv2.LUT(surf, tables.face_light[2])
+        cv2.copyTo(cv2.LUT(surf, tables.face_light[0]), on0.view(np.uint8), light)
+        cv2.copyTo(cv2.LUT(surf, tables.face_light[1]), on1.view(np.uint8), light)
     light *= direct
     light += ambient
-    np.maximum(light, cv2.LUT(surf, tables.emission), out=light)  # lights glow, unlit
+    if glow:  # lights glow, unlit (elsewhere the max is light itself: light > 0, emission 0)
+        np.maximum(light, cv2.LUT(surf, tables.emission), out=light)
     for c in range(3):
         shade = cv2.LUT(surf, tables.albedo[c])
         shade *= light
-        np.multiply(texel[c], shade, out=out[c])
+        cv2.multiply(texel[c], shade, dst=out[c], dtype=cv2.CV_32F)  # texel (exact as float32) x shade
 
 
 def _edge_light(x: np.ndarray, extent: np.ndarray) -> np.ndarray:
