@@ -197,7 +197,8 @@ def test_a_board_holds_one_protocol(tmp_path):
     board = tmp_path / "mine.csv"
     update_leaderboard(board, _row(protocol="small", protocol_version=1, protocol_sha256="a" * 64))
     before = board.read_bytes(), board.with_suffix(".parquet").read_bytes()
-    for other, said in [(dict(protocol_version=2), r"small v2"), (dict(protocol_sha256="b" * 64), r"small v1 \(sha256 bbbbbbbbbbbb\)"),
+    for other, said in [(dict(protocol_version=2), r"small v2"),
+                        (dict(protocol_sha256="b" * 64), r"small v1 \(sha256 bbbbbbbbbbbb\)"),
                         (dict(protocol="other"), r"other v1")]:
         row = _row(**{"protocol": "small", "protocol_version": 1, "protocol_sha256": "a" * 64, "model": "x", **other})
         with pytest.raises(ValueError, match=rf"holds rows of protocol small v1 \(sha256 aaaaaaaaaaaa\); this row is "
