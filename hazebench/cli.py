@@ -742,22 +742,68 @@ def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> N
         click.echo(f"done: {out}/best.pt ({best}), {out}/last.pt, {out}/log.csv")
 
 
+DENSENET201_FILE = "densenet201-c1103571.pth"  # torchvision's ImageNet DenseNet-201 weights
+# what --paper fixes (Sec. IV-A): the training loop's defaults are the paper's schedule
+_PAPER_FIXED = {"variant": "paper", "val_fraction": 0.0, "epochs": 100, "limit": None, "no_augment": False,
+                "loss_weights": None, "no_depth_decoder": False, "airlight_channels": "1", "rehaze_from": "clear"}
+
+
 @train.command("joint", cls=_TrainCommand)
 @click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
               help="paper: the published sizes; small: trains on 2 CPU cores in minutes.")
 @click.option("--loss-weights", metavar="TERM=W,...", help="e.g. consistency=0 (Table III's ablation).")
 @click.option("--no-depth-decoder", is_flag=True, help="Table III's ablation without decoder D.")
 @click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
-              help="torchvision densenet201 weights (.pth) for ImageNet initialisation.")
-def train_joint(variant, loss_weights, no_depth_decoder, encoder_weights, **common) -> None:
+              help=f"torchvision densenet201 weights ({DENSENET201_FILE}) for ImageNet initialisation.")
+@click.option("--airlight-channels", type=click.Choice(["1", "3"]), default="1", show_default=True,
+              help="1: one grey airlight, as the paper's alpha; 3: one per channel (tinted haze).")
+@click.option("--rehaze-from", type=click.Choice(["clear", "direct"]), default="clear", show_default=True,
+              help="The J of the rehazing loss: the ground truth (the paper: 'the original image') or J_direct.")
+@click.option("--paper", "paper_preset", is_flag=True,
+              help="Exactly Sec. IV-A: the paper's network from ImageNet weights (--encoder-weights required), all "
+                   "1000 lee2020 training frames (no validation hold-out), 100 epochs, the paper's schedule, size "
+                   "and augmentation.")
+def train_joint(variant, loss_weights, no_depth_decoder, encoder_weights, airlight_channels, rehaze_from,
+                paper_preset, **common) -> None:
     """The joint dehazing + depth network of Lee et al. 2020 (paper defaults)."""
     from hazebench.baselines.joint.model import loss_weights_from
 
+    if paper_preset:
+        _check_paper_preset(click.get_current_context(), encoder_weights, common["data"])
+        common.update(val_fraction=0.0, epochs=100, limit=None, no_augment=False)
     size = common["size"]
     if size[0] % 32 or size[1] % 32:
         raise click.UsageError(f"--size must be multiples of 32, got {size[0]} {size[1]}")
-    task = _task("joint")(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder)
+    task = _task("joint")(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder,
+                          airlight_channels=int(airlight_channels), rehaze_from=rehaze_from)
     _run_training(task, **common)
+
+
+def _check_paper_preset(ctx: click.Context, encoder_weights: str | None, data: str) -> None:
+    """--paper means Sec. IV-A exactly: refuse whatever would make it something else."""
+    from hazebench.dataset import open_dataset
+    from hazebench.train import TrainConfig
+
+    defaults = TrainConfig()
+    fixed = {**_PAPER_FIXED, **{k: getattr(defaults, k) for k in
+                                ("batch_size", "lr", "weight_decay", "lr_step", "lr_gamma", "optimizer", "seed")},
+             "size": defaults.size}
+    def given(name):  # set on the command line to something other than the paper's value
+        value = ctx.params.get(name)
+        value = tuple(value) if isinstance(value, list | tuple) else value
+        return ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE and value != fixed[name]
+
+    changed = [name for name in fixed if given(name)]
+    if changed:
+        raise click.UsageError(f"--paper fixes {', '.join('--' + c.replace('_', '-') for c in changed)} to the paper's "
+                               "values: leave them out, or drop --paper")
+    if encoder_weights is None:
+        raise click.UsageError(f"--paper starts from ImageNet weights: pass --encoder-weights {DENSENET201_FILE} "
+                               f"(torchvision's DenseNet-201, https://download.pytorch.org/models/{DENSENET201_FILE})")
+    protocol = open_dataset(data).protocol
+    if protocol.name != "lee2020":
+        raise click.UsageError(f"--paper trains on the lee2020 protocol's 1000 training frames; {data} was made with "
+                               f"{protocol.name!r} (hazebench generate --protocol lee2020 --nyu FILE)")
 
 
 @train.command("aodnet", cls=_TrainCommand)

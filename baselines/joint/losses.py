@@ -7,9 +7,13 @@ Choices the paper leaves open:
 - every ``||.||^2`` is the mean squared error over the elements (pixels and channels), so the
   terms are comparable whatever the image size; the depth term only over pixels with a
   measured depth (> 0);
-- the rehazing term rebuilds I_recon = J t + A (1 - t) from **J_direct**, the predicted t and A.
-  With J_recon it would be identically the input wherever t >= t_min (J_recon inverts Eq. 1
-  exactly), a term that teaches nothing;
+- the rehazing term rebuilds I_recon = J t + A (1 - t) from the predicted t and A and, by
+  default, the **ground-truth** clear image: Sec. III-B reconstructs the hazy image "using the
+  predicted transmission map, atmospheric light, and the original image", two sentences after
+  calling the ground truth the "original clean image J". ``rehaze_from="direct"`` uses the
+  network's J_direct instead (hazebench's earlier reading: it also trains the J decoder). With
+  J_recon it would be identically the input wherever t >= t_min (J_recon inverts Eq. 1
+  exactly), a term that teaches nothing, so that is not offered;
 - E_C is the square of the per-image standard deviation (population) of
   C = ln(t) / D over all pixels, averaged over the batch; ln t is guarded by clamping t to
   [1e-6, 1] (D is positive by construction, >= 1e-3 m);
@@ -26,7 +30,9 @@ import dataclasses
 
 import torch
 
-__all__ = ["LossWeights", "joint_loss", "consistency_loss"]
+__all__ = ["LossWeights", "joint_loss", "consistency_loss", "REHAZE_FROM"]
+
+REHAZE_FROM = ("clear", "direct")  # the J of the rehazing term: the ground truth (the paper's), or J_direct
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,17 +56,21 @@ def consistency_loss(t: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
     return c.var(dim=1, unbiased=False).mean()
 
 
-def joint_loss(out, batch: dict, weights: LossWeights = LossWeights()) -> dict[str, torch.Tensor]:
+def joint_loss(out, batch: dict, weights: LossWeights = LossWeights(), *,
+               rehaze_from: str = "clear") -> dict[str, torch.Tensor]:
     """All terms and their weighted sum ``total``.
 
     ``out`` is a :class:`~hazebench.baselines.joint.network.JointOutput`; ``batch`` holds
     ``hazy``, ``clear`` (N x 3 x H x W), ``transmission``, ``depth`` (N x 1 x H x W) and
-    ``airlight`` (N x 3).
+    ``airlight`` (N x 3). ``rehaze_from``: the J of the rehazing term (``REHAZE_FROM``).
     """
+    if rehaze_from not in REHAZE_FROM:
+        raise ValueError(f"rehaze_from must be one of {', '.join(REHAZE_FROM)}, got {rehaze_from!r}")
     mse = torch.nn.functional.mse_loss
     hazy, clear = batch["hazy"], batch["clear"]
     a = out.airlight[:, :, None, None]
-    i_recon = out.j_direct * out.transmission + a * (1 - out.transmission)
+    j = clear if rehaze_from == "clear" else out.j_direct
+    i_recon = j * out.transmission + a * (1 - out.transmission)
     terms = {
         "dehaze_recon": mse(out.j_recon, clear),
         "dehaze_direct": mse(out.j_direct, clear),

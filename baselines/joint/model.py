@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from hazebench.baselines.joint.losses import LossWeights, joint_loss
+from hazebench.baselines.joint.losses import REHAZE_FROM, LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
 from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
 from hazebench.models import Model, ModelError, Prediction
@@ -35,11 +35,15 @@ class JointTask:
     schedule: dict[str, Any] = {}
 
     def __init__(self, variant: str = "paper", weights: LossWeights = _DEFAULT_LOSS_WEIGHTS,
-                 encoder_weights: str | None = None, depth_decoder: bool = True):
+                 encoder_weights: str | None = None, depth_decoder: bool = True, *, airlight_channels: int = 1,
+                 rehaze_from: str = "clear"):
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
-        self.variant, self.weights = variant, weights
-        self.cfg = dataclasses.replace(VARIANTS[variant], depth_decoder=depth_decoder)
+        if rehaze_from not in REHAZE_FROM:
+            raise ValueError(f"rehaze_from must be one of {', '.join(REHAZE_FROM)}, got {rehaze_from!r}")
+        self.variant, self.weights, self.rehaze_from = variant, weights, rehaze_from
+        self.cfg = dataclasses.replace(VARIANTS[variant], depth_decoder=depth_decoder,
+                                       airlight_channels=airlight_channels)
         self.encoder_weights = encoder_weights
         if encoder_weights is not None:
             # refused now, before the training loop opens a dataset; read again in build() so
@@ -63,11 +67,11 @@ class JointTask:
         return net
 
     def loss(self, model, batch):
-        return joint_loss(model(batch["hazy"]), batch, self.weights)
+        return joint_loss(model(batch["hazy"]), batch, self.weights, rehaze_from=self.rehaze_from)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "variant": self.variant, "config": self.cfg.as_dict(),
-                "loss_weights": self.weights.as_dict(),
+                "loss_weights": self.weights.as_dict(), "rehaze_from": self.rehaze_from,
                 "encoder_weights": None if self.encoder_weights is None else Path(self.encoder_weights).name}
 
 
@@ -84,6 +88,7 @@ class JointModel(Model):
         self.device, state = load_for_inference(weights, "joint", device)
         try:
             cfg = dict(state["task"]["config"])
+            cfg.setdefault("airlight_channels", 3)  # checkpoints from before the option had 3
             cfg["blocks"] = tuple(cfg["blocks"])
             cfg["decoder"] = tuple(tuple(s) for s in cfg["decoder"])
             self.cfg = JointConfig(**cfg)

@@ -21,9 +21,12 @@ Choices the paper leaves open, made here and why:
   connections from the encoder: the paper describes none.
 - **Heads**: J_direct = sigmoid (3 channels in (0, 1)); transmission = sigmoid (in (0, 1));
   depth = softplus + 1e-3 (positive metres); airlight: the airlight decoder's map, averaged
-  over the image, then sigmoid, **one value per channel**. The paper's training data has grey
-  airlight, which per-channel outputs learn to reproduce, while real photographs have tinted
-  airlight (e.g. Berman et al.'s per-channel estimates), which one grey value could not express.
+  over the image, then sigmoid: **one grey value** by default, as the paper's alpha is one
+  value (Eq. 1: "the global atmospheric light alpha"; its training haze has alpha in [0.5, 1]
+  for all channels), repeated for the three channels; ``airlight_channels = 3`` gives one value
+  per channel instead, for tinted airlight as in real photographs (e.g. Berman et al.'s
+  per-channel estimates). Checkpoints written before this option existed have 3 channels and
+  load as such.
 - **Reconstruction**: J_recon = (I - A) / max(t, t_min) + A with t_min = 0.1 (He et al.'s bound,
   as hazebench's physics), unclipped in the losses and clipped to [0, 1] as the prediction.
 
@@ -61,6 +64,11 @@ class JointConfig:
     refine: int = 20
     t_min: float = 0.1
     depth_decoder: bool = True  # False: Table III's ablation without decoder D
+    airlight_channels: int = 1  # 1: one grey alpha, as the paper; 3: one per channel
+
+    def __post_init__(self) -> None:
+        if self.airlight_channels not in (1, 3):
+            raise ValueError(f"airlight_channels must be 1 (grey, the paper's) or 3, got {self.airlight_channels!r}")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -178,7 +186,7 @@ class Decoder(nn.Module):
 
 @dataclasses.dataclass
 class JointOutput:
-    """All outputs, N x C x H x W (airlight N x 3)."""
+    """All outputs, N x C x H x W (airlight N x 3, three equal values for a grey head)."""
 
     j_direct: torch.Tensor
     airlight: torch.Tensor
@@ -196,7 +204,7 @@ class JointNet(nn.Module):
         self.encoder = Encoder(cfg)
         c = self.encoder.out_channels
         self.decoder_j = Decoder(cfg, c, 3)
-        self.decoder_a = Decoder(cfg, c, 3)
+        self.decoder_a = Decoder(cfg, c, cfg.airlight_channels)
         self.decoder_t = Decoder(cfg, c, 1)
         self.decoder_d = Decoder(cfg, c, 1) if cfg.depth_decoder else None
 
@@ -206,7 +214,7 @@ class JointNet(nn.Module):
             raise ValueError(f"input must be N x 3 x H x W with H and W multiples of 32, got {tuple(hazy.shape)}")
         z = self.encoder(hazy)
         j_direct = torch.sigmoid(self.decoder_j(z, hazy))
-        airlight = torch.sigmoid(self.decoder_a(z, hazy).mean(dim=(2, 3)))
+        airlight = torch.sigmoid(self.decoder_a(z, hazy).mean(dim=(2, 3))).expand(n, 3)  # grey: repeated
         t = torch.sigmoid(self.decoder_t(z, hazy))
         depth = F.softplus(self.decoder_d(z, hazy)) + 1e-3 if self.decoder_d is not None else None
         a = airlight[:, :, None, None]
