@@ -22,7 +22,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from hazebench.baselines.dcp import PriorModel, PriorResult, brightest_airlight
+from hazebench.baselines.dcp import PriorModel, PriorResult, brightest_airlight, check_params
 from hazebench.baselines.guided_filter import guided_filter
 
 THETA = (0.121779, 0.959710, -0.780245)
@@ -31,7 +31,10 @@ THETA = (0.121779, 0.959710, -0.780245)
 def colour_attenuation_prior(
     hazy: np.ndarray, *, patch: int = 15, beta: float = 1.0, top: float = 0.001, radius: int = 60, eps: float = 1e-3
 ) -> PriorResult:
-    """Dehaze an H x W x 3 float image in [0, 1] with the colour attenuation prior."""
+    """Dehaze an H x W x 3 float image in [0, 1] with the colour attenuation prior. Parameters
+    out of range raise ``ValueError`` naming them."""
+    check_params("cap", patch=(patch, 0, 1001), beta=(beta, 0.0, 100.0), top=(top, 0.0, 1.0),
+                 radius=(radius, 0, 10_000), eps=(eps, 0.0, 1e6))
     img = np.ascontiguousarray(hazy, dtype=np.float32)
     v = np.maximum(np.maximum(img[..., 0], img[..., 1]), img[..., 2])
     lo = np.minimum(np.minimum(img[..., 0], img[..., 1]), img[..., 2])

@@ -44,6 +44,17 @@ class DCPResult(PriorResult):
     dark_channel: np.ndarray
 
 
+def check_params(method: str, **ranges) -> None:
+    """Refuse a prior's parameter outside its range, naming it: ``name=(value, low, high)``
+    means low < value <= high; an int low means a whole number >= low + 1."""
+    for name, (value, lo, hi) in ranges.items():
+        if isinstance(lo, int) and not isinstance(lo, bool):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or not lo < value <= hi:
+                raise ValueError(f"{method}: {name} must be a whole number in [{lo + 1}, {hi}], got {value!r}")
+        elif not (isinstance(value, int | float | np.floating) and lo < float(value) <= hi):
+            raise ValueError(f"{method}: {name} must lie in ({lo}, {hi}], got {value!r}")
+
+
 def dark_channel(img: np.ndarray, patch: int = 15) -> np.ndarray:
     """min over a ``patch`` x ``patch`` square of the min over channels; (H, W) float32."""
     # the minimum of the three planes is ~25x faster than img.min(axis=2) (docs/references.md, section 7)
@@ -74,7 +85,10 @@ def dark_channel_prior(
     eps: float = 1e-4,
 ) -> DCPResult:
     """Dehaze an H x W x 3 float image in [0, 1] with the dark channel prior (see the module
-    docstring for every parameter's meaning and choice)."""
+    docstring for every parameter's meaning and choice). Parameters out of range raise
+    ``ValueError`` naming them."""
+    check_params("dcp", patch=(patch, 0, 1001), omega=(omega, 0.0, 1.0), top=(top, 0.0, 1.0), t0=(t0, 0.0, 1.0),
+                 radius=(radius, 0, 10_000), eps=(eps, 0.0, 1e6))
     img = np.ascontiguousarray(hazy, dtype=np.float32)
     dark = dark_channel(img, patch)
     a = brightest_airlight(img, dark, top)

@@ -317,21 +317,27 @@ def _summary_table(record) -> str:
 @click.option("--no-leaderboard", is_flag=True, help="Do not touch any leaderboard.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True,
               help="Images per predict_batch call, for models that define it.")
-def evaluate(model_spec, data, split, weights, limit, out, leaderboard, no_leaderboard, batch_size) -> None:
+@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
+              help="One of the model's own parameters, e.g. --set omega=0.8 --set patch=7 for dcp (repeatable; "
+                   "an unknown name lists the model's).")
+def evaluate(model_spec, data, split, weights, limit, out, leaderboard, no_leaderboard, batch_size, sets) -> None:
     """Score a model on a generated dataset with hazebench's exact metrics.
 
     \b
       hazebench evaluate --model dcp --data demo
       hazebench evaluate --model my_model.py:MyModel --data nyu-haze --weights w.pt
+      for w in 0.7 0.8 0.9 0.95; do hazebench evaluate --model dcp --data demo --set omega=$w; done
     """
     from hazebench.harness import evaluate as run_evaluate
     from hazebench.leaderboard import default_path, leaderboard_row, update_leaderboard
+    from hazebench.models import parse_model_params
     from hazebench.progress import Progress
 
+    params = parse_model_params(model_spec, sets)
     bar = Progress(f"evaluate {model_spec}", "tuples")
     try:
         result = run_evaluate(model_spec, data, split=split, weights=weights, limit=limit, out=out,
-                              batch_size=batch_size, on_progress=bar.update)
+                              batch_size=batch_size, on_progress=bar.update, params=params)
     except KeyboardInterrupt:
         bar.close()
         click.echo("hazebench: interrupted; nothing was written", err=True)
@@ -436,16 +442,26 @@ def show(results, out, kind, ids, random, seed, best_worst) -> None:
               help="PNG path (an SVG beside it).")
 @click.option("--metric", default="ssim_dehazed", show_default=True)
 @click.option("--bins", type=click.IntRange(min=2), default=6, show_default=True)
-def plot(results, out, metric, bins) -> None:
+@click.option("--against", "parameter", metavar="NAME",
+              help="Plot the metric against this model parameter (set with --set) across the runs: a sweep.")
+def plot(results, out, metric, bins, parameter) -> None:
     """A metric against beta (haze density) and airlight, one line per model with its 95%
-    band (needs the plots extra: matplotlib)."""
+    band; or with --against NAME against a model parameter over runs (needs the plots extra:
+    matplotlib).
+
+    \b
+      hazebench plot results/dcp_rooms_test_omega* --against omega --out omega.png
+    """
     from hazebench.harness import METRICS
-    from hazebench.report import haze_density_plot
+    from hazebench.report import haze_density_plot, parameter_plot
 
     if metric not in METRICS:
         raise click.UsageError(f"unknown metric {metric!r}; valid: {', '.join(METRICS)}")
     try:
-        paths = haze_density_plot(results, out, metric=metric, bins=bins)
+        if parameter:
+            paths = parameter_plot(results, out, parameter=parameter, metric=metric)
+        else:
+            paths = haze_density_plot(results, out, metric=metric, bins=bins)
     except ImportError as exc:
         raise click.UsageError(str(exc)) from None
     click.echo("plot: " + ", ".join(map(str, paths)))
@@ -619,17 +635,20 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str), help="Folder for the results.")
 @click.option("--max-side", type=click.IntRange(min=32), default=1024, show_default=True,
               help="Larger photos are scaled down for the model and the results scaled back up.")
-def dehaze(photos, model_spec, weights, out, max_side) -> None:
+@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
+              help="One of the model's own parameters, e.g. --set omega=0.8 --set patch=7 for dcp (repeatable; "
+                   "an unknown name lists the model's).")
+def dehaze(photos, model_spec, weights, out, max_side, sets) -> None:
     """Run a model on your own hazy photographs (any size).
 
     Writes NAME_dehazed.png, and where the model predicts them NAME_transmission.png (grey)
     and NAME_depth.png (colour map; NAME_depth.npy holds the values).
     """
     from hazebench.inference import dehaze_photos
-    from hazebench.models import load_model
+    from hazebench.models import load_model, parse_model_params
     from hazebench.progress import Progress
 
-    model = load_model(model_spec, weights=weights)
+    model = load_model(model_spec, weights=weights, params=parse_model_params(model_spec, sets))
     bar = Progress(f"dehaze {model.name}", "photos")
     try:
         dehaze_photos(model, photos, out, max_side=max_side, on_progress=bar.update)

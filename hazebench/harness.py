@@ -76,6 +76,7 @@ def evaluate(
     model=None,
     batch_size: int = 1,
     on_progress: Callable[[int, int], None] | None = None,
+    params: dict[str, Any] | None = None,
 ) -> EvaluationResult:
     """Score a model on a split of a generated dataset; writes ``tuples.parquet`` and ``run.json``.
 
@@ -96,6 +97,9 @@ def evaluate(
         An already built model.
     batch_size : int
         Images per ``predict_batch`` call, for models that define it (default 1: ``predict``).
+    params : dict, optional
+        The model's own keyword arguments (``--set``), recorded with the results; a run with
+        other parameters gets a results folder and a leaderboard row of its own.
 
     Raises
     ------
@@ -110,7 +114,7 @@ def evaluate(
     ds = data if isinstance(data, HazyDataset) else open_dataset(data)
     weights_info = weights_entry(weights)
     if model is None:
-        model = load_model(model_spec, weights=weights)
+        model = load_model(model_spec, weights=weights, params=params)
     if weights is None and getattr(model, "weights_path", None):  # weights the model chose itself
         weights_info = weights_entry(str(model.weights_path))
     model_spec = canonical_spec(model_spec)
@@ -123,9 +127,9 @@ def evaluate(
     protocol = ds.protocol
     if out is None:  # one folder per distinct run: other weights or a --limit must not overwrite it
         tag = (f"_w{weights_info['sha256'][:8]}" if weights is not None and weights_info["sha256"] else "") + (
-            f"_limit{n}" if n < len(native) else "")
+            f"_limit{n}" if n < len(native) else "") + "".join(f"_{k}{v}" for k, v in sorted((params or {}).items()))
         out = Path("results") / f"{name}_{protocol.name}_{split}{tag}"
-    model_entry = {"name": name, "spec": model_spec, "weights": weights_info}
+    model_entry = {"name": name, "spec": model_spec, "weights": weights_info, "params": dict(params or {})}
     check_out_folder(Path(out), ds.path, model=model_entry, protocol=protocol, fingerprint=ds.fingerprint,
                      split=split, tuples=n)
     in_size = scoring.input_size

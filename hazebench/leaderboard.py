@@ -23,6 +23,7 @@ from typing import Any
 
 from hazebench import _io
 from hazebench.metrics.records import METRIC_RECORDS, METRICS, metric_record
+from hazebench.models import params_text
 from hazebench.protocol import PROTOCOL_DIR
 
 __all__ = ["leaderboard_row", "update_leaderboard", "init_leaderboard", "read_leaderboard", "reported_rows", "KEY",
@@ -30,11 +31,11 @@ __all__ = ["leaderboard_row", "update_leaderboard", "init_leaderboard", "read_le
 
 # dataset_fingerprint is that of the tuples scored (harness: scored_fingerprint), so a run on
 # a --limit subset, or on another generation of the data, gets a row of its own.
-KEY = ("source", "model", "model_spec", "weights_sha256", "protocol", "protocol_version", "dataset_fingerprint",
-       "split")
+KEY = ("source", "model", "model_spec", "model_params", "weights_sha256", "protocol", "protocol_version",
+       "dataset_fingerprint", "split")
 
 COLUMNS = [
-    *KEY[:3], "reference", "weights", *KEY[3:6], "protocol_sha256", *KEY[6:], "n_tuples",
+    *KEY[:4], "reference", "weights", *KEY[4:7], "protocol_sha256", *KEY[7:], "n_tuples",
     *[c for m in METRICS for c in (m, f"{m}_ci_low", f"{m}_ci_high", f"{m}_n")],
     "depth_scaling", "seconds_per_image", "hazebench_version", "git_commit", "date", "machine",
 ]
@@ -64,7 +65,8 @@ def reported_rows(protocol: str = "lee2020", version: int | None = None) -> list
         if unknown:
             raise ValueError(f"{path}: row {entry.get('model')!r} has unknown metrics {sorted(unknown)}")
         row = {c: None for c in COLUMNS}
-        row.update(source="reported", model=entry["model"], model_spec="", reference=entry["reference"], weights=None,
+        row.update(source="reported", model=entry["model"], model_spec="", model_params="",
+                   reference=entry["reference"], weights=None,
                    weights_sha256="", protocol=protocol, protocol_version=table["protocol_version"],
                    protocol_sha256="", dataset_fingerprint="", split=table["split"], n_tuples=table["n_tuples"])
         for m in METRICS:
@@ -83,6 +85,7 @@ def leaderboard_row(record: dict[str, Any]) -> dict[str, Any]:
         "source": "measured",
         "model": record["model"]["name"],
         "model_spec": record["model"]["spec"],
+        "model_params": params_text(record["model"].get("params")),
         "reference": f"hazebench {record['hazebench_version']}",
         "weights": record["model"]["weights"].get("name", record["model"]["weights"]["path"]),
         "weights_sha256": record["model"]["weights"]["sha256"] or "",
@@ -128,10 +131,12 @@ def read_leaderboard(path: str | os.PathLike):
     text = path.read_text()
     _check_intact(path, text)
     df = pd.read_csv(io.StringIO(text), keep_default_na=True)
-    missing = [c for c in KEY if c not in df.columns]
+    missing = [c for c in KEY if c not in df.columns and c != "model_params"]
     if missing:
         raise ValueError(f"{path} is not a hazebench leaderboard (no column(s) {', '.join(missing)})")
-    for c in ("model_spec", "weights_sha256", "protocol_sha256", "dataset_fingerprint"):  # "" comes back as NaN
+    if "model_params" not in df.columns:  # boards written before --set
+        df.insert(df.columns.get_loc("model_spec") + 1, "model_params", "")
+    for c in ("model_spec", "model_params", "weights_sha256", "protocol_sha256", "dataset_fingerprint"):  # ""->NaN
         if c not in df.columns:
             continue
         df[c] = df[c].astype(object).where(df[c].notna(), "")
@@ -293,7 +298,9 @@ def format_table(df, *, sort: str | None = None, markdown: bool = False, metrics
     for _, r in df.iterrows():
         fp = r.get("dataset_fingerprint")
         weights = r.get("weights_sha256")
-        cells = [str(r["model"]), str(r["source"]), f"{r['protocol']} v{_fmt_int(r['protocol_version'])}",
+        params = r.get("model_params")
+        label = f"{r['model']} ({params})" if isinstance(params, str) and params else str(r["model"])
+        cells = [label, str(r["source"]), f"{r['protocol']} v{_fmt_int(r['protocol_version'])}",
                  str(fp)[:8] if isinstance(fp, str) and fp else "paper",
                  str(weights)[:8] if isinstance(weights, str) and weights else "",
                  str(r["split"]), _fmt_int(r["n_tuples"])]

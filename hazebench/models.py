@@ -28,6 +28,9 @@ import numpy as np
 __all__ = [
     "Prediction",
     "Model",
+    "model_parameters",
+    "parse_model_params",
+    "params_text",
     "ModelError",
     "ENTRY_POINT_GROUP",
     "registered_models",
@@ -144,7 +147,7 @@ def _import_target(spec: str):
         raise ModelError(f"{module_part} has no attribute {attr!r}") from None
 
 
-def _instantiate(target, spec: str, weights: str | None):
+def _instantiate(target, spec: str, weights: str | None, kwargs: dict[str, Any]):
     if inspect.isclass(target) or (callable(target) and not hasattr(target, "predict")):
         try:
             params = inspect.signature(target).parameters
@@ -153,11 +156,13 @@ def _instantiate(target, spec: str, weights: str | None):
         if weights is not None:
             if "weights" not in params:
                 raise ModelError(f"model {spec!r} takes no weights (its constructor has no 'weights' argument)")
-            model = _built(spec, target, weights=weights)
+            model = _built(spec, target, weights=weights, **kwargs)
         else:
-            model = _built(spec, target)
+            model = _built(spec, target, **kwargs)
     else:
         model = target
+        if kwargs:
+            raise ModelError(f"model {spec!r} is an instance: it takes no --set parameters")
         if weights is not None:
             if not hasattr(model, "load_weights"):
                 raise ModelError(f"model {spec!r} is an instance without load_weights(): cannot use --weights")
@@ -203,7 +208,76 @@ def _target(spec: str):
     return _import_target(spec)
 
 
-def load_model(spec: str, *, weights: str | None = None):
+_NOT_PARAMETERS = {"self", "weights"}  # --weights has its own option
+
+
+def model_parameters(target) -> dict[str, Any]:
+    """The keyword arguments a model (class or factory) takes, name -> default: a classical
+    prior's (:class:`PriorModel`-like, a ``method``) those of its method after the image, any
+    other's those of its constructor, but ``weights``. Arguments without a default are left out."""
+    fn = getattr(target, "method", None) if inspect.isclass(target) else None
+    if fn is not None:
+        params = list(inspect.signature(fn).parameters.values())[1:]  # after the image
+    else:
+        try:
+            params = list(inspect.signature(target).parameters.values())
+        except (TypeError, ValueError):
+            return {}
+    return {p.name: p.default for p in params if p.name not in _NOT_PARAMETERS
+            and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.default is not inspect.Parameter.empty}
+
+
+def parse_model_params(spec: str, pairs: Sequence[str]) -> dict[str, Any]:
+    """``["omega=0.8", "patch=7"]`` -> ``{"omega": 0.8, "patch": 7}``, typed as the model's
+    defaults are (bool, int, float, str; a default of None takes the text as written).
+
+    Raises
+    ------
+    ModelError
+        A pair without ``=``, a name the model does not take (the ones it does listed), a name
+        given twice, or a value that is not of the default's type.
+    """
+    if not pairs:
+        return {}
+    known = model_parameters(_target(spec))
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        name, eq, text = pair.partition("=")
+        name = name.strip()
+        if not eq or not name:
+            raise ModelError(f"--set {pair!r}: write NAME=VALUE")
+        if name not in known:
+            choices = ", ".join(f"{k}={v!r}" for k, v in known.items()) or "none"
+            raise ModelError(f"model {spec!r} has no parameter {name!r}; its parameters (with defaults): {choices}")
+        if name in out:
+            raise ModelError(f"--set {name} given twice")
+        out[name] = _typed(spec, name, text.strip(), known[name])
+    return out
+
+
+def _typed(spec: str, name: str, text: str, default: Any) -> Any:
+    kind = type(default)
+    try:
+        if isinstance(default, bool):
+            if text.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError
+            return text.lower() in ("true", "1", "yes")
+        if isinstance(default, int | float):
+            return kind(text)
+        return text  # a str, or None: the text as written
+    except ValueError:
+        raise ModelError(f"model {spec!r}: {name}={text!r} is not a {kind.__name__} (the default is "
+                         f"{default!r})") from None
+
+
+def params_text(params: dict[str, Any] | None) -> str:
+    """The canonical text of a model's parameters, ``"omega=0.8,patch=7"`` (sorted; "" for none):
+    what leaderboards key rows by and results folders are named with."""
+    return ",".join(f"{k}={params[k]!r}" if isinstance(params[k], str) else f"{k}={params[k]}"
+                    for k in sorted(params or {}))
+
+
+def load_model(spec: str, *, weights: str | None = None, params: dict[str, Any] | None = None):
     """Build the model named by ``spec``.
 
     Parameters
@@ -213,6 +287,9 @@ def load_model(spec: str, *, weights: str | None = None):
         ``path/to/file.py:attr``; ``attr`` a class, a factory or an instance.
     weights : str, optional
         Passed to the class or factory as ``weights=``, or to an instance's ``load_weights``.
+    params : dict, optional
+        The model's own keyword arguments (:func:`parse_model_params` makes them from
+        ``--set`` text), passed to the class or factory; the model validates their values.
 
     Raises
     ------
@@ -222,7 +299,7 @@ def load_model(spec: str, *, weights: str | None = None):
         ``load_weights`` that fails (naming ``spec`` and the cause: an unreadable weights file,
         for one).
     """
-    return _instantiate(_target(spec), spec, weights)
+    return _instantiate(_target(spec), spec, weights, params or {})
 
 
 def _why(exc: Exception) -> str:

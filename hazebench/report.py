@@ -17,7 +17,7 @@ from hazebench import _io
 from hazebench.bootstrap import bootstrap_ci
 from hazebench.dataset import open_dataset
 from hazebench.metrics.records import headline, metric_record
-from hazebench.models import load_model
+from hazebench.models import load_model, params_text
 from hazebench.results import load_results
 from hazebench.scoring import check_prediction, depth_as_scored, unit_at
 
@@ -69,7 +69,8 @@ def _check_same_data(results, result_dirs) -> None:
 def _run_labels(results, result_dirs) -> list[str]:
     """Each run's model name, with its results folder where two runs share a name (two
     checkpoints of one network, an ablation)."""
-    names = [r["model"]["name"] for _, r in results]
+    names = [r["model"]["name"] + (f" {params_text(r['model'].get('params'))}" if r["model"].get("params") else "")
+             for _, r in results]
     return [f"{n} ({Path(d).name})" if names.count(n) > 1 else n for n, d in zip(names, result_dirs)]
 
 
@@ -144,7 +145,8 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
             if not Path(w["path"]).is_file() or _io.sha256_file(w["path"]) != w["sha256"]:
                 raise ValueError(f"{w['path']} is missing or changed since it was evaluated (results "
                                  f"{label}): the panels would not be the model that was scored")
-        models.append((load_model(rec["model"]["spec"], weights=w["path"]), t.set_index("tuple_id"), label))
+        model = load_model(rec["model"]["spec"], weights=w["path"], params=rec["model"].get("params"))
+        models.append((model, t.set_index("tuple_id"), label))
     ph, pw = panel
     rows = []
     for tid in chosen:
@@ -195,6 +197,60 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
     return out
 
 
+def parameter_plot(result_dirs: Sequence[str | Path], out: str | Path, *, parameter: str,
+                   metric: str = "ssim_dehazed") -> list[Path]:
+    """``metric`` (mean and 95 % bootstrap interval, frames resampled) against a model parameter
+    set with ``--set``, one line per model (and its other parameters), from runs on the same data:
+    a sweep's picture. Writes ``out`` (.png) and the same as .svg."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
+    results = [load_results(d) for d in result_dirs]
+    _check_same_data(results, result_dirs)
+    record = metric_record(metric)
+    lines: dict[str, list[tuple[float, float, float, float]]] = {}
+    for d, (t, rec) in zip(result_dirs, results):
+        params = dict(rec["model"].get("params") or {})
+        if parameter not in params or not isinstance(params[parameter], int | float):
+            raise ValueError(f"{d}: run without a numeric --set {parameter}=... (its parameters: "
+                             f"{params_text(params) or 'none'})")
+        x = float(params.pop(parameter))
+        if metric not in t or t[metric].isna().all():
+            raise ValueError(f"{d}: no {metric!r}")
+        sel = t[t[metric].notna()]
+        m, lo, hi = bootstrap_ci(record.capped(sel[metric].to_numpy(dtype=float)), groups=sel["frame"].to_numpy())
+        label = rec["model"]["name"] + (f" ({params_text(params)})" if params else "")
+        lines.setdefault(label, []).append((x, m, lo, hi))
+    fig, ax = plt.subplots(figsize=(5.5, 3.8), constrained_layout=True)
+    for label, pts in lines.items():
+        xs, ms, los, his = map(np.array, zip(*sorted(pts)))
+        line, = ax.plot(xs, ms, marker="o", label=label)
+        ax.fill_between(xs, los, his, color=line.get_color(), alpha=0.2)
+    ax.set_xlabel(parameter)
+    ax.set_ylabel(metric)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    protocol = results[0][1]["protocol"]
+    ax.set_title(f"{metric} against {parameter}: {protocol['name']} v{protocol['version']}, "
+                 f"{results[0][1]['dataset']['split']} split (95% intervals)", fontsize=9)
+    return _save_figure(fig, plt, Path(out))
+
+
+def _save_figure(fig, plt, out: Path) -> list[Path]:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    written = []
+    for path in (out.with_suffix(".png"), out.with_suffix(".svg")):
+        with _io.atomic_path(path) as tmp:
+            fig.savefig(tmp, format=path.suffix[1:], dpi=110)
+        written.append(path)
+    plt.close(fig)
+    return written
+
+
 def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, metric: str = "ssim_dehazed",
                       bins: int = 6) -> list[Path]:
     """``metric`` against beta and against airlight, one line per model with its 95 % bootstrap
@@ -236,12 +292,4 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
     protocol = results[0][1]["protocol"]  # the run record's, as written
     fig.suptitle(f"{metric} against haze: {protocol['name']} v{protocol['version']}, "
                  f"{results[0][1]['dataset']['split']} split (95% intervals)", fontsize=10)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    written = []
-    for path in (out.with_suffix(".png"), out.with_suffix(".svg")):
-        with _io.atomic_path(path) as tmp:
-            fig.savefig(tmp, format=path.suffix[1:], dpi=110)
-        written.append(path)
-    plt.close(fig)
-    return written
+    return _save_figure(fig, plt, Path(out))

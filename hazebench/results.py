@@ -147,7 +147,7 @@ def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: Protoco
     n = len(tuples)
     record = {
         "hazebench_results": 1,
-        "model": {"name": model["name"], "spec": model["spec"],
+        "model": {"name": model["name"], "spec": model["spec"], "params": model.get("params", {}),
                   "outputs": [f for f in OUTPUTS if tuples[headline(f).name].notna().any()],
                   "weights": model["weights"], "depth_scaling": scaling[0] if len(scaling) == 1 else (scaling or None)},
         "protocol": protocol.as_dict(),
@@ -215,14 +215,16 @@ def check_out_folder(out: Path, dataset: Path, *, model: dict[str, Any], protoco
         return  # the tuples of a run that did not finish: replaced
     try:
         rec = json.loads((out / "run.json").read_text())
-        theirs = (rec["model"]["spec"], rec["model"]["weights"]["sha256"], rec["protocol"]["name"],
+        theirs = (rec["model"]["spec"], rec["model"].get("params", {}), rec["model"]["weights"]["sha256"],
+                  rec["protocol"]["name"],
                   rec["protocol"]["version"], rec["dataset"]["fingerprint"], rec["dataset"]["split"],
                   rec["dataset"]["tuples_scored"])
     except (OSError, ValueError, KeyError, TypeError):
         raise ModelError(f"--out {out}: its run.json cannot be read: pass another --out or remove the folder") from None
-    ours = (model["spec"], model["weights"]["sha256"], protocol.name, protocol.version, fingerprint, split, tuples)
+    ours = (model["spec"], model.get("params", {}), model["weights"]["sha256"], protocol.name, protocol.version,
+            fingerprint, split, tuples)
     if theirs != ours:
-        names = ("model", "weights", "protocol", "protocol version", "dataset", "split", "tuples")
+        names = ("model", "parameters", "weights", "protocol", "protocol version", "dataset", "split", "tuples")
         diff = next(f"{n} {a!r} there, {b!r} now" for n, a, b in zip(names, theirs, ours) if a != b)
         raise ModelError(f"--out {out} holds the results of another run ({diff}): pass another --out, or remove "
                          "the folder to replace them")
