@@ -625,6 +625,46 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
     click.echo("wrote " + ", ".join(written))
 
 
+# -- the paper's experiments ----------------------------------------------------------------
+
+
+@main.command()
+@click.argument("name", type=click.Choice(["table3", "table4", "table5"]))
+@click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset.")
+@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str),
+              help="Folder: runs/, results/, NAME.csv (and .parquet), NAME.md.")
+@click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
+              help="The joint network's sizes.")
+@click.option("--epochs", type=click.IntRange(min=1), help="Every training's epochs [default: each paper's].")
+@click.option("--size", type=(int, int), metavar="H W", help="Training size [default: each paper's].")
+@click.option("--batch-size", type=click.IntRange(min=1))
+@click.option("--lr", type=float)
+@click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples.")
+@click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
+              help="torchvision densenet201 weights for the joint network's encoder.")
+@click.option("--rgbdepth-encoder-weights", type=click.Path(dir_okay=False, path_type=str),
+              help="torchvision resnet50 weights for the RGB-only regressor (table5).")
+def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weights, **schedule) -> None:
+    """One of the paper's tables, trained, scored and tabulated beside the paper's numbers.
+
+    \b
+      hazebench experiment table3 --data demo --out exp3 --variant small --epochs 4 --size 128 128
+    table3: the ablation (no decoder D / no consistency loss / all); table4: dehazing (dcp,
+    aodnet, joint); table5: depth (rgbdepth, joint). Run the same command again to continue.
+    """
+    from hazebench.experiments import run_experiment
+
+    overrides = {k: (tuple(v) if k == "size" else v) for k, v in schedule.items() if v is not None}
+    try:
+        run_experiment(name, data, out, train_overrides=overrides,
+                       options={"variant": variant, "encoder_weights": encoder_weights,
+                                "rgbdepth_encoder_weights": rgbdepth_encoder_weights},
+                       on_message=click.echo)
+    except KeyboardInterrupt:
+        click.echo("hazebench: interrupted; run the same command again to continue", err=True)
+        sys.exit(130)
+
+
 # -- dehaze ---------------------------------------------------------------------------------
 
 
