@@ -13,7 +13,6 @@ your own with ``hazebench train aodnet --data DIR --out RUN`` and pass ``--weigh
 
 from __future__ import annotations
 
-from importlib import resources
 from typing import Any
 
 import numpy as np
@@ -23,9 +22,7 @@ from torch import nn
 from hazebench.inference import images_to_batch, load_for_inference, load_state_into
 from hazebench.models import Model, Prediction
 
-__all__ = ["AODNet", "AODNetTask", "AODNetModel", "SHIPPED_WEIGHTS"]
-
-SHIPPED_WEIGHTS = "aodnet-rooms.pt"
+__all__ = ["AODNet", "AODNetTask", "AODNetModel"]
 
 
 class AODNet(nn.Module):
@@ -72,15 +69,12 @@ class AODNetModel(Model):
     task = AODNetTask
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
+        self.device, state = load_for_inference(weights, "aodnet", device)
         if weights is None:
-            with resources.as_file(resources.files("hazebench.baselines") / "weights" / SHIPPED_WEIGHTS) as path:
-                self.device, state = load_for_inference(path, "aodnet", device)
-            self.weights_path = str(path)  # recorded with results as if passed with --weights
-        else:
-            self.device, state = load_for_inference(weights, "aodnet", device)
+            self.weights_path = state["path"]  # recorded with results as if passed with --weights
         self.provenance = state.get("provenance", {})
         self.net = AODNet().to(self.device).eval()
-        load_state_into(self.net, state["model"], weights or self.weights_path, "aodnet")
+        load_state_into(self.net, state["model"], state["path"], "aodnet")
 
     @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:

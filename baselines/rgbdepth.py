@@ -200,15 +200,17 @@ class RGBDepthTask:
 
 
 class RGBDepthModel(Model):
-    """Depth from the hazy image alone, in metres; needs ``--weights``."""
+    """Depth from the hazy image alone, in metres; without ``weights``, the shipped ones
+    (ResNet-18 with deconvolutions, trained on rooms v2)."""
 
     name = "rgbdepth"
     outputs = ("depth",)
-    needs_weights = True
     task = RGBDepthTask
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "rgbdepth", device)
+        self.device, state = load_for_inference(weights, "rgbdepth", device)  # no weights: the shipped ones
+        if weights is None:
+            self.weights_path = weights = state["path"]  # recorded with results as if passed with --weights
         task = state["task"]
         try:
             net = RGBDepthNet(task["encoder"], task["decoder"])

@@ -1,8 +1,9 @@
 """The demo: the whole tool in one call, on the built-in rooms, with nothing to download or train.
 
 It generates the rooms protocol's test split, scores every registered model that needs no
-weights (two at a time, in threads), writes a leaderboard, comparison grids and a
-haze-density plot, and says where they are. ``hazebench demo`` prints what it returns.
+weights (two at a time, in threads; the slow networks on the first tuples, ``DEMO_TUPLES``),
+writes a leaderboard, comparison grids and a haze-density plot, and says where they are.
+``hazebench demo`` prints what it returns.
 """
 
 from __future__ import annotations
@@ -19,6 +20,10 @@ __all__ = ["DemoResult", "demo_models", "evaluate_side_by_side", "run_demo"]
 
 DATA_FOLDER = "rooms"
 SPLIT = "test"
+# The networks whose forward pass at the protocol's 512 x 512 takes seconds on a CPU core score
+# only the split's first tuples in the demo, so that it stays a minute's look (their rows say
+# n); `hazebench evaluate` scores them on the whole split.
+DEMO_TUPLES = {"joint": 8, "rgbdepth": 16}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,17 +75,20 @@ def _check_same_limit(data: Path, limit: int | None) -> None:
 
 
 def evaluate_side_by_side(names: Sequence[str], data: str | os.PathLike, out_dir: str | os.PathLike, *,
+                          limits: dict[str, int] | None = None,
                           on_progress: Callable[[int, int], None] | None = None) -> list:
     """Evaluate the models ``names`` on the test split of ``data``, each into ``out_dir/NAME``,
     two at a time on two cores or more (threads: NumPy, OpenCV, zlib, hashing and torch let go
-    of the interpreter while they work). ``on_progress(done, total)`` counts the tuples of all
-    of them together. Returns their :class:`hazebench.harness.EvaluationResult` in the order of
-    ``names``; each one's scores are those of a run of its own."""
+    of the interpreter while they work); ``limits`` caps some models' tuples. ``on_progress(done,
+    total)`` counts the tuples of all of them together. Returns their
+    :class:`hazebench.harness.EvaluationResult` in the order of ``names``; each one's scores are
+    those of a run of its own."""
     from hazebench.dataset import open_dataset
     from hazebench.harness import evaluate
 
-    out_dir = Path(out_dir)
-    total = len(names) * len(open_dataset(data, check_pixels=False).split(SPLIT))
+    out_dir, limits = Path(out_dir), dict(limits or {})
+    n = len(open_dataset(data, check_pixels=False).split(SPLIT))
+    total = sum(min(n, limits.get(name, n)) for name in names)
     done, lock = dict.fromkeys(names, 0), threading.Lock()
     if on_progress is not None:
         on_progress(0, total)
@@ -94,8 +102,8 @@ def evaluate_side_by_side(names: Sequence[str], data: str | os.PathLike, out_dir
         return update
 
     with concurrent.futures.ThreadPoolExecutor(min(2, os.cpu_count() or 1)) as pool:
-        futures = [pool.submit(evaluate, name, data, split=SPLIT, out=out_dir / name, on_progress=progress(name))
-                   for name in names]
+        futures = [pool.submit(evaluate, name, data, split=SPLIT, out=out_dir / name, on_progress=progress(name),
+                               limit=limits.get(name)) for name in names]
         return [f.result() for f in futures]
 
 
@@ -139,7 +147,7 @@ def run_demo(out: str | os.PathLike, *, limit: int | None = None,
              resume=True, workers=min(2, os.cpu_count() or 1), on_progress=stage(f"generate rooms/{SPLIT}"))
     names = demo_models()
     board = out_dir / "leaderboard.csv"
-    results = evaluate_side_by_side(names, data, out_dir / "results",
+    results = evaluate_side_by_side(names, data, out_dir / "results", limits=DEMO_TUPLES,
                                     on_progress=stage(f"evaluate {', '.join(names)}"))
     for res in results:
         update_leaderboard(board, leaderboard_row(res.record))

@@ -242,24 +242,46 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     return state
 
 
+# the weights shipped in the package (hazebench/baselines/weights, README.md there says how each
+# was trained), used by a network's model when no --weights is given
+SHIPPED_WEIGHTS = {"aodnet": "aodnet-rooms.pt", "joint": "joint-small-rooms.pt",
+                   "rgbdepth": "rgbdepth-resnet18-rooms.pt"}
+
+
+def shipped_weights(task_name: str) -> Path | None:
+    """The weights file shipped for ``task_name`` (:data:`SHIPPED_WEIGHTS`), or None."""
+    from importlib import resources
+
+    name = SHIPPED_WEIGHTS.get(task_name)
+    if name is None:
+        return None
+    path = Path(str(resources.files("hazebench.baselines") / "weights" / name))
+    return path if path.is_file() else None
+
+
 def load_for_inference(weights: str | os.PathLike | None, task_name: str,
                        device: str = "auto") -> tuple[torch.device, dict[str, Any]]:
-    """(device, checkpoint state) for a registered network's inference.
+    """(device, checkpoint state) for a registered network's inference; without ``weights``
+    the shipped ones (:func:`shipped_weights`), whose path the state records as
+    ``state["path"]``.
 
     Raises
     ------
     FileNotFoundError
         No file at ``weights``.
     ModelError
-        No ``weights``, a file :func:`load_checkpoint` refuses, or a checkpoint of another
-        task than ``task_name``.
+        No ``weights`` and none shipped, a file :func:`load_checkpoint` refuses, or a checkpoint
+        of another task than ``task_name``.
     """
+    if weights is None:
+        weights = shipped_weights(task_name)
     if weights is None:
         raise ModelError(f"model {task_name!r} needs --weights (a checkpoint from `hazebench train {task_name}`)")
     dev = resolve_device(device)
     state = load_checkpoint(weights, map_location=dev)
     if state["task"]["name"] != task_name:
         raise ModelError(f"{weights} holds a {state['task']['name']!r} checkpoint, not {task_name!r}")
+    state["path"] = str(weights)
     return dev, state
 
 

@@ -115,8 +115,8 @@ def test_load_for_inference_errors(tmp_path):
     from hazebench.inference import load_checkpoint, load_for_inference, resolve_device
     from hazebench.models import load_model
 
-    with pytest.raises(ModelError, match=r"'joint' needs --weights \(a checkpoint from `hazebench train joint`\)"):
-        load_for_inference(None, "joint")
+    with pytest.raises(ModelError, match=r"'mine' needs --weights \(a checkpoint from `hazebench train mine`\)"):
+        load_for_inference(None, "mine")  # a network that ships no weights
     aod = load_model("aodnet").weights_path
     with pytest.raises(ModelError, match=r"holds a 'aodnet' checkpoint, not 'joint'"):
         load_for_inference(aod, "joint", "cpu")
@@ -226,8 +226,8 @@ def test_registered_networks_say_whether_they_need_weights():
     rows = {r["name"]: r for r in describe_registered()}
     if any(rows[n]["error"] for n in ("joint", "rgbdepth", "aodnet")):
         pytest.skip("the torch models do not load here")
-    assert rows["joint"]["needs_weights"] and rows["rgbdepth"]["needs_weights"]
-    assert not any(rows[n]["needs_weights"] for n in ("aodnet", "dcp", "cap", "hazy"))  # aodnet ships its own
+    # every network of the zoo ships weights trained on rooms
+    assert not any(rows[n]["needs_weights"] for n in ("joint", "rgbdepth", "aodnet", "dcp", "cap", "hazy"))
 
 
 def test_the_demo_leaves_out_models_that_need_weights(monkeypatch):
@@ -238,7 +238,7 @@ def test_the_demo_leaves_out_models_that_need_weights(monkeypatch):
     extra = importlib.metadata.EntryPoint("needs-weights", f"{__name__}:NeedsWeights", models.ENTRY_POINT_GROUP)
     monkeypatch.setattr(models, "registered_models", lambda: {**real, "needs-weights": extra})
     chosen = demo_models()
-    assert "needs-weights" not in chosen and "joint" not in chosen and "rgbdepth" not in chosen
+    assert "needs-weights" not in chosen
     assert {"hazy", "dcp", "cap"} <= set(chosen)
     out = CliRunner().invoke(main, ["models", "list"]).output
     assert "needs-weights" in out and "(needs --weights)" in out.split("needs-weights", 1)[1].splitlines()[0]

@@ -344,7 +344,10 @@ def test_joint_model_pads_inputs_that_are_not_multiples_of_32(one_epoch_run):
     assert len(batch) == 3 and batch[0].airlight.shape == (3,)
 
 
-def test_joint_without_weights_says_so():
+def test_joint_without_weights_and_none_shipped_says_so(monkeypatch):
+    from hazebench import inference
+
+    monkeypatch.setattr(inference, "SHIPPED_WEIGHTS", {})
     with pytest.raises(ModelError, match=r"model 'joint' needs --weights"):
         JointModel()
 

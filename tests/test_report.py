@@ -75,6 +75,14 @@ def test_demo_end_to_end(tmp_path):
     for name in ("leaderboard.csv", "leaderboard.parquet", "grid.png", "grid_depth.png", "ssim_vs_haze.png"):
         assert (tmp_path / "demo" / name).exists(), name
     assert "dcp" in result.output and "hazy" in result.output and "ssim_dehazed" in result.output
+    from hazebench.leaderboard import read_leaderboard
+
+    board = read_leaderboard(tmp_path / "demo" / "leaderboard.csv").set_index("model")
+    if "joint" in board.index:  # torch installed: every network of the zoo, with its shipped weights
+        assert {"hazy", "dcp", "cap", "aodnet", "joint", "rgbdepth"} <= set(board.index)
+        for metric in ("ssim_dehazed", "psnr_dehazed", "ssim_transmission", "airlight_abs_error", "depth_rmse",
+                       "depth_delta1"):
+            assert board.loc["joint", metric] == board.loc["joint", metric], f"joint has no {metric}"
     # the demo scores its models two at a time, in threads: each one's scores must be what a
     # run of its own gives
     import pandas as pd

@@ -15,7 +15,6 @@ from hazebench.baselines.rgbdepth import (  # noqa: E402
     load_resnet_weights,
 )
 from hazebench.harness import evaluate  # noqa: E402
-from hazebench.models import ModelError  # noqa: E402
 from hazebench.train import TrainConfig, train  # noqa: E402
 from tests.support import task_loss_on_a_real_batch  # noqa: E402
 
@@ -89,5 +88,4 @@ def test_checkpoint_evaluates_as_metric_depth(train_data, tmp_path):
     result = evaluate("rgbdepth", data, weights=str(tmp_path / "run" / "last.pt"), out=tmp_path / "res", limit=2)
     assert result.tuples.depth_rmse.notna().all() and result.tuples.ssim_dehazed.isna().all()
     assert (result.tuples.depth_scaling == "none").all()
-    with pytest.raises(ModelError, match=r"needs --weights"):
-        RGBDepthModel()
+    assert RGBDepthModel().weights_path.endswith("rgbdepth-resnet18-rooms.pt")  # without weights: the shipped

@@ -295,7 +295,7 @@ def failing_plugins(tmp_path, monkeypatch):
     return tmp_path
 
 
-def test_a_factory_that_raises_names_the_model(failing_plugins):
+def test_a_factory_that_raises_names_the_model(failing_plugins, monkeypatch):
     with pytest.raises(ModelError, match=r"^model 'refuses' could not be built: cannot build$"):
         load_model("refuses")
     with pytest.raises(ModelError, match=r"^model 'refuses' could not be built: cannot build$"):
@@ -311,6 +311,9 @@ def test_a_factory_that_raises_names_the_model(failing_plugins):
         assert result.exit_code == 2
         assert result.output == f"hazebench: error: model {name!r} could not be built: {cause}\n"
     # hazebench's own error that names the model already is not prefixed a second time
+    from hazebench import inference
+
+    monkeypatch.setattr(inference, "SHIPPED_WEIGHTS", {})
     with pytest.raises(ModelError, match=r"^model 'joint' needs --weights"):
         load_model("joint")
 

@@ -76,16 +76,17 @@ class JointTask:
 
 
 class JointModel(Model):
-    """Inference with trained weights: dehazed (Eq. 2 reconstruction), transmission, airlight,
-    metric depth."""
+    """Inference: dehazed (Eq. 2 reconstruction), transmission, airlight, metric depth; without
+    ``weights``, the shipped ones (the small variant trained on rooms v2, not the paper's)."""
 
     name = "joint"
     outputs = ("dehazed", "transmission", "airlight", "depth")
-    needs_weights = True
     task = JointTask
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "joint", device)
+        self.device, state = load_for_inference(weights, "joint", device)  # no weights: the shipped ones
+        if weights is None:
+            self.weights_path = weights = state["path"]  # recorded with results as if passed with --weights
         try:
             cfg = dict(state["task"]["config"])
             cfg.setdefault("airlight_channels", 3)  # checkpoints from before the option had 3
