@@ -152,8 +152,12 @@ def run_demo(out: str | os.PathLike, *, limit: int | None = None,
     for res in results:
         update_leaderboard(board, leaderboard_row(res.record))
     result_dirs = [res.out for res in results]
-    grids = [comparison_grid(result_dirs, out_dir / "grid.png", random=3, seed=0)]
-    with_depth = [d for d in result_dirs if pd.read_parquet(d / "tuples.parquet")["depth_rmse"].notna().any()]
+
+    def predicting(metric):  # the runs with this output: a grid column for the others would be empty
+        return [d for d in result_dirs if pd.read_parquet(d / "tuples.parquet")[metric].notna().any()]
+
+    grids = [comparison_grid(predicting("ssim_dehazed"), out_dir / "grid.png", random=3, seed=0)]
+    with_depth = predicting("depth_rmse")
     if with_depth:
         grids.append(comparison_grid(with_depth, out_dir / "grid_depth.png", kind="depth", random=2, seed=1))
     try:
