@@ -202,13 +202,7 @@ def parameter_plot(result_dirs: Sequence[str | Path], out: str | Path, *, parame
     """``metric`` (mean and 95 % bootstrap interval, frames resampled) against a model parameter
     set with ``--set``, one line per model (and its other parameters), from runs on the same data:
     a sweep's picture. Writes ``out`` (.png) and the same as .svg."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
+    plt = _pyplot()
     results = [load_results(d) for d in result_dirs]
     _check_same_data(results, result_dirs)
     record = metric_record(metric)
@@ -240,6 +234,18 @@ def parameter_plot(result_dirs: Sequence[str | Path], out: str | Path, *, parame
     return _save_figure(fig, plt, Path(out))
 
 
+def _pyplot():
+    """matplotlib's pyplot, drawing to files (the plots extra)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
+    return plt
+
+
 def _save_figure(fig, plt, out: Path) -> list[Path]:
     out.parent.mkdir(parents=True, exist_ok=True)
     written = []
@@ -255,13 +261,7 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
                       bins: int = 6) -> list[Path]:
     """``metric`` against beta and against airlight, one line per model with its 95 % bootstrap
     band (frames resampled) per bin; writes ``out`` (.png) and the same as .svg."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
+    plt = _pyplot()
     results = [load_results(d) for d in result_dirs]
     _check_same_data(results, result_dirs)
     record = metric_record(metric)
