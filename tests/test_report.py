@@ -152,7 +152,7 @@ def test_demo_again_with_another_limit_says_so(tmp_path):
     made = run_demo(out, limit=1, on_progress=lambda stage, done, total: stages.append((stage, done, total)))
     names = demo_models()  # every registered model that needs no weights
     assert made.models == names and [p.name for p in made.results] == names
-    assert "joint" not in names and "rgbdepth" not in names
+    assert {"hazy", "dcp", "cap"} <= set(names)  # and, with torch, the networks with their shipped weights
     assert made.leaderboard.exists() and all(p.exists() for p in made.grids + made.plots)
     assert list(dict.fromkeys(s for s, _, _ in stages)) == ["generate rooms/test", f"evaluate {', '.join(names)}"]
     assert stages[-1][1:] == (2 * len(names), 2 * len(names))  # one frame, two haze draws, every model
