@@ -97,8 +97,10 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     network (default "paper") and ``encoder_weights`` (DenseNet-201) and
     ``rgbdepth_encoder_weights`` (ResNet-50) for ImageNet initialisation.
     """
+    from hazebench import _io
     from hazebench.harness import evaluate
-    from hazebench.leaderboard import leaderboard_row, update_leaderboard
+    from hazebench.leaderboard import leaderboard_row, read_leaderboard, update_leaderboard
+    from hazebench.results import load_results
     from hazebench.train import TrainConfig, train
 
     if name not in EXPERIMENTS:
@@ -120,8 +122,6 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
                           f"{row['seconds']:.0f} s"))
             weights = str(run / "best.pt")
         if (results / "run.json").exists():
-            from hazebench.results import load_results
-
             record = load_results(results)[1]
             on_message(f"{name}: {entry.label} already scored ({results})")
         else:
@@ -131,9 +131,6 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
         row["model"] = entry.label
         update_leaderboard(board, row)
     md = out / f"{name}.md"
-    from hazebench import _io
-    from hazebench.leaderboard import read_leaderboard
-
     _io.atomic_write_bytes(md, paper_table(name, read_leaderboard(board)).encode())
     on_message(f"{name}: {board} (and .parquet), {md}")
     return board

@@ -146,7 +146,7 @@ def read_png(path: Path, colour: bool) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if colour else img
 
 
-def deflate(data) -> bytes:
+def deflate(data) -> bytearray:
     """``data`` as a zlib stream (what HDF5's gzip filter reads), made by libdeflate.
 
     libdeflate's output depends only on the input, the level and its own version (no state
@@ -158,7 +158,7 @@ def deflate(data) -> bytes:
     ``benchmarks/generate.py`` for the cost."""
     import deflate as libdeflate
 
-    return bytes(libdeflate.zlib_compress(data, GZIP_LEVEL))
+    return libdeflate.zlib_compress(data, GZIP_LEVEL)  # h5py's write_direct_chunk takes it as it is
 
 
 def byte_shuffle(arr: np.ndarray) -> bytes:
