@@ -6,7 +6,9 @@ Parameter choices, where public implementations differ (docs/references.md, sect
   paper's size), with ``cv2.erode`` as the min filter; borders replicate the edge.
 - airlight: among the brightest 0.1 % of dark-channel pixels, the input pixel of highest
   intensity (mean of R, G, B), as the paper describes. Some code averages those pixels or
-  takes a per-channel maximum instead, which gives a greyer, brighter airlight.
+  takes a per-channel maximum instead, which gives a greyer, brighter airlight. Ties (common:
+  8-bit input, min filters) go to the first pixels in row-major order, both at the 0.1 %
+  boundary and for the brightest (:func:`brightest_airlight`), so every machine picks the same.
 - transmission: ``t = 1 - omega * dark_channel(I / A)`` with omega = 0.95 (the paper's value,
   keeping a little haze for depth perception); each channel of A is floored at 1e-3 for the
   division, so a black airlight channel cannot divide by zero.
@@ -66,12 +68,24 @@ def dark_channel(img: np.ndarray, patch: int = 15) -> np.ndarray:
 
 def brightest_airlight(img: np.ndarray, score: np.ndarray, top: float) -> np.ndarray:
     """The airlight: among the ``top`` fraction of pixels with the highest ``score``, the input
-    pixel of highest intensity (ties: the first in row-major order). Returns (3,) float32."""
+    pixel of highest intensity. Returns (3,) float32.
+
+    Ties are broken by a stated rule, not by the selection algorithm (NumPy's partition takes
+    a SIMD path chosen by the CPU, and each orders equal scores its own way; 8-bit images and
+    min filters make such ties the rule at the boundary): the candidates are the ``n`` pixels
+    of highest score, where the ``n``-th highest score is shared, its first pixels in row-major
+    order; among them, the pixel of highest ``R + G + B`` (summed in float64, exactly),
+    equal sums going to the first in row-major order. So the airlight is the same on every
+    machine."""
     flat = score.reshape(-1)
     n = max(1, int(round(top * flat.size)))
-    candidates = np.sort(np.argpartition(flat, flat.size - n)[flat.size - n :])
-    pixels = img.reshape(-1, 3)[candidates]
-    return pixels[int(np.argmax(pixels.mean(axis=1)))].astype(np.float32)
+    kth = np.partition(flat, flat.size - n)[flat.size - n]  # the n-th highest score: one value, however found
+    above = np.flatnonzero(flat > kth)
+    ties = np.flatnonzero(flat == kth)[: n - above.size]
+    candidates = np.sort(np.concatenate([above, ties]))
+    pixels = img.reshape(-1, 3)[candidates].astype(np.float64)
+    intensity = pixels[:, 0] + pixels[:, 1] + pixels[:, 2]
+    return img.reshape(-1, 3)[candidates[int(np.argmax(intensity))]].astype(np.float32)
 
 
 def dark_channel_prior(

@@ -44,12 +44,12 @@ beta is. Camera effects change the image, never the transmission.
 from __future__ import annotations
 
 import dataclasses
-import math
+import decimal
 
 import numpy as np
 
 from hazebench import physics
-from hazebench.protocol import VISIBILITY_CONTRAST, Protocol
+from hazebench.protocol import KOSCHMIEDER, Protocol
 
 __all__ = [
     "HazeDraw",
@@ -136,7 +136,7 @@ def draw_haze(protocol: Protocol, frame: int, draw: int, *, fresh: tuple[int, in
     visibility = None
     if h.visibility is not None:
         visibility = float(rng.uniform(*h.visibility))
-        beta = -math.log(VISIBILITY_CONTRAST) / visibility
+        beta = KOSCHMIEDER / visibility
     else:
         beta = float(rng.uniform(*h.beta))
     temperature = None
@@ -332,7 +332,7 @@ def camera(protocol: Protocol, d: HazeDraw, value: np.ndarray) -> np.ndarray:
             x = np.exp(np.log(x) * d.gamma)
         if d.noise_sigma is not None:
             noise = d.stream(STREAM_NOISE).standard_normal(x.shape)
-            std = np.exp(np.log(x * d.noise_gain + d.noise_sigma**2) * 0.5)
+            std = np.exp(np.log(x * d.noise_gain + d.noise_sigma * d.noise_sigma) * 0.5)
             x = x + std * noise
     np.clip(x, 0.0, 1.0, out=x)
     out = np.rint(x * 255.0).astype(np.uint8)
@@ -390,32 +390,55 @@ def blackbody_rgb(kelvin: float) -> np.ndarray:
     applications", J. Korean Physical Society 41, 2002; within about 1e-3 of the locus);
     ``x, y`` to XYZ at ``Y = 1``, to linear sRGB by IEC 61966-2-1's matrix, negative values
     (out of gamut below about 1900 K) clipped, scaled so the largest is 1, then the sRGB
-    transfer curve. 6500 K comes out close to white (the locus passes just below D65)."""
+    transfer curve. 6500 K comes out close to white (the locus passes just below D65).
+
+    The result is an airlight that goes into a dataset's manifest and fingerprint, so it is
+    the same float on every machine: products and sums in Python floats in a fixed order (no
+    BLAS), the transfer curve's power by :mod:`decimal` (software arithmetic, the same digits
+    everywhere) rounded once to a float, never libm's ``pow``, whose last bit depends on the
+    CPU's code path."""
     x, y = planckian_xy(kelvin)
-    xyz = np.array([x / y, 1.0, (1.0 - x - y) / y])
-    m = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]])
-    rgb = np.clip(m @ xyz, 0.0, None)
-    rgb /= rgb.max()
-    encoded = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * rgb ** (1 / 2.4) - 0.055)
-    return encoded / encoded.max()  # 1.055 - 0.055 is 1 only to within a rounding
+    xyz = (x / y, 1.0, (1.0 - x - y) / y)
+    m = ((3.2406, -1.5372, -0.4986), (-0.9689, 1.8758, 0.0415), (0.0557, -0.2040, 1.0570))
+    rgb = [max(0.0, row[0] * xyz[0] + row[1] * xyz[1] + row[2] * xyz[2]) for row in m]
+    top = max(rgb)
+    encoded = [v / top for v in rgb]
+    encoded = [12.92 * v if v <= 0.0031308 else 1.055 * exact_power(v, _SRGB_EXPONENT) - 0.055 for v in encoded]
+    top = max(encoded)
+    return np.array([v / top for v in encoded])  # 1.055 - 0.055 is 1 only to within a rounding
+
+
+_SRGB_EXPONENT = decimal.Decimal(1) / decimal.Decimal("2.4")
+
+
+def exact_power(x: float, exponent: decimal.Decimal) -> float:
+    """``x ** exponent`` for ``x > 0`` in 40-digit decimal arithmetic, rounded once to a float:
+    the same float on every machine (libm's ``pow`` and NumPy's ``**`` are not)."""
+    with decimal.localcontext(decimal.Context(prec=40)):
+        return float(decimal.Decimal(x) ** exponent)
 
 
 def planckian_xy(kelvin: float) -> tuple[float, float]:
     """CIE 1931 chromaticity ``(x, y)`` of a black body at ``kelvin`` (1667 K to 25000 K), by
-    Kim et al.'s cubic splines (see :func:`blackbody_rgb`)."""
+    Kim et al.'s cubic splines (see :func:`blackbody_rgb`), in products and sums only (Python's
+    ``**`` calls libm's ``pow``)."""
     t = float(kelvin)
     if not 1667.0 <= t <= 25000.0:
         raise ValueError(f"a colour temperature must lie in [1667, 25000] K, got {kelvin!r}")
+    t2 = t * t
+    t3 = t2 * t
     if t <= 4000.0:
-        x = -0.2661239e9 / t**3 - 0.2343589e6 / t**2 + 0.8776956e3 / t + 0.179910
+        x = -0.2661239e9 / t3 - 0.2343589e6 / t2 + 0.8776956e3 / t + 0.179910
     else:
-        x = -3.0258469e9 / t**3 + 2.1070379e6 / t**2 + 0.2226347e3 / t + 0.240390
+        x = -3.0258469e9 / t3 + 2.1070379e6 / t2 + 0.2226347e3 / t + 0.240390
+    x2 = x * x
+    x3 = x2 * x
     if t <= 2222.0:
-        y = -1.1063814 * x**3 - 1.34811020 * x**2 + 2.18555832 * x - 0.20219683
+        y = -1.1063814 * x3 - 1.34811020 * x2 + 2.18555832 * x - 0.20219683
     elif t <= 4000.0:
-        y = -0.9549476 * x**3 - 1.37418593 * x**2 + 2.09137015 * x - 0.16748867
+        y = -0.9549476 * x3 - 1.37418593 * x2 + 2.09137015 * x - 0.16748867
     else:
-        y = 3.0817580 * x**3 - 5.87338670 * x**2 + 3.75112997 * x - 0.37001483
+        y = 3.0817580 * x3 - 5.87338670 * x2 + 3.75112997 * x - 0.37001483
     return x, y
 
 

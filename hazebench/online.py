@@ -174,7 +174,7 @@ class OnlineHaze(Sequence):
         if d.noise_sigma is not None:
             out["noise"] = d.stream(haze.STREAM_NOISE).standard_normal((*frame.depth.shape, 3))
             out["noise_gain"] = d.noise_gain
-            out["noise_var0"] = d.noise_sigma**2
+            out["noise_var0"] = d.noise_sigma * d.noise_sigma
         if d.jpeg_quality is not None:
             out["jpeg_quality"] = d.jpeg_quality
         return out

@@ -15,7 +15,6 @@ import dataclasses
 import hashlib
 import importlib.resources
 import json
-import math
 import re
 import tomllib
 import types
@@ -341,6 +340,9 @@ NOISE_MODELS = ("gaussian", "poisson-gaussian")
 TEMPERATURE_RANGE = (1667.0, 25000.0)
 METRIC_BETA_MAX = 20.0  # per metre: t = exp(-80) at 4 m, far denser than any haze data set
 VISIBILITY_CONTRAST = 0.02  # Koschmieder: visibility is where contrast falls to 2 %: beta V = -ln 0.02
+# -ln 0.02 = 3.91202300542814605861..., the float nearest to it, written out: libm's log may
+# differ in the last bit between CPUs' code paths, and beta goes into every fingerprint
+KOSCHMIEDER = 3.912023005428146
 
 
 def _parse_haze(h: _Table, draws: int, path: str) -> HazeSpec:
@@ -414,7 +416,7 @@ def _parse_haze(h: _Table, draws: int, path: str) -> HazeSpec:
         airlight_tint=h.interval("airlight_tint", lo=-1.0, hi=1.0, lo_open=True) if has["airlight_tint"] else None,
         airlight_temperature=h.interval("airlight_temperature", lo=TEMPERATURE_RANGE[0], hi=TEMPERATURE_RANGE[1])
         if has["airlight_temperature"] else None,
-        visibility=h.interval("visibility", lo=-math.log(VISIBILITY_CONTRAST) / METRIC_BETA_MAX, hi=1e6)
+        visibility=h.interval("visibility", lo=KOSCHMIEDER / METRIC_BETA_MAX, hi=1e6)
         if has["visibility"] else None,
         beta_channel_ratio=ratio,
         heterogeneity=het,

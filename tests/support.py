@@ -188,3 +188,36 @@ def task_loss_on_a_real_batch(task, data: Path, size=(32, 32)):
     no_grad = [n for n, p in net.named_parameters() if p.grad is None or not bool(p.grad.abs().sum() > 0)]
     assert not no_grad, f"no gradient reaches {no_grad}"
     return net, batch, terms
+
+
+def other_machine_env(base: dict | None = None, profile: str = "no-simd") -> dict[str, str]:
+    """The environment of a process that plays another machine.
+
+    ``profile="no-simd"``: none of this one's SIMD paths. OpenCV's dispatched code off
+    (``OPENCV_CPU_DISABLE``; the caller also passes ``cv2.setUseOptimized(False)`` where it
+    can), NumPy down to its baseline (``NPY_DISABLE_CPU_FEATURES``: every target it dispatches
+    to), glibc's libm and string functions without AVX, AVX2, FMA or AVX-512
+    (``GLIBC_TUNABLES``), libjpeg-turbo's SIMD off (``JSIMD_FORCENONE``) and OpenBLAS on its
+    SSE3 kernels (``OPENBLAS_CORETYPE``). ``profile="x86-64-v3"``: a machine with AVX2 and
+    FMA but no AVX-512 (the kind on which rooms v2 rendered other colours): the same knobs,
+    turning off only AVX-512 (OpenBLAS on its Haswell kernels)."""
+    from numpy._core import _multiarray_umath as mu
+
+    if profile not in ("no-simd", "x86-64-v3"):
+        raise ValueError(f"unknown profile {profile!r}")
+    env = dict(os.environ if base is None else base)
+    if profile == "no-simd":
+        env["OPENCV_CPU_DISABLE"] = "SSE4.1,SSE4.2,POPCNT,AVX,FP16,AVX2,FMA3,AVX512F,AVX512-SKX,AVX512-CLX"
+        dispatch = [f for f in mu.__cpu_dispatch__ if f not in mu.__cpu_baseline__]
+        env["GLIBC_TUNABLES"] = ("glibc.cpu.hwcaps=-AVX,-AVX2,-FMA,-FMA4,-AVX512F,-AVX512CD,-AVX512BW,-AVX512DQ,"
+                                 "-AVX512VL")
+        env["JSIMD_FORCENONE"] = "1"
+        env["OPENBLAS_CORETYPE"] = "Prescott"
+    else:
+        env["OPENCV_CPU_DISABLE"] = "AVX512F,AVX512-SKX,AVX512-CLX"
+        dispatch = [f for f in mu.__cpu_dispatch__ if f.startswith(("AVX512", "X86_V4"))]
+        env["GLIBC_TUNABLES"] = "glibc.cpu.hwcaps=-AVX512F,-AVX512CD,-AVX512BW,-AVX512DQ,-AVX512VL"
+        env["OPENBLAS_CORETYPE"] = "Haswell"
+    if dispatch:
+        env["NPY_DISABLE_CPU_FEATURES"] = " ".join(dispatch)
+    return env

@@ -9,7 +9,7 @@ from scipy import ndimage
 
 from hazebench import physics
 from hazebench.baselines.cap import ColourAttenuationPrior, colour_attenuation_prior
-from hazebench.baselines.dcp import DarkChannelPrior, dark_channel, dark_channel_prior
+from hazebench.baselines.dcp import DarkChannelPrior, brightest_airlight, dark_channel, dark_channel_prior
 from hazebench.baselines.guided_filter import box_mean, guided_filter
 from hazebench.baselines.identity import Hazy
 from hazebench.metrics import ssim
@@ -30,6 +30,36 @@ def test_dark_channel_matches_scipy_minimum_filter():
     img = np.random.default_rng(0).random((37, 53, 3)).astype(np.float32)
     ref = ndimage.minimum_filter(img.min(axis=2), size=15, mode="nearest")
     np.testing.assert_array_equal(dark_channel(img, 15), ref)
+
+
+def _airlight_by_stable_sort(img, score, top):
+    """The stated tie rule written the slow, obvious way: a stable sort by descending score
+    (equal scores keep row-major order), the first n; then the first of the highest R + G + B."""
+    flat = score.reshape(-1)
+    n = max(1, int(round(top * flat.size)))
+    chosen = np.sort(np.argsort(-flat, kind="stable")[:n])
+    best = max(chosen, key=lambda i: (sum(float(v) for v in img.reshape(-1, 3)[i]), -i))
+    return img.reshape(-1, 3)[best]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_airlight_ties_follow_the_stated_rule(seed):
+    """8-bit images and min filters tie many scores at the 0.1 % boundary (and many pixels for
+    the brightest): the choice must follow the documented rule, not the selection algorithm's
+    order (NumPy's partition orders ties by the CPU's SIMD path)."""
+    rng = np.random.default_rng(seed)
+    img = (rng.integers(0, 6, (60, 80, 3)) * 40 / 255).astype(np.float32)  # 6 levels: ties everywhere
+    score = dark_channel(img, 3)
+    for top in (0.001, 0.01, 0.1):
+        np.testing.assert_array_equal(brightest_airlight(img, score, top), _airlight_by_stable_sort(img, score, top))
+
+
+def test_airlight_takes_the_first_of_equally_bright_pixels():
+    img = np.zeros((4, 5, 3), np.float32)
+    img[1, 2] = [0.75, 0.25, 0.5]  # R + G + B = 1.5 (exactly, in binary)
+    img[3, 0] = [0.5, 0.5, 0.5]  # 1.5 as well, later in row-major order
+    score = np.ones((4, 5), np.float32)  # every pixel ties for the top
+    np.testing.assert_array_equal(brightest_airlight(img, score, 1.0), [0.75, 0.25, 0.5])
 
 
 def test_box_mean_matches_a_direct_window_mean():

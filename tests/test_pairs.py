@@ -33,8 +33,32 @@ def _scene(seed, size=(48, 64)):
     return clear, hazy
 
 
-# dcp's mean dehazed SSIM on the nh_haze folder below, computed by this harness (2026-12-16)
-PINNED_NH_SSIM = 0.8713833621065867
+def _read_rgb(path) -> np.ndarray:
+    return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB).astype(np.float32) / 255
+
+
+def _independent_dcp_scores(pairs) -> tuple[list[float], list[float]]:
+    """DCP's dehazed SSIM and PSNR on (hazy path, clear path) pairs, outside the harness: the
+    images read with OpenCV here, dehazed by DCP's own function, SSIM by scikit-image at Wang's
+    settings (float64) and PSNR written out. The harness scores in float32 with its own
+    filters: the two agree to about 1e-7 (TOL_HARNESS_VS_SKIMAGE)."""
+    skimage = pytest.importorskip("skimage.metrics")
+    from baselines.dcp import DarkChannelPrior
+
+    ssims, psnrs = [], []
+    for hazy_path, clear_path in pairs:
+        hazy, clear = _read_rgb(hazy_path), _read_rgb(clear_path)
+        dehazed = np.clip(DarkChannelPrior().predict(hazy).dehazed, 0, 1)
+        ssims.append(skimage.structural_similarity(dehazed, clear, channel_axis=2, data_range=1.0,
+                                                   gaussian_weights=True, sigma=1.5, use_sample_covariance=False))
+        mse = float(np.mean((dehazed.astype(np.float64) - clear.astype(np.float64)) ** 2))
+        psnrs.append(10 * np.log10(1.0 / mse))
+    return ssims, psnrs
+
+
+# the harness's float32 SSIM against skimage's float64 one (tests.support: TOL_SSIM_F32_MEAN is
+# 2e-6 for one image), with DCP's float32 guided filter between; PSNR to 1e-4 dB
+TOL_HARNESS_VS_SKIMAGE = 1e-5
 
 
 @pytest.fixture
@@ -53,9 +77,8 @@ def nh_haze(tmp_path):
 
 
 def test_sots_indoor_gives_six_pairs_and_the_pinned_scores(tmp_path):
-    """The done-when of issue 16: dcp on the SOTS-indoor pairs of ../shared/data. The values were
-    computed by this harness (hazebench 2026-12-16) and are checked independently below: the
-    dehazed image of DCP's own function, scored with skimage's SSIM at Wang's settings."""
+    """The done-when of issue 16: dcp on the SOTS-indoor pairs of ../shared/data, every score
+    checked against an independent computation (:func:`_independent_dcp_scores`)."""
     root = require_shared_root() / SOTS
     out = tmp_path / "res"
     res = CliRunner().invoke(main, ["evaluate", "--model", "dcp", "--data", str(root), "--layout",
@@ -68,25 +91,19 @@ def test_sots_indoor_gives_six_pairs_and_the_pinned_scores(tmp_path):
         "sots_indoor", "sots", 6, [], "pairs")
     agg = rec["aggregates"]
     assert agg["ssim_dehazed"]["n"] == 6
-    assert agg["ssim_dehazed"]["mean"] == pytest.approx(0.8821119002443286, abs=1e-6)
-    assert agg["psnr_dehazed"]["mean"] == pytest.approx(20.6119, abs=1e-3)
     assert agg["depth_rmse"]["n"] == 0 and agg["ssim_transmission"]["n"] == 0  # nothing published to score
 
-    skimage = pytest.importorskip("skimage.metrics")
     import pandas as pd
 
-    from baselines.dcp import DarkChannelPrior
-
-    tuples = pd.read_parquet(out / "tuples.parquet")
-    hazy = cv2.cvtColor(cv2.imread(str(root / "hazy/1400_10.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255
-    clear = cv2.cvtColor(cv2.imread(str(root / "gt/1400.png")), cv2.COLOR_BGR2RGB).astype(np.float32) / 255
-    dehazed = np.clip(DarkChannelPrior().predict(hazy).dehazed, 0, 1)
-    want = skimage.structural_similarity(dehazed, clear, channel_axis=2, data_range=1.0, gaussian_weights=True,
-                                         sigma=1.5, use_sample_covariance=False)
-    got = tuples.set_index("tuple_id").loc["1400_10", "ssim_dehazed"]
-    assert got == pytest.approx(want, abs=1e-5)
+    tuples = pd.read_parquet(out / "tuples.parquet").set_index("tuple_id")
+    ids = sorted(tuples.index)
+    ssims, psnrs = _independent_dcp_scores([(root / f"hazy/{i}.png", root / f"gt/{i.split('_')[0]}.png") for i in ids])
+    np.testing.assert_allclose(tuples.loc[ids, "ssim_dehazed"], ssims, atol=TOL_HARNESS_VS_SKIMAGE)
+    np.testing.assert_allclose(tuples.loc[ids, "psnr_dehazed"], psnrs, atol=1e-4)
+    assert agg["ssim_dehazed"]["mean"] == pytest.approx(np.mean(ssims), abs=TOL_HARNESS_VS_SKIMAGE)
+    assert agg["psnr_dehazed"]["mean"] == pytest.approx(np.mean(psnrs), abs=1e-4)
     # the two hazy images of scene 1400 are one frame for the bootstrap
-    assert tuples.set_index("tuple_id").loc[["1400_1", "1400_10"], "frame"].nunique() == 1
+    assert tuples.loc[["1400_1", "1400_10"], "frame"].nunique() == 1
 
 
 def test_an_nh_haze_folder_lists_what_matches_nothing(nh_haze, tmp_path):
@@ -102,8 +119,11 @@ def test_an_nh_haze_folder_lists_what_matches_nothing(nh_haze, tmp_path):
     for name in ("05_hazy.png", "06_GT.png", "readme.png"):
         assert any(u.startswith(name) for u in unmatched) and name in res.stderr
     assert "notes.txt" not in res.stderr  # not an image: not a candidate
-    # pinned (computed by this harness, 2026-12-16): the same folder gives the same numbers
-    assert rec["aggregates"]["ssim_dehazed"]["mean"] == pytest.approx(PINNED_NH_SSIM, abs=1e-6)
+    # the scores against an independent computation (DCP's airlight no longer flips on ties
+    # between machines: tests/test_same_world.py)
+    pairs = [(nh_haze / f"{k:02d}_hazy.png", nh_haze / f"{k:02d}_GT.png") for k in range(1, 5)]
+    ssims, _ = _independent_dcp_scores(pairs)
+    assert rec["aggregates"]["ssim_dehazed"]["mean"] == pytest.approx(np.mean(ssims), abs=TOL_HARNESS_VS_SKIMAGE)
     from hazebench.leaderboard import read_leaderboard
 
     row = read_leaderboard(board).iloc[0]

@@ -223,26 +223,28 @@ def test_rooms_are_deterministic_and_distinct():
     assert not np.array_equal(render_room(4, 5)[1], a_depth)
 
 
-# sha256 prefixes of (rgb bytes, depth bytes), recorded with renderer version 2 as first released
-# (version 1's frames were retired with it: they live on only in datasets made with rooms v1)
-RENDERER_2_PIXELS = {
-    (1, 0, (480, 640)): ("639187cc645d6229", "8b814931af89766c"),
-    (1, 1, (480, 640)): ("4a2e122fce11409c", "8b6d34b4b73e39be"),
-    (2, 7, (480, 640)): ("349316ceb950677d", "5679e1b918076830"),
-    (5, 9, (17, 23)): ("d4300d51e8eb9d87", "99626f29ab6c6735"),
+# sha256 prefixes of (rgb bytes, depth bytes), recorded with renderer version 3 (version 2's
+# rooms, whose depth it keeps, rendered alike on every CPU; version 2's colours depended on the
+# machine, version 1's frames were retired: they live on only in datasets made with them).
+# tests/test_same_world.py checks that a process playing another machine renders these too.
+RENDERER_3_PIXELS = {
+    (1, 0, (480, 640)): ("c79652ded083e093", "8b814931af89766c"),
+    (1, 1, (480, 640)): ("5969c636c8e70c04", "8b6d34b4b73e39be"),
+    (2, 7, (480, 640)): ("40cad590a4bbbb0d", "5679e1b918076830"),
+    (5, 9, (17, 23)): ("217ec8d5d6806f10", "99626f29ab6c6735"),
 }
 
 
-@pytest.mark.parametrize("key", sorted(RENDERER_2_PIXELS))
+@pytest.mark.parametrize("key", sorted(RENDERER_3_PIXELS))
 def test_rooms_pixels_are_pinned_to_the_renderer_version(key):
     """Frames are part of every rooms dataset's fingerprint: a renderer change that moves a
-    pixel must bump RENDERER_VERSION (and the rooms protocol's version), not slip through."""
-    assert RENDERER_VERSION == 2, "renderer version bumped: record this version's pixels here"
+    pixel must bump RENDERER_VERSION (and the rooms protocols' versions), not slip through.
+    The pins hold on any machine: the renderer's bytes do not depend on the CPU."""
+    assert RENDERER_VERSION == 3, "renderer version bumped: record this version's pixels here"
     rgb, depth = render_room(*key)
     got = (hashlib.sha256(rgb.tobytes()).hexdigest()[:16], hashlib.sha256(depth.tobytes()).hexdigest()[:16])
-    assert got[1] == RENDERER_2_PIXELS[key][1], "depth changed without a RENDERER_VERSION bump"
-    assert got[0] == RENDERER_2_PIXELS[key][0], (
-        "colours changed without a RENDERER_VERSION bump (or this platform's OpenCV or FFT rounds differently)")
+    assert got[1] == RENDERER_3_PIXELS[key][1], "depth changed without a RENDERER_VERSION bump"
+    assert got[0] == RENDERER_3_PIXELS[key][0], "colours changed without a RENDERER_VERSION bump"
 
 
 @functools.cache

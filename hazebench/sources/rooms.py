@@ -22,7 +22,23 @@ bands of rows that stay in the cache; whole-frame scratch maps are kept between 
 :data:`RENDERER_VERSION` changes whenever the pictures would; ``tests/test_sources.py`` pins
 pixels of each version. Version 2 replaced version 1 (smooth, bright, untextured rooms under
 which doing nothing won the dehazing leaderboard; see ``docs/realism.md``); version 1 is not
-kept: its frames live on only in datasets made with the ``rooms`` protocol v1.
+kept: its frames live on only in datasets made with the ``rooms`` protocol v1. Version 3 draws
+version 2's rooms and renders them to the same bytes on every machine: version 2's frames
+depended on the SIMD paths OpenCV and NumPy took on the CPU at hand.
+
+The same bytes everywhere: every step that feeds a pixel is integer arithmetic, IEEE float32
+or float64 arithmetic with one rounding per operation in a fixed order (NumPy's elementwise
+``+ - * /`` and ``sqrt``, and its pairwise sums, whose order does not depend on the SIMD
+path), or a lookup or masked copy (``cv2.LUT``, ``cv2.copyTo``, ``cv2.split`` and ``merge``,
+``cv2.multiply`` of an 8-bit texel by a float32, one exact conversion and one rounding). The
+camera's angles use a Taylor series of our own, not libm's ``sin`` and ``cos``; the lamp's
+light is blended up by our bilinear code, not ``cv2.resize``; the optical blur is an integer
+3 x 3 Gaussian, not ``cv2.GaussianBlur``. The texture atlas (FFTs, sines and powers, once per
+process) and the sensor noise are computed in float64 and only then rounded to 8 bits or to
+float32: a last-bit difference moves a value only if it lies within about 1e-13 of a rounding
+boundary (float32: once in 2^29 values). ``tests/test_same_world.py`` renders frames in a
+process that plays a machine without AVX, AVX2, FMA and AVX-512 (OpenCV, NumPy, glibc and
+libjpeg-turbo alike) and compares every byte.
 """
 
 from __future__ import annotations
@@ -40,7 +56,10 @@ from hazebench.sources.base import Frame, Source, SourceError
 __all__ = ["RoomsSource", "RoomScene", "Material", "room_scene", "render_room", "camera_intrinsics",
            "RENDERER_VERSION", "NYU_INTRINSICS"]
 
-RENDERER_VERSION = 2
+RENDERER_VERSION = 3
+# the version whose random draws (scenes, textures, sensor noise) the renderer makes: version 3
+# draws version 2's rooms and renders them with arithmetic that rounds alike on every CPU
+_DRAWS_VERSION = 2
 NYU_INTRINSICS = (518.86, 519.47, 325.58, 253.74)  # fx, fy, cx, cy at 640 x 480
 _TEX_BITS = 8
 _TEX = 1 << _TEX_BITS  # texture tile size in texels
@@ -94,16 +113,37 @@ def camera_intrinsics(size: tuple[int, int]) -> tuple[float, float, float, float
     return fx * w / 640.0, fy * h / 480.0, cx * w / 640.0, cy * h / 480.0
 
 
+def _sin_cos(x: float) -> tuple[float, float]:
+    """sin and cos of an angle |x| <= 1 radian by their Taylor series in Python floats: exactly
+    rounded operations in a fixed order, so the same bits on every machine (libm's sin and cos
+    pick FMA or other code paths by CPU)."""
+    if not -1.0 <= x <= 1.0:
+        raise ValueError(f"camera angles stay within 1 radian, got {x!r}")
+    x2 = x * x
+    s = c = 0.0
+    # nested (Horner) from the 12th term in: x (1 - x^2/(2 3) (1 - x^2/(4 5) (...))), the
+    # terms beyond below 1e-30; within 2e-16 of libm's values
+    for k in range(12, 0, -1):
+        s = x2 / ((2 * k) * (2 * k + 1)) * (1.0 - s)
+        c = x2 / ((2 * k - 1) * (2 * k)) * (1.0 - c)
+    return x * (1.0 - s), 1.0 - c
+
+
+def _matmul3(a, b) -> list[list[float]]:
+    """3 x 3 product in Python floats, each entry summed left to right (BLAS kernels differ by CPU)."""
+    return [[a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)] for i in range(3)]
+
+
 def _rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
     """World-from-camera rotation. Camera axes: x right, y down, z forward; world: y up."""
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cr, sr = math.cos(roll), math.sin(roll)
-    flip = np.diag([1.0, -1.0, 1.0])  # camera y down -> world y up
-    r_roll = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
-    r_pitch = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
-    r_yaw = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    return r_yaw @ r_pitch @ flip @ r_roll
+    sy, cy = _sin_cos(yaw)
+    sp, cp = _sin_cos(pitch)
+    sr, cr = _sin_cos(roll)
+    flip = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]  # camera y down -> world y up
+    r_roll = [[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]]
+    r_pitch = [[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]]
+    r_yaw = [[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]]
+    return np.array(_matmul3(_matmul3(_matmul3(r_yaw, r_pitch), flip), r_roll))
 
 
 # -- textures ----------------------------------------------------------------------------------
@@ -121,10 +161,13 @@ def _texture_atlas() -> np.ndarray:
     """The textures, flat uint32 (n * T * T,), built once per process from a fixed seed (frames
     differ by tints, scales, offsets and geometry)."""
     if RENDERER_VERSION not in _texture_cache:
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([RENDERER_VERSION, 0xC0FFEE])))
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([_DRAWS_VERSION, 0xC0FFEE])))
         tex = _textures(rng)
         stack = np.stack([tex[n] for n in _TEXTURE_NAMES])  # (n, T, T, 3) float
         rgba = np.zeros(stack.shape[:3] + (4,), np.uint8)
+        # float64 to 8 bits: the FFTs, sines and powers of _textures may differ in their last bits
+        # from one CPU to another (NumPy's SIMD paths), which moves a texel only if its value
+        # lies within about 1e-13 of a rounding boundary (tests/test_same_world.py compares)
         rgba[..., :3] = np.rint(np.clip(stack, 0.0, 1.0) * 255)
         _texture_cache[RENDERER_VERSION] = np.ascontiguousarray(rgba).view(np.uint32).reshape(-1)
     return _texture_cache[RENDERER_VERSION]
@@ -228,7 +271,7 @@ def _textures(rng: np.random.Generator) -> dict[str, np.ndarray]:
         cy, cx, ry, rx = rng.uniform(0, T), rng.uniform(0, T), rng.uniform(8, 70), rng.uniform(8, 70)
         mask = ((vv - cy) / ry) ** 2 + ((uu - cx) / rx) ** 2 < 1
         art[mask] = _VIVID[rng.integers(len(_VIVID))]
-    art = cv2.GaussianBlur(art.astype(np.float32), (0, 0), 1.5) * (1 + 0.15 * _fractal(rng, 1.0))[..., None]
+    art = _blur64(art, 1.5) * (1 + 0.15 * _fractal(rng, 1.0))[..., None]
     tex["art"] = np.clip(_framed(art, 8, (0.03, 0.025, 0.02), 12), 0, 1)
 
     horizon = T * 0.45 + 18 * _fractal(rng, 1.5, shape=(1, T))[0]
@@ -266,7 +309,29 @@ def _textures(rng: np.random.Generator) -> dict[str, np.ndarray]:
     edge = panel & ~((np.abs(uu - T / 2) < T * 0.36 - 4) & (((vv % (T // 2)) > 24) & ((vv % (T // 2)) < T // 2 - 24)))
     door[edge] *= 0.45
     tex["door"] = _grey(np.clip(door, 0, 1)) * [1.0, 0.9, 0.78]
-    return {k: v.astype(np.float32) for k, v in tex.items()}
+    return tex
+
+
+def _blur64(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur of an (H, W, 3) float64 image, 2 ceil(3 sigma) + 1 taps, mirrored borders
+    (OpenCV's reflect-101), the taps added in a fixed order: float64 multiplies and adds, the
+    same bits everywhere (OpenCV's float filters take a SIMD path of the CPU's)."""
+    r = int(math.ceil(3 * sigma))
+    x = np.arange(-r, r + 1, dtype=np.float64)
+    k = np.exp(-(x * x) / (2 * sigma * sigma))
+    k /= k.sum()
+    k = (k + k[::-1]) / 2  # symmetric to the last bit
+    for axis in (0, 1):
+        n = img.shape[axis]
+        idx = np.arange(-r, n + r)
+        idx = np.abs(idx)
+        idx = np.where(idx > n - 1, 2 * (n - 1) - idx, idx)
+        padded = np.take(img, idx, axis=axis)
+        out = np.zeros_like(img)
+        for j in range(2 * r + 1):
+            out += k[j] * np.take(padded, np.arange(j, j + n), axis=axis)
+        img = out
+    return img
 
 
 # -- scenes ------------------------------------------------------------------------------------
@@ -536,7 +601,7 @@ def _chair(b: _Builder, wall: str, x: float, z: float, facing_wall: bool = True)
 
 
 def _streams(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
-    geometry, looks = np.random.SeedSequence([RENDERER_VERSION, seed, index]).spawn(2)
+    geometry, looks = np.random.SeedSequence([_DRAWS_VERSION, seed, index]).spawn(2)
     return np.random.Generator(np.random.PCG64(geometry)), np.random.Generator(np.random.PCG64(looks))
 
 
@@ -821,8 +886,8 @@ def _workspace(size: tuple[int, int]) -> dict[str, Any]:
             "bool": [np.empty((h, w), bool) for _ in range(6)],
             "light": [np.empty((h, w), np.float32) for _ in range(2)],
             "linear": np.empty((3, h, w), np.float32),
+            "scratch": np.empty((3 * h, w), np.float32),
             "codes": [np.empty((3 * h, w), np.uint8) for _ in range(2)],
-            "rgb": np.empty((h, w, 3), np.uint8),
             "vignette": _vignette(size),
             "noise": _noise_field(size),
         }
@@ -1039,8 +1104,11 @@ def _light_maps(scene: RoomScene, depth: np.ndarray, d, surf: np.ndarray, normal
     # the lamp's light at distance r falls off as 1 / (r^2 + 1) (a lamp of some size), and the
     # cosine's 1 / r: power cos / (r^2 + 1) = power (n . (lamp - p)) / (r (r^2 + 1)), whose
     # n . (lamp - p) is a constant of each face (:func:`_face_light`)
-    r = cv2.magnitude(cv2.magnitude(to_lamp[0], to_lamp[1]), to_lamp[2])
-    direct = lit / (r * (r * r + np.float32(1.0)))
+    r2 = to_lamp[0] * to_lamp[0]  # (not cv2.magnitude: its SIMD path may fuse the multiply-adds)
+    r2 += to_lamp[1] * to_lamp[1]
+    r2 += to_lamp[2] * to_lamp[2]
+    r = np.sqrt(r2)
+    direct = lit / (r * (r2 + np.float32(1.0)))
 
     s_surf, s_axis = surf[sub], normal_axis[sub]
     first = np.where(s_axis == 0, origin[2], origin[0])
@@ -1049,9 +1117,38 @@ def _light_maps(scene: RoomScene, depth: np.ndarray, d, surf: np.ndarray, normal
     ambient *= _edge_light(second, np.take(tables.extent_v, s_surf))
     ambient *= lit * np.float32(0.5 * scene.ambient) + np.float32(0.5 * scene.ambient)
     for m, dst in zip((direct, ambient), out):
-        cv2.resize(m, (w, h), dst=dst, interpolation=cv2.INTER_LINEAR)
+        _upsample(m, _SHADOW_STEP, dst)
         dst *= vignette
     return out[0], out[1]
+
+
+def _upsample(m: np.ndarray, step: int, out: np.ndarray) -> None:
+    """Blend the samples ``m``, taken at pixels ``k step + step // 2`` along each axis, up to the
+    whole ``out`` (H, W) float32: linear between neighbouring samples, constant beyond the
+    outermost. The weights are multiples of 1 / step (exact in float32) and each value is
+    ``a (1 - f) + b f`` in IEEE float32, rows then columns: the same bits on every machine,
+    which cv2.resize does not promise (its SIMD paths round differently)."""
+    h, w = out.shape
+
+    def taps(n: int, n_samples: int):
+        pos = (np.arange(n) - step // 2) / step  # float64, exact
+        i0 = np.clip(np.floor(pos), 0, n_samples - 1).astype(np.intp)
+        f = np.clip(pos - i0, 0.0, 1.0)
+        f[i0 == n_samples - 1] = 0.0
+        return i0, np.minimum(i0 + 1, n_samples - 1), f.astype(np.float32)
+
+    c0, c1, fc = taps(w, m.shape[1])
+    cols = np.take(m, c0, axis=1)
+    cols *= np.float32(1.0) - fc
+    part = np.take(m, c1, axis=1)
+    part *= fc
+    cols += part
+    r0, r1, fr = taps(h, m.shape[0])
+    np.take(cols, r0, axis=0, out=out)
+    out *= (np.float32(1.0) - fr)[:, None]
+    part = np.take(cols, r1, axis=0)
+    part *= fr[:, None]
+    out += part
 
 
 def _vignette(size: tuple[int, int]) -> np.ndarray:
@@ -1201,8 +1298,11 @@ def _edge_light(x: np.ndarray, extent: np.ndarray) -> np.ndarray:
 def _noise_field(size: tuple[int, int]) -> np.ndarray:
     """Unit Gaussian noise, flat float32 of 3 * (H + 32) * W values, fixed per size; a frame
     reads 3 * H * W of them from an offset."""
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([RENDERER_VERSION, 0xBEEF, *size])))
-    return rng.standard_normal(3 * (size[0] + 32) * size[1], dtype=np.float32)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([_DRAWS_VERSION, 0xBEEF, *size])))
+    # drawn in float64 and rounded to float32: the float32 sampler's rare tail and rejection
+    # steps call libm's logf and expf, whose last bit differs between CPUs' code paths; a
+    # float64 value that differs in its last bit rounds to another float32 about once in 2^29
+    return rng.standard_normal(3 * (size[0] + 32) * size[1]).astype(np.float32)
 
 
 def _tone_curve(black_level: float) -> np.ndarray:
@@ -1218,17 +1318,60 @@ def _camera_response(linear: np.ndarray, scene: RoomScene, ws) -> np.ndarray:
     the whole frame: (3, H, W) linear planes -> (H, W, 3) uint8.
 
     The square root (gamma 2, cheap) carries the noise and the rounding to 8 bits; an 8-bit
-    table then brings it to display gamma 2.2 and cuts the black level."""
+    table then brings it to display gamma 2.2 and cuts the black level. Every step is IEEE
+    float32 arithmetic (one rounding per operation), a float64 sum in NumPy's fixed pairwise
+    order, or integers: no OpenCV float routine, whose SIMD paths may fuse or reorder."""
     _, h, w = linear.shape
     planes = linear.reshape(3 * h, w)
-    gain = scene.exposure / max(float(cv2.mean(planes)[0]), 1e-6)
-    cv2.sqrt(planes, dst=planes)
+    mean = float(np.add.reduce(planes.reshape(-1), dtype=np.float64)) / planes.size
+    gain = scene.exposure / max(mean, 1e-6)
+    np.sqrt(planes, out=planes)
     planes *= np.float32(math.sqrt(gain))  # sqrt(gain x) = sqrt(gain) sqrt(x)
     oy, ox = scene.noise_offset
     start = (oy * w + ox) * 3
     noise = ws["noise"][start: start + 3 * h * w].reshape(3 * h, w)
-    cv2.scaleAdd(noise, scene.noise, planes, dst=planes)
-    # (convertScaleAbs mirrors the few noisy values below 0; the black level sends them to 0)
-    cv2.convertScaleAbs(planes, dst=ws["codes"][0], alpha=255.0)
-    code = cv2.LUT(ws["codes"][0], _tone_curve(scene.black_level), dst=ws["codes"][1]).reshape(3, h, w)
-    return cv2.GaussianBlur(cv2.merge([code[0], code[1], code[2]], dst=ws["rgb"]), (3, 3), 0.6)
+    scratch = ws["scratch"]
+    np.multiply(noise, np.float32(scene.noise), out=scratch)
+    planes += scratch
+    # to 8 bits: |255 x| rounded half to even, at most 255 (the few noisy values below 0 are
+    # mirrored; the black level sends them to 0)
+    planes *= np.float32(255.0)
+    np.abs(planes, out=planes)
+    np.minimum(planes, np.float32(255.0), out=planes)
+    np.rint(planes, out=planes)
+    codes = ws["codes"][0]
+    np.copyto(codes, planes, casting="unsafe")  # whole numbers 0..255: exact
+    code = cv2.LUT(codes, _tone_curve(scene.black_level), dst=ws["codes"][1]).reshape(3, h, w)
+    return _blur3(code)
+
+
+# the 3-tap Gaussian of sigma 0.6, exp(-x^2 / 0.72) normalised ([0.1664, 0.6672, 0.1664]), in
+# 256ths
+_BLUR_TAPS = (43, 170, 43)
+
+
+def _blur3(planes: np.ndarray) -> np.ndarray:
+    """The slight optical blur: a separable 3 x 3 Gaussian (sigma 0.6) of the (3, H, W) uint8
+    planes in integers, mirrored borders (reflect-101), rounded half up; a new (H, W, 3) uint8
+    image (the frame's own: callers keep it). Integer arithmetic: the same bytes on every
+    machine (the same bytes as OpenCV's fixed-point 8-bit GaussianBlur gives here)."""
+    side, mid, _ = _BLUR_TAPS
+    _, h, w = planes.shape
+    p = planes.astype(np.uint32)
+    if w > 1:
+        rows = p * np.uint32(mid)
+        rows[:, :, 1:-1] += (p[:, :, :-2] + p[:, :, 2:]) * np.uint32(side)
+        rows[:, :, 0] += p[:, :, 1] * np.uint32(2 * side)
+        rows[:, :, -1] += p[:, :, -2] * np.uint32(2 * side)
+    else:
+        rows = p * np.uint32(256)
+    if h > 1:
+        full = rows * np.uint32(mid)
+        full[:, 1:-1] += (rows[:, :-2] + rows[:, 2:]) * np.uint32(side)
+        full[:, 0] += rows[:, 1] * np.uint32(2 * side)
+        full[:, -1] += rows[:, -2] * np.uint32(2 * side)
+    else:
+        full = rows * np.uint32(256)
+    full += np.uint32(1 << 15)
+    full >>= np.uint32(16)
+    return cv2.merge([full[0].astype(np.uint8), full[1].astype(np.uint8), full[2].astype(np.uint8)])
