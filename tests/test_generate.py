@@ -405,7 +405,7 @@ def test_skip_bad_skips_and_lists(tmp_path):
 def test_cli_generate_default_rooms(tmp_path):
     result = CliRunner().invoke(main, ["generate", "--out", str(tmp_path / "demo"), "--limit", "2", "--workers", "1"])
     assert result.exit_code == 0, result.output
-    assert "made 8 tuples from 4 frames of protocol rooms v2" in result.output
+    assert "made 8 tuples from 4 frames of protocol rooms v3" in result.output
     assert "elapsed" in result.output and "left" in result.output  # the progress bar, not only the summary
     ds = open_dataset(tmp_path / "demo")
     assert ds.splits == ["train", "test"] and ds["train"][0].hazy.shape == (480, 640, 3)

@@ -63,16 +63,18 @@ def frames(n=3):
 
 # -- off: the bytes of before -------------------------------------------------------------------
 
-# Computed with hazebench at commit aa21f45, before the options existed (the /tmp/pin.py of
-# issue 15's work: small_rooms_protocol(train=3, test=2, draws=2, size=(48, 64)),
-# frames_per_shard=2): the dataset fingerprint (pixel checksums and draws, independent of
-# library versions), then the sha256 of manifest.parquet and of dataset.json's file list, which
-# hold for deflate 0.9.0, h5py 3.16.0, pyarrow 26.0.1 and OpenCV 5.1.0.
+# First computed at commit aa21f45, before the options existed (the /tmp/pin.py of issue 15's
+# work: small_rooms_protocol(train=3, test=2, draws=2, size=(48, 64)), frames_per_shard=2), and
+# re-recorded with the same script for rooms v3 (issue 22: the frames' colours now the same on
+# every CPU, so these pins are too; the draws are unchanged): the dataset fingerprint (pixel
+# checksums and draws, independent of library versions), then the sha256 of manifest.parquet
+# and of dataset.json's file list, which hold for deflate 0.9.0, h5py 3.16.0, pyarrow 26.0.1
+# and OpenCV 5.1.0.
 BEFORE = {
-    ("hdf5", "grey"): ("4440beee13ca67a0", "df91b75fba96570d", "ededf4043fcf49de"),
-    ("hdf5", "rgb"): ("08613219e970be6f", "6645563c637b2c07", "ba63e885f20ec5c3"),
-    ("png", "grey"): ("4440beee13ca67a0", "be12732faf0a69f5", "0dfa775a632f8be2"),
-    ("png", "rgb"): ("08613219e970be6f", "92ba944757d4bf96", "b59f51064ecb4b8c"),
+    ("hdf5", "grey"): ("624f86d35cd4235b", "6d16a5507c515dec", "c9891e9b6b4ebe50"),
+    ("hdf5", "rgb"): ("6a85f5335b993a7c", "5028308044c2e5b0", "3f251961a0182084"),
+    ("png", "grey"): ("624f86d35cd4235b", "7d9537bbd51e1d44", "fafad40f794f571b"),
+    ("png", "rgb"): ("6a85f5335b993a7c", "f506497776fa2487", "e5714d0224335d4c"),
 }
 
 

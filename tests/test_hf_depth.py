@@ -127,7 +127,7 @@ def test_depth_anything_runs_through_evaluate_with_scale_and_shift(saved, data, 
             "--leaderboard", str(board)]
     r = runner.invoke(main, base)
     assert r.exit_code == 0, r.output
-    assert "hf-depth on small v2 / test: 4 tuples" in r.output and "depth scaling: scale-shift" in r.output
+    assert "hf-depth on small v3 / test: 4 tuples" in r.output and "depth scaling: scale-shift" in r.output
     r = runner.invoke(main, [*base, "--depth-align", "scale-shift", "--depth-crop", "eigen", "--depth-cap", "10"])
     assert r.exit_code == 0, r.output
     assert "depth scaling: scale-shift (crop eigen, cap 10 m)" in r.output

@@ -102,7 +102,7 @@ def test_renamed_to_a_builtin_protocol_is_refused_even_when_forged_carefully(dat
         info["protocol"]["name"] = "lee2020"
 
     _edit_info(data, change)
-    with pytest.raises(DatasetError, match=r"protocol 'lee2020' v2 \(sha256 \w+\) is not this hazebench's built-in "
+    with pytest.raises(DatasetError, match=r"protocol 'lee2020' v3 \(sha256 \w+\) is not this hazebench's built-in "
                                            r"'lee2020' \(sha256 \w+\): a protocol of your own needs a name of its own"):
         open_dataset(data)
 
@@ -167,7 +167,7 @@ def test_a_file_of_your_own_may_not_take_a_builtin_name(tmp_path):
     text = builtin_protocols()["rooms"].read_text().replace("draws_per_frame = 2", "draws_per_frame = 3")
     path = tmp_path / "rooms.toml"
     path.write_text(text)
-    with pytest.raises(ProtocolError, match=r"rooms.toml: protocol 'rooms' v2 .* is not this hazebench's built-in "
+    with pytest.raises(ProtocolError, match=r"rooms.toml: protocol 'rooms' v3 .* is not this hazebench's built-in "
                                             r"'rooms'"):
         load_protocol(path)
     same = tmp_path / "same.toml"
@@ -209,10 +209,10 @@ def test_a_board_holds_one_protocol(tmp_path):
 
 def test_a_builtin_board_takes_only_its_protocol_as_shipped(tmp_path):
     board = tmp_path / "lee2020.csv"
-    with pytest.raises(ValueError, match=r"lee2020.csv is the leaderboard of protocol 'lee2020'; this row is rooms v2"):
+    with pytest.raises(ValueError, match=r"lee2020.csv is the leaderboard of protocol 'lee2020'; this row is rooms v3"):
         update_leaderboard(board, _row())
-    with pytest.raises(ValueError, match=r"this row is rooms v2 \(sha256 cccccccccccc\), but the built-in 'rooms' is "
-                                         r"v2 \(sha256 \w+\)"):
+    with pytest.raises(ValueError, match=r"this row is rooms v3 \(sha256 cccccccccccc\), but the built-in 'rooms' is "
+                                         r"v3 \(sha256 \w+\)"):
         update_leaderboard(tmp_path / "rooms.csv", _row(protocol_sha256="c" * 64))
     assert not board.exists() and not (tmp_path / "rooms.csv").exists()
 

@@ -88,8 +88,8 @@ def _write(tmp_path, text):
     [
         ('seed = 7', 'seed = 7\nsede = 8', r"top level: unknown key\(s\) 'sede'"),
         ('draws_per_frame = 2', 'draws_per_frame = 2\ndraws = 3', r"haze: unknown key\(s\) 'draws'"),
-        ('version = 2', 'version = "one"', r"version: must be int, got 'one'"),
-        ('version = 2', 'version = 0', r"version: must be >= 1"),
+        ('version = 3', 'version = "one"', r"version: must be int, got 'one'"),
+        ('version = 3', 'version = 0', r"version: must be >= 1"),
         ('airlight = [0.5, 1.0]', 'airlight = [0.0, 1.0]',
          r"haze.airlight: must satisfy low <= high within \(0.0, 1.0\]"),
         ('airlight = [0.5, 1.0]', 'airlight = [0.5, 1.2]', r"haze.airlight: must satisfy"),
