@@ -236,3 +236,21 @@ def test_the_shipped_boards_record_their_protocols_sha256():
         measured = df[df.source == "measured"]
         assert (measured.protocol_sha256 == load_protocol(name).sha256).all()
         assert not any(isinstance(v, float) and math.isnan(v) for v in df.protocol_sha256)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["rooms", "rooms-realistic"])
+def test_the_shipped_rooms_boards_were_measured_on_the_data_this_machine_makes(tmp_path, name):
+    """What `hazebench demo` and `generate --split test` make here is the data every measured
+    row of the shipped board was scored on (its fingerprint), whatever the machine: the rooms
+    and their haze are the same bytes on every CPU (tests/test_same_world.py)."""
+    from hazebench.generate import generate
+    from hazebench.sources.rooms import RoomsSource
+
+    p = load_protocol(name)
+    generate(p, RoomsSource(p.rooms.seed, tuple(p.rooms.size)), tmp_path / "d", splits=["test"])
+    made = json.loads((tmp_path / "d" / "dataset.json").read_text())["fingerprint"]
+    board = read_leaderboard(Path(__file__).resolve().parents[1] / "leaderboards" / f"{name}.csv")
+    measured = board[board.source == "measured"]
+    assert len(measured) >= 6 and (measured.dataset_fingerprint == made).all()
+    assert (measured.protocol_version == p.version).all()
