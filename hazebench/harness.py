@@ -41,6 +41,7 @@ from hazebench.dataset import HazyDataset, open_dataset
 from hazebench.jobs import Job, parse_job
 from hazebench.metrics.records import FLAVOURED, METRICS, PSNR_CAP_DB
 from hazebench.models import ModelError, canonical_spec, load_model
+from hazebench.names import MAX_NAME, check_name, inside
 from hazebench.results import (
     aggregate,
     check_out_folder,
@@ -196,7 +197,10 @@ def evaluate(
         tag += f"_flavour-{flavour}" if flavour != protocol.scoring.ssim_flavour else ""
         tag += depth.tag()
         what = f"{protocol.name}-{ds.name}" if isinstance(ds, PairSet) else protocol.name
-        out = Path("results") / f"{name}_{what}_{split}{tag}"
+        folder = check_name(f"{name}_{what}_{split}{tag}", "the default results folder", max_len=2 * MAX_NAME,
+                            hint=" under results/ (from the model's name, the protocol, the split and --set "
+                                 "values); pass --out")
+        out = inside("results", folder)
     model_entry = {"name": name, "spec": model_spec, "weights": weights_info, "params": dict(params or {})}
     check_out_folder(Path(out), ds.path, model=model_entry, protocol=protocol, fingerprint=ds.fingerprint,
                      flavour=flavour,

@@ -24,6 +24,7 @@ from typing import Any
 from hazebench import _io
 from hazebench.metrics.records import METRIC_RECORDS, METRICS, metric_record
 from hazebench.models import params_text
+from hazebench.names import MAX_NAME, check_name, inside
 from hazebench.protocol import PROTOCOL_DIR
 
 __all__ = ["leaderboard_row", "update_leaderboard", "init_leaderboard", "read_leaderboard", "reported_rows", "KEY",
@@ -47,8 +48,9 @@ COLUMNS = [
 
 
 def default_path(protocol: str) -> Path:
-    """``leaderboards/<protocol>.csv`` in the current folder."""
-    return Path("leaderboards") / f"{protocol}.csv"
+    """``leaderboards/<protocol>.csv`` in the current folder (``protocol``: a safe name,
+    :mod:`hazebench.names`)."""
+    return inside("leaderboards", check_name(protocol, "the leaderboard name", max_len=2 * MAX_NAME) + ".csv")
 
 
 def board_for(record: dict[str, Any]) -> Path:

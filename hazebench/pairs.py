@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from hazebench import _io, store
+from hazebench.names import check_name, slug
 from hazebench.protocol import Protocol, load_protocol
 
 __all__ = ["LAYOUTS", "PairsError", "PairSet", "open_pairs", "match_pairs", "Pair"]
@@ -274,7 +275,7 @@ class PairView(Sequence):
 
 def open_pairs(root: str | Path, layout: str, *, name: str | None = None) -> PairSet:
     """The folder ``root`` of pairs laid out as ``layout``; ``name`` names the set in records and
-    leaderboards (default: the folder's name).
+    leaderboards, a safe name (:mod:`hazebench.names`; default: the folder's name made one).
 
     Raises
     ------
@@ -283,9 +284,11 @@ def open_pairs(root: str | Path, layout: str, *, name: str | None = None) -> Pai
         that cannot be read, or a pair of two sizes (outside ``sots``'s crop).
     """
     root = Path(root)
+    if name is not None:  # before any work: it names the leaderboard leaderboards/pairs-NAME.csv
+        check_name(name, "the set name (--set-name)")
     matched = match_pairs(root, layout)
     if not matched.pairs:
         detail = f"; {len(matched.unmatched)} image(s) match nothing, e.g. {matched.unmatched[0]}" \
             if matched.unmatched else ""
         raise PairsError(f"{root} holds no {layout!r} pairs{detail}")
-    return PairSet(root, layout, matched, load_protocol("pairs"), name or root.resolve().name)
+    return PairSet(root, layout, matched, load_protocol("pairs"), name or slug(root.resolve().name))

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from hazebench.names import MAX_NAME, UnsafeNameError, check_name, is_safe_name
 from hazebench.physics import BETA_MAX
 
 __all__ = [
@@ -427,6 +428,11 @@ def _parse_haze(h: _Table, draws: int, path: str) -> HazeSpec:
 def _parse(data: dict, path: str, sha256: str, text: str) -> Protocol:
     top = _Table(data, path, "")
     name = top.get("name", str)
+    if not is_safe_name(name):
+        try:
+            check_name(name, "the protocol name")
+        except UnsafeNameError as exc:  # one line, the file's name first
+            raise _err(path, "name", str(exc) + " (leaderboards/NAME.csv, results/MODEL_NAME_SPLIT)") from None
     version = top.get("version", int)
     if version < 1:
         raise _err(path, "version", f"must be >= 1, got {version}")
@@ -477,7 +483,7 @@ def _parse(data: dict, path: str, sha256: str, text: str) -> Protocol:
     sp = _Table(top.get("splits", dict), path, "splits")
     splits: dict[str, tuple[int, ...] | None] = {}
     for split_name in list(sp.data):
-        if not _SPLIT_NAME.fullmatch(split_name):
+        if not _SPLIT_NAME.fullmatch(split_name) or len(split_name) > MAX_NAME:
             raise _err(path, "splits", f"split name {split_name!r} must be letters, digits, '_' or '-' "
                        "(starting with a letter or digit): it names a folder of the dataset")
         st = _Table(sp.get(split_name, dict), path, f"splits.{split_name}")
