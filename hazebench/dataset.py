@@ -108,6 +108,9 @@ class HazyDataset:
             )
         _check_info_layout(info_path, self.info)
         m = self.info["manifest"]
+        _own_file(path, m["path"], "dataset.json's manifest")
+        for rel in self.info["files"]:
+            _own_file(path, rel, "dataset.json's list of data files")
         manifest_path = path / m["path"]
         if not manifest_path.exists() or _io.sha256_file(manifest_path) != m["sha256"]:
             raise DatasetError(f"{manifest_path} is missing or does not match the checksum in dataset.json")
@@ -119,6 +122,7 @@ class HazyDataset:
             if size != entry["bytes"]:
                 raise DatasetError(f"{path}: data file {rel} has {size} bytes, dataset.json records {entry['bytes']}")
         self.manifest = pd.read_parquet(manifest_path)
+        _check_file_columns(path, self.manifest, self.info["files"])
         self.format = self.info["format"]
         try:
             self.protocol: Protocol = recorded_protocol(self.info["protocol"], str(info_path))
@@ -221,6 +225,40 @@ def _check_manifest(path: Path, manifest, protocol: Protocol, fingerprint: str) 
     if set(extra) != used:
         raise DatasetError(f"{path}: the manifest's haze columns {extra} are not those of protocol {p.name!r}'s "
                            f"options {sorted(used)}")
+
+
+# the manifest's columns that name files of the dataset (transmission_file only in PNG datasets)
+FILE_COLUMNS = ("file", "clear_file", "depth_file", "transmission_file")
+
+
+def _own_file(root: Path, rel: Any, where: str) -> None:
+    """Refuse ``rel`` unless it is a relative path (``/``-separated, no ``..``, no empty part)
+    that stays inside the dataset folder ``root`` once symbolic links are followed. Nothing
+    outside is looked at, so the message says nothing of what is there."""
+    if not isinstance(rel, str) or not rel or rel.startswith("/") or "\\" in rel or "\x00" in rel or any(
+            part in ("", ".", "..") for part in rel.split("/")):
+        raise DatasetError(f"{root}: {where} names {rel!r}, which is not a relative path inside the dataset: a "
+                           "dataset reads only its own files (was it edited?)")
+    if not (root / rel).resolve().is_relative_to(root.resolve()):
+        raise DatasetError(f"{root}: {where} names {rel!r}, which leads outside the dataset (a symbolic link): a "
+                           "dataset reads only its own files")
+
+
+def _check_file_columns(root: Path, manifest, files: dict) -> None:
+    """Every file a manifest row names must be one of dataset.json's data files (each checked by
+    :func:`_own_file`, and hashed by ``verify``): a row edited to point elsewhere is refused,
+    naming the tuple."""
+    for column in FILE_COLUMNS:
+        if column not in manifest.columns:
+            continue
+        for tuple_id, rel in zip(manifest["tuple_id"].tolist(), manifest[column].tolist()):
+            if rel is None or (isinstance(rel, float) and rel != rel):  # no file (HDF5 has no transmission file)
+                if column == "transmission_file":
+                    continue
+            if rel not in files:
+                _own_file(root, rel, f"tuple {tuple_id}'s {column}")
+                raise DatasetError(f"{root}: tuple {tuple_id}'s {column} names {rel!r}, which is not one of "
+                                   "dataset.json's data files: a dataset reads only its own, checked files")
 
 
 def _check_info_layout(info_path: Path, info: Any) -> None:
