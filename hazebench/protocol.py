@@ -280,6 +280,9 @@ class _Table:
         ):
             extra = ' or "native"' if allow_native else ""
             raise _err(self.path, self._key(key), f"must be [height, width] in pixels{extra}, got {value!r}")
+        if max(value) > MAX_SIDE:
+            raise _err(self.path, self._key(key), f"has a side of {max(value)} pixels, more than {MAX_SIDE} (the "
+                       f"bound of hazebench.protocol.MAX_SIDE: memory), got {value!r}")
         return int(value[0]), int(value[1])
 
     def choice(self, key, options, default=dataclasses.MISSING):
@@ -320,19 +323,46 @@ def _frames(value, path, where, source: str) -> tuple[int, ...] | None:
         t.done()
         if not 0 <= start < stop:
             raise _err(path, where, f"needs 0 <= start < stop, got start={start}, stop={stop}")
+        if stop - start > MAX_FRAMES or stop > MAX_FRAME_INDEX:
+            raise _err(path, where, f"spans {stop - start} frames up to index {stop - 1}; a split holds at most "
+                       f"{MAX_FRAMES} frames with indices below {MAX_FRAME_INDEX} (hazebench.protocol.MAX_FRAMES)")
         return tuple(range(start, stop))
     if not isinstance(value, list) or not value:
         raise _err(path, where,
                    f'must be a non-empty list of frame indices, {{ start, stop }}, {{ protocol, split }} or "all", '
                    f"got {value!r}")
-    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
-        bad = next(v for v in value if not (isinstance(v, int) and not isinstance(v, bool) and v >= 0))
-        raise _err(path, where, f"frame indices must be integers >= 0, got {bad!r}")
+    if len(value) > MAX_FRAMES:
+        raise _err(path, where, f"lists {len(value)} frames; a split holds at most {MAX_FRAMES}")
+    def ok(v) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool) and 0 <= v < MAX_FRAME_INDEX
+
+    if not all(ok(v) for v in value):
+        bad = next(v for v in value if not ok(v))
+        raise _err(path, where, f"frame indices must be integers in [0, {MAX_FRAME_INDEX}), got {bad!r}")
     if len(set(value)) != len(value):
-        dup = sorted({v for v in value if value.count(v) > 1})
+        seen: set[int] = set()
+        dup = sorted({v for v in value if v in seen or seen.add(v)})
         raise _err(path, where, f"lists frame(s) {dup[:10]} more than once")
     return tuple(value)
 
+
+# Upper bounds, so that a protocol that cannot run on a machine is refused when it is read (by
+# `protocols show` as by `generate`), before anything is allocated or written:
+# - frames per split: a frame list is held as Python integers (about 36 bytes each: 72 MB at the
+#   bound), and each frame is at least one tuple of a manifest; larger collections are split into
+#   several protocols or generated in jobs (generate --shard). Frame indices fit the manifest's
+#   64-bit integer columns with room to spare.
+MAX_FRAMES = 2_000_000
+MAX_FRAME_INDEX = 2**40
+# - draws per frame: every draw is a stored tuple; the paper makes 1 to 10
+MAX_DRAWS = 1000
+# - image sides in pixels (the rooms renderer's frame, the model input and the scoring sizes):
+#   a 4096 x 4096 frame is 48 MB as uint8 RGB, 200 MB as a float32 image, and the renderer's
+#   working maps at that size take about 2.7 GB; every data set hazebench reads is far smaller
+#   (NYU 640 x 480, Cityscapes 2048 x 1024)
+MAX_SIDE = 4096
+# - the scored depth range, metres: finite, and far beyond any indoor or driving scene
+MAX_DEPTH_M = 10_000.0
 
 AIRLIGHT_CHANNELS = ("grey", "rgb", "tint", "temperature")
 DEPTH_NORMALISATIONS = ("scene-max", "metric")
@@ -449,15 +479,15 @@ def _parse(data: dict, path: str, sha256: str, text: str) -> Protocol:
     else:
         h = _Table(top.get("haze", dict), path, "haze")
         draws = h.get("draws_per_frame", int)
-        if draws < 1:
-            raise _err(path, "haze.draws_per_frame", f"must be >= 1, got {draws}")
+        if not 1 <= draws <= MAX_DRAWS:
+            raise _err(path, "haze.draws_per_frame", f"must lie in [1, {MAX_DRAWS}], got {draws}")
         haze = _parse_haze(h, draws, path)
         h.done()
 
     from hazebench.metrics import AGGREGATIONS, FLAVOURS  # the lists the harness will accept
 
     s = _Table(top.get("scoring", dict), path, "scoring")
-    depth_range = s.interval("depth_range", lo=0.0, hi=float("inf"), lo_open=True)
+    depth_range = s.interval("depth_range", lo=0.0, hi=MAX_DEPTH_M, lo_open=True)
     if depth_range[0] >= depth_range[1]:
         raise _err(path, "scoring.depth_range", f"needs low < high, got {list(depth_range)}")
     scoring = ScoringSpec(
