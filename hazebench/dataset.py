@@ -156,13 +156,14 @@ class HazyDataset:
         rows = self.manifest[self.manifest["split"] == name].reset_index(drop=True)
         return SplitView(self, name, rows, size)
 
-    def verify(self, on_progress=None) -> int:
+    def verify(self, on_progress=None, *, files: bool = True) -> int:
         """The full check (``hazebench verify``): every data file against its checksum in
         dataset.json, then every tuple of every split read with its arrays checked against the
         manifest's checksums and its haze against the shard's own record. Returns the number of
         tuples read; raises :class:`DatasetError` naming the first damage found.
-        ``on_progress(done, total)`` counts files, then tuples."""
-        files = list(self.info["files"].items())
+        ``on_progress(done, total)`` counts files, then tuples. ``files=False`` leaves out the
+        files' checksums (``merge`` has just hashed every file)."""
+        files = list(self.info["files"].items()) if files else []
         total = len(files) + len(self.manifest)
         for k, (rel, entry) in enumerate(files):
             if _io.sha256_file(self.path / rel) != entry["sha256"]:

@@ -890,9 +890,70 @@ def merge(
     if problems:
         raise GenerateError(_missing_message(target, units, problems, n_jobs))
     _io.remove_stale_temporaries(target)
+    for i, (split, k, _) in enumerate(units):
+        if problem := _drawn_problem(protocol, records[(split, k)]):
+            raise GenerateError(f"{target}: {problem}: the record was edited after job "
+                                f"{job_of(i, len(units), n_jobs)} wrote it; run that job again, then merge again")
+    if stray := _stray_files(target, records):
+        raise GenerateError(f"{target} holds {len(stray)} file(s) that no shard of the plan made: "
+                            f"{', '.join(stray[:8])}{' ...' if len(stray) > 8 else ''}; move them away, then merge "
+                            "again")
     summary = _finish(target, protocol, plan["source"], plan, units, records, t0)
+    try:  # every tuple's pixels against the checksums the records hold, as verify reads them
+        from hazebench.dataset import DatasetError, HazyDataset
+
+        HazyDataset(target).verify(files=False)
+    except DatasetError as exc:
+        (target / "dataset.json").unlink(missing_ok=True)  # not complete: the plan and jobs file stay
+        _io.atomic_write_json(target / PLAN_FILE, plan)
+        raise GenerateError(f"{target}: nothing was merged: {exc}: a shard's record was edited after its job "
+                            "wrote it; remove that shard's SPLIT/shard-NNNN.json, run its job again with --resume, "
+                            "then merge again") from None
     (target / JOBS_FILE).unlink(missing_ok=True)
     return summary
+
+
+def _drawn_problem(protocol: Protocol, rec: dict) -> str | None:
+    """What in a shard record is not what the protocol makes (None: nothing): tuple ids, draws,
+    airlight, beta and the options' values, as opening a dataset checks them; and the files it
+    names must be its own."""
+    stem = shard_stem(rec["split"], rec["shard"])
+    frames = set(rec["frames"])
+    own = set(rec["files"])
+    for fi in rec["frame_info"]:
+        if fi["frame"] not in frames or fi["clear_file"] not in own or fi["depth_file"] not in own:
+            return f"{stem}.json: frame {fi['frame']} is not one of its frames, or names files it did not make"
+    for t in rec["tuples"]:
+        frame, draw = t["frame"], t["draw"]
+        if (frame not in frames or not isinstance(draw, int) or not 0 <= draw < protocol.haze.draws_per_frame
+                or t["tuple_id"] != f"{frame:05d}_{draw}"):
+            return f"{stem}.json: tuple {t['tuple_id']!r} (frame {frame}, draw {draw}) is not one of its tuples"
+        if t["file"] not in own or (t.get("transmission_file") is not None and t["transmission_file"] not in own):
+            return f"{stem}.json: tuple {t['tuple_id']} names files the shard did not make"
+        d = haze.draw_haze(protocol, frame, draw)
+        if t["airlight"] != d.airlight.tolist() or t["beta"] != d.beta:
+            return (f"{stem}.json: tuple {t['tuple_id']} has airlight {t['airlight']} and beta {t['beta']}, but "
+                    f"protocol {protocol.name!r} draws {d.airlight.tolist()} and {d.beta}")
+        for column, value in haze.manifest_columns(protocol, d).items():
+            if t.get(column) != value:
+                return (f"{stem}.json: tuple {t['tuple_id']} has {column} {t.get(column)}, but protocol "
+                        f"{protocol.name!r} draws {value}")
+        for key in ("hazy_sha256",):
+            if not (isinstance(t.get(key), str) and len(t[key]) == 64):
+                return f"{stem}.json: tuple {t['tuple_id']} has no {key}"
+    return None
+
+
+def _stray_files(target: Path, records: dict) -> list[str]:
+    """Files in ``target`` that are neither a shard's (its data files and record) nor the
+    generation's own control files: a copied extra shard, a stray file."""
+    expected = {JOBS_FILE, PLAN_FILE, "manifest.parquet", "dataset.json"}
+    for (split, k), rec in records.items():
+        expected.add(f"{shard_stem(split, k)}.json")
+        expected.update(rec["files"])
+    found = sorted(str(p.relative_to(target)) for p in target.rglob("*")
+                   if p.is_file() and _io.TMP_MARK not in p.name)
+    return [f for f in found if f not in expected]
 
 
 def _missing_message(target: Path, units, problems: dict[int, str], n_jobs: int) -> str:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -305,3 +306,55 @@ def test_evaluation_parts_missing_or_of_another_run_are_refused(tmp_path, data):
         merge_results([data])
     evaluate("hazy", data, out=shared, shard="2/3")
     assert merge_results([shared]).record["dataset"]["tuples_scored"] == 8
+
+
+# -- merge checks what it merges (issue 23, finding 3) -------------------------------------------
+
+
+def _three_jobs(proto, shared):
+    for k in (1, 2, 3):
+        job(proto, shared, f"{k}/3")
+    return shared
+
+
+def _edit_record(path: Path, change) -> None:
+    rec = json.loads(path.read_text())
+    change(rec)
+    path.write_text(json.dumps(rec))
+
+
+@pytest.mark.parametrize("edit,said", [
+    (lambda rec: rec["tuples"][0].update(beta=9.0), r"has airlight .* and beta 9.0, but protocol 'small' draws"),
+    (lambda rec: rec["tuples"][1].update(airlight=[0.5, 0.5, 0.5]), r"has airlight \[0.5, 0.5, 0.5\]"),
+    (lambda rec: rec["tuples"][0].update(tuple_id="99999_0"), r"tuple '99999_0' .* is not one of its tuples"),
+    (lambda rec: rec["tuples"][0].update(file="../../elsewhere.h5"), r"names files the shard did not make"),
+])
+def test_a_shard_record_edited_against_the_protocol_is_not_merged(tmp_path, proto, edit, said):
+    shared = _three_jobs(proto, tmp_path / "shared")
+    _edit_record(shared / "train" / "shard-0001.json", edit)
+    line = error_line(CliRunner().invoke(main, ["merge", str(shared)]))
+    assert re.search(said, line) and "train/shard-0001.json" in line and "job 2/3" in line, line
+    assert not (shared / "dataset.json").exists()
+
+
+def test_a_zeroed_pixel_checksum_is_caught_at_merge_not_later(tmp_path, proto):
+    shared = _three_jobs(proto, tmp_path / "shared")
+    _edit_record(shared / "test" / "shard-0001.json", lambda rec: rec["tuples"][2].update(hazy_sha256="0" * 64))
+    line = error_line(CliRunner().invoke(main, ["merge", str(shared)]))
+    assert "nothing was merged" in line and "checksum" in line, line
+    assert not (shared / "dataset.json").exists() and (shared / ".hazebench-generate.json").exists()
+    (shared / "test" / "shard-0001.json").unlink()  # its record is not to be trusted: make the shard again
+    job(proto, shared, "3/3", resume=True)
+    merge([shared])
+    assert data_files(shared) == data_files(one_run(proto, tmp_path / "ref").out)
+
+
+@pytest.mark.parametrize("extra", ["train/shard-0004.h5", "notes.txt"])
+def test_extra_and_stray_files_are_named_not_kept(tmp_path, proto, extra):
+    shared = _three_jobs(proto, tmp_path / "shared")
+    (shared / extra).write_bytes((shared / "train" / "shard-0000.h5").read_bytes())
+    line = error_line(CliRunner().invoke(main, ["merge", str(shared)]))
+    assert f"holds 1 file(s) that no shard of the plan made: {extra}" in line, line
+    (shared / extra).unlink()
+    merge([shared])
+    assert data_files(shared) == data_files(one_run(proto, tmp_path / "ref").out)
