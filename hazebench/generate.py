@@ -690,6 +690,8 @@ def _jobs_files(folder: Path) -> tuple[dict, dict]:
                                 "`hazebench generate ... --resume` (no merge needed)")
         if (folder / "dataset.json").exists():
             raise GenerateError(f"{folder} is a complete dataset, not the part of one")
+        if (folder / "run.json").exists():
+            raise GenerateError(f"{folder} is a complete results folder (run.json): there is nothing to merge")
         raise GenerateError(f"{folder} holds no generation of jobs (`hazebench generate --shard K/N`; no {JOBS_FILE})")
     jobs_rec = _read_json(folder / JOBS_FILE)
     if not (folder / PLAN_FILE).exists():

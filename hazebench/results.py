@@ -445,6 +445,7 @@ def write_part(out: Path, rows: list[dict[str, Any]], *, job: Job, first: int, m
         "columns": columns,
         "rows": [[r[c] for c in columns] for r in rows],
     }
+    record["rows_sha256"] = _rows_sha256(record)
     path = out / part_name(job)
     with _writing(path):
         _io.atomic_write_bytes(path, (json.dumps(record) + "\n").encode("utf-8"))
@@ -459,6 +460,13 @@ class MergedResults:
     limit: int | None  # the jobs' --limit
 
 
+def _rows_sha256(record: dict[str, Any]) -> str:
+    """The checksum of a part's job, columns and rows as JSON writes them (NaN included), so that
+    scores edited after the job wrote them are found at merge."""
+    payload = json.dumps([record["job"], record["columns"], record["rows"]])
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
 def _read_parts(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
     if not folder.is_dir():
         raise ModelError(f"{folder} is not a folder")
@@ -469,17 +477,58 @@ def _read_parts(folder: Path) -> list[tuple[Path, dict[str, Any]]]:
             continue
         try:
             rec = json.loads(p.read_text())
-            ok = (rec["job"]["k"], rec["job"]["n"]) == (int(m.group(1)), int(m.group(2)))
+            job = (rec["job"]["k"], rec["job"]["n"])
             _run_key(rec)
         except (OSError, ValueError, KeyError, TypeError):
-            ok = False
-        if not ok:
-            raise ModelError(f"{p} cannot be read as a part of an evaluation: run its job again")
+            raise ModelError(f"{p} cannot be read as a part of an evaluation: run its job again") from None
+        if job != (int(m.group(1)), int(m.group(2))):
+            raise ModelError(f"{p} holds the part of job {job[0]}/{job[1]}, not {m.group(1)}/{m.group(2)} as its "
+                             f"name says: name it {part_name(Job(*job))}, or run job {m.group(1)}/{m.group(2)}")
+        if rec.get("rows_sha256") != _rows_sha256(rec):
+            raise ModelError(f"{p}: its scores do not match the checksum its job wrote (rows_sha256): the part was "
+                             "edited or damaged; run its job again")
         found.append((p, rec))
     if not found:
+        if (folder / "run.json").exists():
+            raise ModelError(f"{folder} is a complete results folder (run.json): there is nothing to merge")
         raise ModelError(f"{folder} holds no parts of an evaluation (`hazebench evaluate --shard K/N` writes "
                          "part-K-of-N.json)")
     return found
+
+
+def _check_part_scores(tuples, ref: dict[str, Any], parts: dict, n: int) -> None:
+    """The merged rows against the data and each other: the tuples scored are the dataset's, in
+    its order (where the dataset is there to ask), and a metric is NaN for every tuple (a model
+    that does not predict it) or for none: one NaN among numbers is damage, not a score. (A
+    depth value is NaN where no ground-truth pixel was valid, ``depth_n_valid`` 0: scoring says
+    so itself.)"""
+    no_depth = (tuples["depth_n_valid"] == 0).to_numpy() if "depth_n_valid" in tuples else None
+    for column in tuples.columns:
+        values = tuples[column]
+        if values.dtype.kind != "f":
+            continue
+        nan = np.isnan(values.to_numpy())
+        if column.startswith("depth_") and no_depth is not None:
+            nan &= ~no_depth
+        if nan.any() and not nan.all():
+            i = int(np.flatnonzero(nan)[0])
+            k = next(k for k in range(1, n + 1) if Job(k, n).block(len(tuples)).start <= i
+                     < Job(k, n).block(len(tuples)).stop)
+            raise ModelError(f"{parts[k][0]}: {column} of tuple {tuples['tuple_id'].iloc[i]} is NaN among numbers: "
+                             "the part is damaged; run its job again")
+    data = Path(ref["dataset"].get("path", ""))
+    if "layout" in ref["dataset"] or not (data / "dataset.json").is_file():
+        return  # published pairs, or a dataset not mounted here: the fingerprint still keys the run
+    from hazebench.dataset import DatasetError, open_dataset
+
+    try:
+        ids = open_dataset(data, check_pixels=False).split(ref["dataset"]["split"]).rows["tuple_id"]
+    except DatasetError as exc:
+        raise ModelError(f"the parts' dataset cannot be opened: {exc}") from None
+    want = ids.iloc[: len(tuples)].tolist()
+    if tuples["tuple_id"].tolist() != want:
+        raise ModelError(f"the parts score other tuples than the first {len(tuples)} of {data}'s "
+                         f"{ref['dataset']['split']} split: run the jobs again")
 
 
 def merge_results(folders, out: str | os.PathLike | None = None) -> MergedResults:
@@ -541,13 +590,17 @@ def merge_results(folders, out: str | os.PathLike | None = None) -> MergedResult
     for k in range(1, n + 1):
         path, rec = parts[k]
         block = Job(k, n).block(count)
-        if (rec["job"]["first"], rec["job"]["stop"]) != (block.start, block.stop) or len(rec["rows"]) != len(block):
+        if (rec["job"]["first"], rec["job"]["stop"]) != (block.start, block.stop):
             raise ModelError(f"{path} holds tuples {rec['job']['first']} to {rec['job']['stop']}, not job {k}/{n}'s "
                              f"{block.start} to {block.stop}: run that job again")
+        if len(rec["rows"]) != len(block):
+            raise ModelError(f"{path} holds {len(rec['rows'])} rows for job {k}/{n}'s {len(block)} tuples "
+                             f"({block.start} to {block.stop}): run that job again")
         rows += [dict(zip(rec["columns"], values)) for values in rec["rows"]]
     tuples = pd.DataFrame(rows)
     if tuples["tuple_id"].duplicated().any():
         raise ModelError(f"{target}: the parts score a tuple twice: run the jobs again")
+    _check_part_scores(tuples, ref, parts, n)
     tuples.insert(0, "model", ref["model"]["name"])
     try:
         protocol = recorded_protocol(ref["protocol"], str(first_path))

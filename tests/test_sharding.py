@@ -358,3 +358,63 @@ def test_extra_and_stray_files_are_named_not_kept(tmp_path, proto, extra):
     (shared / extra).unlink()
     merge([shared])
     assert data_files(shared) == data_files(one_run(proto, tmp_path / "ref").out)
+
+
+def _parts(data, shared, model="dcp"):
+    for k in (1, 2, 3):
+        evaluate(model, data, out=shared, shard=f"{k}/3")
+    return shared
+
+
+def _rewrite_part(path: Path, change, *, rehash: bool = False) -> None:
+    from hazebench.results import _rows_sha256
+
+    rec = json.loads(path.read_text())
+    change(rec)
+    if rehash:  # a careful forger: the checksum brought along
+        rec["rows_sha256"] = _rows_sha256(rec)
+    path.write_text(json.dumps(rec))
+
+
+def _set_score(column, value):
+    def change(rec):
+        rec["rows"][0][rec["columns"].index(column)] = value
+    return change
+
+
+@pytest.mark.parametrize("value", [0.999, float("nan")], ids=["ssim-0.999", "nan"])
+def test_an_edited_evaluation_part_is_not_merged(tmp_path, data, value):
+    shared = _parts(data, tmp_path / "r")
+    _rewrite_part(shared / "part-2-of-3.json", _set_score("ssim_dehazed", value))
+    with pytest.raises(ModelError, match=r"part-2-of-3.json: its scores do not match the checksum its job wrote"):
+        merge_results([shared])
+    assert not (shared / "run.json").exists()
+
+
+def test_a_nan_among_numbers_is_refused_even_with_its_checksum_forged(tmp_path, data):
+    shared = _parts(data, tmp_path / "r")
+    _rewrite_part(shared / "part-2-of-3.json", _set_score("ssim_dehazed", float("nan")), rehash=True)
+    with pytest.raises(ModelError, match=r"part-2-of-3.json: ssim_dehazed of tuple \S+ is NaN among numbers"):
+        merge_results([shared])
+
+
+def test_a_part_scoring_other_tuples_than_the_datasets_is_refused(tmp_path, data):
+    shared = _parts(data, tmp_path / "r")
+    _rewrite_part(shared / "part-1-of-3.json", _set_score("tuple_id", "00001_1"), rehash=True)
+    with pytest.raises(ModelError, match=r"score a tuple twice|other tuples than the first 8"):
+        merge_results([shared])
+
+
+def test_merge_messages_say_what_is_wrong(tmp_path, data):
+    shared = _parts(data, tmp_path / "r")
+    (shared / "part-2-of-3.json").rename(shared / "part-1-of-4.json")
+    with pytest.raises(ModelError, match=r"part-1-of-4.json holds the part of job 2/3, not 1/4 as its name says"):
+        merge_results([shared])
+    (shared / "part-1-of-4.json").rename(shared / "part-2-of-3.json")
+    _rewrite_part(shared / "part-2-of-3.json", lambda rec: rec["rows"].pop(), rehash=True)
+    with pytest.raises(ModelError, match=r"holds 2 rows for job 2/3's 3 tuples"):
+        merge_results([shared])
+    done = tmp_path / "done"
+    evaluate("dcp", data, out=done)
+    line = error_line(CliRunner().invoke(main, ["merge", str(done), "--no-leaderboard"]))
+    assert "is a complete results folder (run.json): there is nothing to merge" in line, line
