@@ -397,9 +397,13 @@ def evaluate(model_spec, data, layout, set_name, split, weights, limit, out, lea
     bar.close()
     if job:
         part = result.record["job"]
-        click.echo(f"job {job}: scored tuples {part['first']} to {part['stop'] - 1} of "
-                   f"{result.record['dataset']['tuples_scored']} into {result.out}; when every job is done: "
-                   f"hazebench merge {result.out}")
+        total = result.record["dataset"]["tuples_scored"]
+        if part["first"] == part["stop"]:  # more jobs than tuples: said, not reported as work done
+            click.echo(f"job {job}: nothing to score ({job.n} jobs share {total} tuples and this one's share is "
+                       f"empty); its empty part is in {result.out}, so that merge sees every job")
+            return
+        click.echo(f"job {job}: scored tuples {part['first']} to {part['stop'] - 1} of {total} into {result.out}; "
+                   f"when every job is done: hazebench merge {result.out}")
         return
     rec = result.record
     if rec["dataset"].get("unmatched"):  # listed, never silently dropped

@@ -393,6 +393,11 @@ def generate(
     except ValueError as exc:  # e.g. a frame index beyond the source
         raise GenerateError(str(exc)) from None
     _check_one_size(source, plan)
+    n_shards = len(_shards(plan))
+    if job is not None and job.n > n_shards:
+        raise GenerateError(f"--shard {job}: this generation has {n_shards} shard(s) of up to {frames_per_shard} "
+                            f"frames, so {job.n} jobs would leave some with nothing to do: use N <= {n_shards} (or "
+                            "fewer frames per shard)")
 
     out = Path(out)
     plan_path = out / PLAN_FILE

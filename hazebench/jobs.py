@@ -39,7 +39,9 @@ class JobError(ValueError):
     """A ``K/N`` that names no job."""
 
 
-_JOB = re.compile(r"\s*(-?\d+)\s*/\s*(-?\d+)\s*")
+# ASCII digits only (Python's \d takes any script's: "١/٣" is no job), at most 7 of them
+_JOB = re.compile(r"\s*(-?[0-9]{1,7})\s*/\s*(-?[0-9]{1,7})\s*", re.ASCII)
+MAX_JOBS = 100_000  # far beyond any scheduler's array; a shard or tuple per job at most anyway
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,8 +55,8 @@ class Job:
         for v in (self.k, self.n):
             if isinstance(v, bool) or not isinstance(v, int):
                 raise JobError(f"a job is K/N with integers K and N, got {self.k!r}/{self.n!r}")
-        if self.n < 1:
-            raise JobError(f"--shard {self.k}/{self.n}: N, the number of jobs, must be 1 or more")
+        if not 1 <= self.n <= MAX_JOBS:
+            raise JobError(f"--shard {self.k}/{self.n}: N, the number of jobs, must be 1 to {MAX_JOBS}")
         if not 1 <= self.k <= self.n:
             hint = (" (K is 1-based: with a 0-based index pass $((INDEX + 1))/N, or use #SBATCH --array=1-N)"
                     if self.k == 0 else "")

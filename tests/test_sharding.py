@@ -81,6 +81,9 @@ def test_blocks_cover_every_item_once_and_differ_by_one_at_most():
 @pytest.mark.parametrize("text, message", [
     ("4/3", "K must be 1 to 3"), ("0/3", "K is 1-based"), ("-1/3", "K must be 1 to 3"), ("1/0", "N, the number"),
     ("3", "--shard takes K/N"), ("a/3", "--shard takes K/N"), ("1/3/4", "--shard takes K/N"),
+    # issue 23, finding 5: other scripts' digits were read as 1/3; N had no bound
+    ("\u0661/\u0663", "--shard takes K/N"), ("1/99999999999999999999", "--shard takes K/N"),
+    ("1/1000000", "N, the number of jobs, must be 1 to 100000"),
 ])
 def test_a_job_outside_1_to_n_is_refused(text, message):
     with pytest.raises(JobError, match=message):
@@ -418,3 +421,20 @@ def test_merge_messages_say_what_is_wrong(tmp_path, data):
     evaluate("dcp", data, out=done)
     line = error_line(CliRunner().invoke(main, ["merge", str(done), "--no-leaderboard"]))
     assert "is a complete results folder (run.json): there is nothing to merge" in line, line
+
+
+def test_more_jobs_than_shards_are_refused_before_writing(tmp_path, proto):
+    """5/5 over 4 shards ran and reported 0 tuples from 0 frames."""
+    out = tmp_path / "out"
+    args = ["generate", "--protocol", str(proto), "--frames-per-shard", "4", "--out", str(out), "--shard", "5/5"]
+    line = error_line(CliRunner().invoke(main, args))
+    assert "--shard 5/5: this generation has 3 shard(s) of up to 4 frames" in line and "use N <= 3" in line, line
+    assert not out.exists()
+
+
+def test_an_evaluation_job_with_nothing_to_score_says_so(tmp_path, data):
+    """More evaluation jobs than tuples is allowed (an array's size need not follow the data),
+    but the job says its share is empty rather than reporting work."""
+    res = CliRunner().invoke(main, ["evaluate", "--model", "hazy", "--data", str(data), "--limit", "2",
+                                    "--out", str(tmp_path / "r"), "--shard", "1/3"])
+    assert res.exit_code == 0 and "job 1/3: nothing to score (3 jobs share 2 tuples" in res.output, res.output
