@@ -75,13 +75,37 @@ class Matched:
     unmatched: list[str]  # files (relative to the root) that belong to no pair, with why
 
 
-def _images(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+def _images(folder: Path, root: Path, unmatched: list[str]) -> list[Path]:
+    """The image files of ``folder``. A symbolic link is followed only to a file inside ``root``:
+    one that leads nowhere (a loop, a missing target) or out of the folder is listed among the
+    unmatched with why, never read and never dropped without a word."""
+    out = []
+    top = root.resolve()
+    for p in sorted(folder.iterdir()):
+        if p.suffix.lower() not in IMAGE_SUFFIXES:
+            continue
+        if p.is_symlink():
+            try:
+                target = p.resolve(strict=True)
+            except (OSError, RuntimeError):  # a loop or a missing target
+                unmatched.append(f"{p.relative_to(root)}: a symbolic link that leads nowhere (a loop or a missing "
+                                 "file)")
+                continue
+            if not target.is_relative_to(top):
+                unmatched.append(f"{p.relative_to(root)}: a symbolic link out of the folder: not followed")
+                continue
+        if p.is_file():
+            out.append(p)
+    return out
 
 
 def _subdir(root: Path, names: Sequence[str]) -> Path | None:
     by_lower = {p.name.lower(): p for p in root.iterdir() if p.is_dir()}
-    return next((by_lower[n] for n in names if n in by_lower), None)
+    present = [by_lower[n] for n in names if n in by_lower]
+    if len(present) > 1:
+        raise PairsError(f"{root} holds both {present[0].name}/ and {present[1].name}/: which is meant is not clear; "
+                         "keep one of them (or move the other away)")
+    return present[0] if present else None
 
 
 def _two_folders(root: Path, hazy_names, gt_names, layout: str) -> tuple[Path, Path]:
@@ -116,7 +140,8 @@ def match_pairs(root: str | Path, layout: str) -> Matched:
     unmatched: list[str] = []
     if kind == "ntire":
         sub = _subdir(root, ("hazy",)), _subdir(root, ("gt",))
-        files = (_images(sub[0]) + _images(sub[1])) if all(sub) else _images(root)
+        files = (_images(sub[0], root, unmatched) + _images(sub[1], root, unmatched)) if all(sub) \
+            else _images(root, root, unmatched)
         found: dict[str, dict[str, Path]] = {}
         for p in files:
             m = _NTIRE.fullmatch(p.stem)
@@ -141,9 +166,9 @@ def match_pairs(root: str | Path, layout: str) -> Matched:
         hazy_dir, gt_dir = _two_folders(root, ("synthetic", "hazy"), ("original", *_GT_DIRS), layout)
     else:  # sots, same-name
         hazy_dir, gt_dir = _two_folders(root, ("hazy", "haze"), _GT_DIRS, layout)
-    gts = _by_stem(_images(gt_dir), root, "ground truth", unmatched)
+    gts = _by_stem(_images(gt_dir, root, unmatched), root, "ground truth", unmatched)
     used = set()
-    for p in _images(hazy_dir):
+    for p in _images(hazy_dir, root, unmatched):
         if kind == "sots":
             m = _SOTS.fullmatch(p.stem)
             scene = m["id"] if m else None

@@ -244,3 +244,37 @@ def test_jobs_of_a_pairs_run_merge_onto_the_sets_board(nh_haze, tmp_path, monkey
 
     row = read_leaderboard(tmp_path / "leaderboards" / "pairs-NH-HAZE.csv").iloc[0]
     assert row["data_set"] == "NH-HAZE (nh-haze layout, 4 pairs)" and int(row["n_tuples"]) == 4
+
+
+# -- issue 23, finding 5: links and ambiguous folders are said, not silently taken or dropped ----
+
+
+def _same_name_folder(root, n=2):
+    for k in range(1, n + 1):
+        clear, hazy = _scene(k)
+        _write(root / f"hazy/{k}.png", hazy)
+        _write(root / f"GT/{k}.png", clear)
+    return root
+
+
+def test_symbolic_links_that_loop_or_leave_the_folder_are_listed_not_followed(tmp_path):
+    root = _same_name_folder(tmp_path / "set")
+    (root / "hazy/a.png").symlink_to(root / "hazy/b.png")
+    (root / "hazy/b.png").symlink_to(root / "hazy/a.png")
+    outside = tmp_path / "outside.png"
+    _write(outside, _scene(9)[1])
+    (root / "hazy/out.png").symlink_to(outside)
+    (root / "GT/inside.png").symlink_to(root / "GT/1.png")  # a link within the folder is an image like another
+    m = match_pairs(root, "same-name")
+    assert [p.tuple_id for p in m.pairs] == ["1", "2"]
+    said = "\n".join(m.unmatched)
+    assert "hazy/a.png: a symbolic link that leads nowhere" in said and "hazy/b.png: a symbolic link that" in said
+    assert "hazy/out.png: a symbolic link out of the folder: not followed" in said
+    assert "GT/inside.png: no hazy image of inside" in said
+
+
+def test_two_ground_truth_folders_are_refused_not_picked(tmp_path):
+    root = _same_name_folder(tmp_path / "set")
+    (root / "clear").mkdir()
+    with pytest.raises(PairsError, match=r"holds both .*/ and .*/: which is meant is not clear"):
+        match_pairs(root, "same-name")
