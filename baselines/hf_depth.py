@@ -79,7 +79,7 @@ def check_saved_model(path: str | os.PathLike) -> dict[str, Any]:
         raise ModelError(f"{p} is not a saved transformers model (it has no config.json): hf-depth loads {_SAVE}")
     try:
         cfg = json.loads(config.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:  # (nested too deep: RecursionError)
         raise ModelError(f"{config} cannot be read as JSON ({type(exc).__name__}): not a saved transformers "
                          "model") from None
     if not isinstance(cfg, dict) or not isinstance(cfg.get("model_type"), str):
@@ -164,6 +164,10 @@ class HFDepthModel(Model):
             processor = transformers.AutoImageProcessor.from_pretrained(path, local_files_only=True,
                                                                         trust_remote_code=False)
         except Exception as exc:  # a damaged or foreign save: whatever transformers or safetensors raise
+            if "weights_only" in str(exc):  # torch refused a pickle: say so, not "set weights_only=False"
+                raise ModelError(f"{weights}: its pytorch_model.bin holds pickled Python objects beyond tensors, "
+                                 "which hf-depth does not load (unpickling can run any code): save the model again "
+                                 "with save_pretrained(DIR, safe_serialization=True), as model.safetensors") from None
             why = " ".join(str(exc).split())[:300]
             raise ModelError(f"{weights}: transformers cannot load it as a depth-estimation model: "
                              f"{type(exc).__name__}{': ' + why if why else ''}") from None

@@ -299,3 +299,33 @@ def test_a_damaged_or_foreign_save_is_refused_in_one_line(saved, data, tmp_path)
     (foreign / "config.json").write_text(json.dumps({"model_type": "bert"}))
     _refused([*base, "--weights", str(foreign), "--set", "output=metric"], "'bert' model, which is not a depth")
     _refused([*base, "--weights", str(saved["dpt"]), "--set", "output=disparity"], "output must be one of")
+
+
+def test_a_deeply_nested_config_is_refused_naming_the_file(data, tmp_path):
+    """A config.json nested past Python's recursion limit gave a RecursionError naming no file."""
+    folder = tmp_path / "deep"
+    folder.mkdir()
+    (folder / "config.json").write_text("[" * 100_000 + "]" * 100_000)
+    base = ["evaluate", "--model", "hf-depth", "--data", str(data), "--no-leaderboard", "--out", str(tmp_path / "r")]
+    _refused([*base, "--weights", str(folder)], "config.json cannot be read as JSON (RecursionError)")
+
+
+def test_a_pickled_weights_file_is_refused_with_a_safe_way_out(saved, data, tmp_path):
+    """torch's own text advised weights_only=False, which would run the pickle's code."""
+    import fractions
+    import pickle
+    import shutil
+
+    import torch
+
+    _hf()
+    folder = shutil.copytree(saved["depth_anything"], tmp_path / "pickled")
+    from safetensors.torch import load_file
+
+    state = load_file(str(folder / "model.safetensors"))
+    (folder / "model.safetensors").unlink()
+
+    # an object beyond tensors (a Fraction): torch's weights_only loader refuses it
+    torch.save({**state, "extra": fractions.Fraction(1, 3)}, folder / "pytorch_model.bin", pickle_module=pickle)
+    base = ["evaluate", "--model", "hf-depth", "--data", str(data), "--no-leaderboard", "--out", str(tmp_path / "r")]
+    _refused([*base, "--weights", str(folder)], "holds pickled Python objects beyond tensors")
