@@ -142,3 +142,16 @@ def test_hazebench_train_online_runs(made, tmp_path):
     assert res.exit_code == 0, res.output
     state = torch.load(tmp_path / "run/last.pt", weights_only=False)
     assert state["train_config"]["online"] is True
+
+
+def test_set_epoch_reaches_persistent_workers(made):
+    """With persistent_workers=True the workers keep their copy of the dataset across epochs:
+    epoch 1 repeated epoch 0's draws (issue 23, finding 5)."""
+    p, ds = made
+    items = OnlineHaze(dataset_frames(ds, "train"), p, fresh_seed=5).torch()
+    loader = torch.utils.data.DataLoader(items, batch_size=2, shuffle=False, num_workers=1, persistent_workers=True)
+    ids = []
+    for epoch in range(2):
+        items.set_epoch(epoch)
+        ids.append([tid for batch in loader for tid in batch["tuple_id"]])
+    assert all(tid.endswith("e0") for tid in ids[0]) and all(tid.endswith("e1") for tid in ids[1]), ids
