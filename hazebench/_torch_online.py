@@ -13,8 +13,6 @@ there; ``**`` and ``sqrt`` are not used, see :func:`hazebench.haze.camera`):
 
 from __future__ import annotations
 
-import multiprocessing
-
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -35,23 +33,14 @@ class TorchOnlineHaze(Dataset):
 
     def __init__(self, online):
         self.online = online
-        # the epoch in shared memory: DataLoader workers hold copies of this dataset, and
-        # persistent ones (persistent_workers=True) keep theirs across epochs, so an attribute
-        # set in the main process would never reach them; they read this on every item
-        self._epoch = multiprocessing.RawValue("q", online.epoch)
 
     def __len__(self) -> int:
         return len(self.online)
 
     def set_epoch(self, epoch: int) -> None:
-        """Fresh draws of epoch ``epoch`` from the next item on, in this process and in every
-        DataLoader worker (persistent ones too): call it before the epoch's ``iter(loader)``."""
         self.online.set_epoch(epoch)
-        self._epoch.value = epoch
 
     def __getitem__(self, i: int) -> dict:
-        if self._epoch.value != self.online.epoch:  # a worker's copy: follow the main process
-            self.online.set_epoch(int(self._epoch.value))
         ing = self.online.ingredients(i)
         out = {}
         for k, v in ing.items():

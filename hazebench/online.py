@@ -28,6 +28,7 @@ depth in whole millimetres, not the source's own values.
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 from collections.abc import Sequence
 
 import numpy as np
@@ -105,14 +106,23 @@ class OnlineHaze(Sequence):
             raise ValueError(f"fresh_seed must be an integer >= 0, got {fresh_seed!r}")
         self.frames, self.protocol, self.fresh_seed, self.split = frames, protocol, fresh_seed, split
         self.draws = protocol.haze.draws_per_frame
+        # the epoch in shared memory: DataLoader workers hold copies of the dataset, persistent
+        # ones (persistent_workers=True) across epochs, so a plain attribute set in the main
+        # process would never reach them; this one they share
+        self._epoch = multiprocessing.RawValue("q", 0)
         self.set_epoch(epoch)
 
+    @property
+    def epoch(self) -> int:
+        return int(self._epoch.value)
+
     def set_epoch(self, epoch: int) -> None:
-        """Fresh draws of epoch ``epoch`` (no effect on the protocol's own draws). A ``DataLoader``
-        copies the dataset into its workers when an epoch's iteration starts: set it before."""
+        """Fresh draws of epoch ``epoch`` (no effect on the protocol's own draws), from the next
+        item on, here and in every DataLoader worker, persistent ones included: set it before the
+        epoch's ``iter(loader)``."""
         if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
             raise ValueError(f"epoch must be an integer >= 0, got {epoch!r}")
-        self.epoch = epoch
+        self._epoch.value = epoch
 
     def __len__(self) -> int:
         return len(self.frames) * self.draws
