@@ -759,11 +759,14 @@ def _bring_file(src: Path, dst: Path, entry: dict | None, rel: str) -> str | Non
             got = file_entry(tmp)
         except OSError:  # another file system, or no hard links: copy, hashing on the way
             h, size = hashlib.sha256(), 0
-            with open(src, "rb") as fi, open(tmp, "wb") as fo:
-                while block := fi.read(1 << 20):
-                    h.update(block)
-                    fo.write(block)
-                    size += len(block)
+            try:
+                with open(src, "rb") as fi, open(tmp, "wb") as fo:
+                    while block := fi.read(1 << 20):
+                        h.update(block)
+                        fo.write(block)
+                        size += len(block)
+            except OSError as exc:  # a full disk: name the file being written
+                raise OSError(exc.errno, exc.strerror, str(dst)) from None
             got = {"sha256": h.hexdigest(), "bytes": size}
         if entry is not None and got != entry:
             return f"{rel} does not match its record"
@@ -791,6 +794,30 @@ def _bring_unit(src: Path, dst: Path, split: str, k: int, frames) -> tuple[dict 
 
 def merge(
     parts: Sequence[str | os.PathLike],
+    out: str | os.PathLike | None = None,
+    *,
+    workers: int = 4,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> GenerateSummary:
+    t0 = time.perf_counter()
+    paths = [Path(p) for p in parts]
+    target = (paths[0] if paths else Path(".")) if out is None else Path(out)
+    try:
+        return _merge(paths, out, workers=workers, on_progress=on_progress)
+    except FileNotFoundError as exc:
+        if (target / "dataset.json").exists():  # another merge of the same folder finished first
+            sources = [p for p in paths if p.resolve() != target.resolve()]
+            return _merged_before(target, sources, t0)
+        raise GenerateError(f"{target}: {exc.filename or 'a file'} went away during the merge: is another merge or "
+                            "job at work on this folder? merge again when it is done") from None
+    except OSError as exc:
+        raise GenerateError(f"{target}: the merge stopped and nothing is complete: {exc.strerror or exc} "
+                            f"({exc.filename or 'a file being written'}): free space (or raise the file size "
+                            "limit), then merge again") from None
+
+
+def _merge(
+    parts: Sequence[Path],
     out: str | os.PathLike | None = None,
     *,
     workers: int = 4,
@@ -905,7 +932,12 @@ def merge(
         raise GenerateError(f"{target} holds {len(stray)} file(s) that no shard of the plan made: "
                             f"{', '.join(stray[:8])}{' ...' if len(stray) > 8 else ''}; move them away, then merge "
                             "again")
-    summary = _finish(target, protocol, plan["source"], plan, units, records, t0)
+    try:
+        summary = _finish(target, protocol, plan["source"], plan, units, records, t0)
+    except OSError as exc:
+        if exc.filename is None:
+            raise OSError(exc.errno, exc.strerror, str(target / "manifest.parquet and dataset.json")) from None
+        raise
     try:  # every tuple's pixels against the checksums the records hold, as verify reads them
         from hazebench.dataset import DatasetError, HazyDataset
 
@@ -961,6 +993,9 @@ def _stray_files(target: Path, records: dict) -> list[str]:
     found = sorted(str(p.relative_to(target)) for p in target.rglob("*")
                    if p.is_file() and _io.TMP_MARK not in p.name)
     return [f for f in found if f not in expected]
+
+
+merge.__doc__ = _merge.__doc__  # the one function users call, documented as what it does
 
 
 def _missing_message(target: Path, units, problems: dict[int, str], n_jobs: int) -> str:

@@ -438,3 +438,39 @@ def test_an_evaluation_job_with_nothing_to_score_says_so(tmp_path, data):
     res = CliRunner().invoke(main, ["evaluate", "--model", "hazy", "--data", str(data), "--limit", "2",
                                     "--out", str(tmp_path / "r"), "--shard", "1/3"])
     assert res.exit_code == 0 and "job 1/3: nothing to score (3 jobs share 2 tuples" in res.output, res.output
+
+
+def test_a_full_disk_during_merge_names_the_file_and_leaves_nothing_complete(tmp_path, proto):
+    """[Errno 27] (file too large) came without the file's name. The merge copies across file
+    systems (/dev/shm is another one), under a file size limit that the first shard exceeds."""
+    import shutil
+
+    shm = Path("/dev/shm")
+    if not shm.is_dir() or os.stat(shm).st_dev == os.stat(tmp_path).st_dev:
+        pytest.skip("needs /dev/shm on another file system than the temporary folder")
+    parts = [tmp_path / f"job{k}" for k in (1, 2, 3)]
+    for k, p in enumerate(parts, 1):
+        job(proto, p, f"{k}/3")
+    out = shm / f"hazebench-test-{os.getpid()}-{tmp_path.name}"
+    code = ("import resource, signal, sys\n"
+            "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))\n"
+            "from hazebench.cli import main\n"
+            f"sys.argv = ['hazebench', 'merge', {str(parts[0])!r}, {str(parts[1])!r}, {str(parts[2])!r}, "
+            f"'--out', {str(out)!r}]\n"
+            "main()\n")
+    try:
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 2, res.stderr
+        line = [x for x in res.stderr.splitlines() if x.startswith("hazebench: error:")]
+        assert len(line) == 1 and "nothing is complete" in line[0] and str(out) in line[0], res.stderr
+        assert "[Errno" not in line[0] and not (out / "dataset.json").exists()
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def test_a_second_merge_of_a_merged_folder_reports_it_complete(tmp_path, proto):
+    shared = _three_jobs(proto, tmp_path / "shared")
+    merge([shared])
+    res = CliRunner().invoke(main, ["merge", str(shared)])
+    assert res.exit_code == 0 and "was already a complete dataset" in res.output, res.output
