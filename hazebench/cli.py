@@ -847,11 +847,15 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
               help="torchvision densenet201 weights for the joint network's encoder.")
 @click.option("--rgbdepth-encoder-weights", type=click.Path(dir_okay=False, path_type=str),
               help="torchvision resnet50 weights for the RGB-only regressor (table5).")
-def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weights, **schedule) -> None:
+@click.option("--seeds", type=click.IntRange(1, 100), default=1, show_default=True,
+              help="Train every entry under training seeds 0..N-1; the table reports the mean, the seeds' spread and "
+                   "whether adjacent rows differ in every seed.")
+def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weights, seeds, **schedule) -> None:
     """One of the paper's tables, trained, scored and tabulated beside the paper's numbers.
 
     \b
       hazebench experiment table3 --data demo --out exp3 --variant small --epochs 4 --size 128 128
+      hazebench experiment table3 --data mini --out exp3 --variant small --seeds 3
     table3: the ablation (no decoder D / no consistency loss / all); table4: dehazing (dcp,
     aodnet, joint); table5: depth (rgbdepth, joint). Run the same command again to continue.
     """
@@ -859,7 +863,7 @@ def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weigh
 
     overrides = {k: (tuple(v) if k == "size" else v) for k, v in schedule.items() if v is not None}
     try:
-        run_experiment(name, data, out, train_overrides=overrides,
+        run_experiment(name, data, out, train_overrides=overrides, seeds=seeds,
                        options={"variant": variant, "encoder_weights": encoder_weights,
                                 "rgbdepth_encoder_weights": rgbdepth_encoder_weights},
                        on_message=click.echo)

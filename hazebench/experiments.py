@@ -29,7 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["EXPERIMENTS", "Entry", "run_experiment", "paper_table"]
+__all__ = ["EXPERIMENTS", "Entry", "run_experiment", "paper_table", "seed_summary"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,14 +88,21 @@ EXPERIMENTS: dict[str, dict[str, Any]] = {
 
 
 def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *, train_overrides: dict[str, Any],
-                   options: dict[str, Any] | None = None, on_message: Callable[[str], None] = print) -> Path:
+                   options: dict[str, Any] | None = None, seeds: int = 1,
+                   on_message: Callable[[str], None] = print) -> Path:
     """Train, score and tabulate experiment ``name`` (:data:`EXPERIMENTS`) on the dataset at
     ``data`` into the folder ``out``; returns the leaderboard CSV.
 
     ``train_overrides``: :class:`hazebench.train.TrainConfig` fields for every training
     (epochs, size, ...; empty: each task's paper schedule). ``options``: ``variant`` of the joint
     network (default "paper") and ``encoder_weights`` (DenseNet-201) and
-    ``rgbdepth_encoder_weights`` (ResNet-50) for ImageNet initialisation.
+    ``rgbdepth_encoder_weights`` (ResNet-50) for ImageNet initialisation. ``seeds``: every
+    trained entry is trained ``seeds`` times, with training seeds 0 to ``seeds - 1`` (the
+    initialisation, the batch order and the augmentations), into ``runs/ENTRY/seed-S`` and
+    scored into ``results/ENTRY/seed-S``; its board rows carry ``training_seed=S`` in
+    ``model_params``, and the table reports the mean over seeds, their spread and, for adjacent
+    rows, whether the difference holds in every seed. An entry without training is scored once.
+    With ``seeds=1`` the layout is the single-run one (``runs/ENTRY``, ``results/ENTRY``).
     """
     from hazebench import _io
     from hazebench.harness import evaluate
@@ -105,64 +112,145 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
 
     if name not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {name!r}; valid: {', '.join(EXPERIMENTS)}")
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 100:
+        raise ValueError(f"seeds must be a whole number from 1 to 100, got {seeds!r}")
+    if "seed" in train_overrides and seeds > 1:
+        raise ValueError("give either a training seed or a number of seeds, not both")
     spec, options, out = EXPERIMENTS[name], dict(options or {}), Path(out)
     board = out / f"{name}.csv"
     for entry in spec["entries"]:
-        results = out / "results" / entry.label
-        weights = None
-        if entry.task is not None:
-            task = entry.task(options)
-            run = out / "runs" / entry.label
-            if not (results / "run.json").exists():
-                resume = (run / "last.pt").exists()
-                on_message(f"{name}: training {entry.label}{' (resumed)' if resume else ''} -> {run}")
-                train(task, data, run, TrainConfig.for_task(task, **train_overrides), resume=resume,
-                      on_epoch=lambda row, label=entry.label: on_message(
-                          f"  {label} epoch {row['epoch']}: total {row['total']:.4f} (val {row['val_total']:.4f}), "
-                          f"{row['seconds']:.0f} s"))
-            weights = str(run / "best.pt")
-        if (results / "run.json").exists():
-            record = load_results(results)[1]
-            on_message(f"{name}: {entry.label} already scored ({results})")
-        else:
-            on_message(f"{name}: scoring {entry.label}")
-            record = evaluate(entry.model, data, weights=weights, out=results).record
-        row = leaderboard_row(record)
-        row["model"] = entry.label
-        update_leaderboard(board, row)
+        for seed in range(seeds if entry.task is not None else 1):
+            where = entry.label if seeds == 1 else f"{entry.label}/seed-{seed}"
+            tag = entry.label if seeds == 1 else f"{entry.label} (seed {seed})"
+            results = out / "results" / where
+            weights = None
+            if entry.task is not None:
+                task = entry.task(options)
+                run = out / "runs" / where
+                overrides = train_overrides if seeds == 1 else {**train_overrides, "seed": seed}
+                if not (results / "run.json").exists():
+                    resume = (run / "last.pt").exists()
+                    on_message(f"{name}: training {tag}{' (resumed)' if resume else ''} -> {run}")
+                    train(task, data, run, TrainConfig.for_task(task, **overrides), resume=resume,
+                          on_epoch=lambda row, label=tag: on_message(
+                              f"  {label} epoch {row['epoch']}: total {row['total']:.4f} (val "
+                              f"{row['val_total']:.4f}), {row['seconds']:.0f} s"))
+                weights = str(run / "best.pt")
+            if (results / "run.json").exists():
+                record = load_results(results)[1]
+                on_message(f"{name}: {tag} already scored ({results})")
+            else:
+                on_message(f"{name}: scoring {tag}")
+                record = evaluate(entry.model, data, weights=weights, out=results).record
+            row = leaderboard_row(record)
+            row["model"] = entry.label
+            if seeds > 1 and entry.task is not None:
+                row["model_params"] = f"training_seed={seed}"
+            update_leaderboard(board, row)
     md = out / f"{name}.md"
     _io.atomic_write_bytes(md, paper_table(name, read_leaderboard(board)).encode())
     on_message(f"{name}: {board} (and .parquet), {md}")
     return board
 
 
+def _seed_of(params) -> int | None:
+    text = "" if _missing(params) else str(params)
+    for part in text.split(","):
+        key, _, value = part.strip().partition("=")
+        if key == "training_seed":
+            return int(value)
+    return None
+
+
+def seed_summary(rows, metric: str) -> dict[str, Any] | None:
+    """One entry's ``metric`` over its runs (one per training seed): the mean over seeds, the
+    seeds' standard deviation (ddof 1; 0 for one run) and range, the mean of the runs' 95 %
+    frame-bootstrap bounds, and each seed's value; None where no run has the metric."""
+    vals, lows, highs, seeds = [], [], [], []
+    for _, r in rows.iterrows():
+        if _missing(r[metric]):
+            continue
+        vals.append(float(r[metric]))
+        lows.append(float(r[metric + "_ci_low"]))
+        highs.append(float(r[metric + "_ci_high"]))
+        seeds.append(_seed_of(r.get("model_params")))
+    if not vals:
+        return None
+    n = len(vals)
+    mean = math.fsum(vals) / n
+    sd = math.sqrt(math.fsum((v - mean) ** 2 for v in vals) / (n - 1)) if n > 1 else 0.0
+    return {"mean": mean, "sd": sd, "min": min(vals), "max": max(vals), "n": n,
+            "ci_low": math.fsum(lows) / n, "ci_high": math.fsum(highs) / n, "by_seed": dict(zip(seeds, vals))}
+
+
 def paper_table(name: str, board) -> str:
     """The experiment's table in the paper's layout, Markdown: one row per entry, for each metric
-    our mean [95 % interval] and the paper's number."""
+    our mean [95 % interval] and the paper's number; with several training seeds, the mean over
+    seeds, the seeds' spread and, for each pair of adjacent rows, whether their difference has
+    one sign in every seed (paired by seed)."""
     from hazebench.leaderboard import reported_rows
 
     spec = EXPERIMENTS[name]
     paper = {r["model"]: r for r in reported_rows("lee2020")}
     measured = board[board["source"] == "measured"]
     protocols = sorted({f"{p} v{int(v)}" for p, v in zip(measured["protocol"], measured["protocol_version"])})
+    n_seeds = max((len(measured[measured["model"] == e.label]) for e in spec["entries"] if e.task is not None),
+                  default=1)
+    seeded = n_seeds > 1
     head = ["", *[f"{m} (ours)" for m in spec["metrics"]], *[f"{m} (paper)" for m in spec["metrics"]]]
+    how = (f"mean over {n_seeds} training seeds (seed sd; min to max) [mean of the seeds' 95 % bootstrap intervals "
+           "over frames]" if seeded else "95 % bootstrap intervals over frames")
     lines = [f"# {spec['title']}", "",
-             f"Ours: {', '.join(protocols) or 'no runs'}, test split, 95 % bootstrap intervals over frames. The "
-             "paper's: NYU-Depth V2 under lee2020 (Lee et al. 2020), comparable only on lee2020 data.", "",
+             f"Ours: {', '.join(protocols) or 'no runs'}, test split, {how}. The paper's: NYU-Depth V2 under lee2020 "
+             "(Lee et al. 2020), comparable only on lee2020 data.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    summaries = {}
     for entry in spec["entries"]:
         rows = measured[measured["model"] == entry.label]
         ours = []
         for m in spec["metrics"]:
-            if len(rows) and not _missing(rows.iloc[-1][m]):
-                r = rows.iloc[-1]
-                ours.append(f"{r[m]:.4f} [{r[m + '_ci_low']:.4f}, {r[m + '_ci_high']:.4f}]")
-            else:
+            sm = seed_summary(rows, m) if len(rows) else None
+            summaries[(entry.label, m)] = sm
+            if sm is None:
                 ours.append("-")
+            elif sm["n"] > 1:
+                ours.append(f"{sm['mean']:.4f} (sd {sm['sd']:.4f}; {sm['min']:.4f} to {sm['max']:.4f}) "
+                            f"[{sm['ci_low']:.4f}, {sm['ci_high']:.4f}]")
+            else:
+                ours.append(f"{sm['mean']:.4f} [{sm['ci_low']:.4f}, {sm['ci_high']:.4f}]")
         theirs = [f"{paper[entry.label][m]:.4f}" if entry.label in paper and not _missing(paper[entry.label][m])
                   else "-" for m in spec["metrics"]]
         lines.append("| " + " | ".join([entry.label, *ours, *theirs]) + " |")
+    if seeded:
+        lines += ["", "Adjacent rows, paired by training seed (an entry without training counts as the same value "
+                  "in every seed):", ""]
+        entries = list(spec["entries"])
+        for a, b in zip(entries, entries[1:]):
+            for m in spec["metrics"]:
+                sa, sb = summaries[(a.label, m)], summaries[(b.label, m)]
+                if sa is None or sb is None:
+                    continue
+                lines.append(f"- {m}: {b.label} vs {a.label}: {_holds(sa, sb)}")
     return "\n".join(lines) + "\n"
+
+
+def _holds(a: dict[str, Any], b: dict[str, Any]) -> str:
+    """Whether ``b - a`` has one sign in every seed both were trained with."""
+    if a["n"] == 1 and None in a["by_seed"]:
+        a = {**a, "by_seed": {s: a["mean"] for s in b["by_seed"]}}
+    if b["n"] == 1 and None in b["by_seed"]:
+        b = {**b, "by_seed": {s: b["mean"] for s in a["by_seed"]}}
+    common = sorted(set(a["by_seed"]) & set(b["by_seed"]) - {None})
+    if not common:
+        return "no common seeds"
+    diffs = [b["by_seed"][s] - a["by_seed"][s] for s in common]
+    up, down = sum(d > 0 for d in diffs), sum(d < 0 for d in diffs)
+    mean = math.fsum(diffs) / len(diffs)
+    if up == len(diffs) or down == len(diffs):
+        return (f"{'higher' if up else 'lower'} in all {len(diffs)} seeds (mean difference {mean:+.4f}): the "
+                "difference holds across seeds")
+    return (f"higher in {up}, lower in {down} of {len(diffs)} seeds (mean difference {mean:+.4f}): the difference does "
+            "not hold across seeds")
 
 
 def _missing(v) -> bool:

@@ -40,3 +40,50 @@ def test_table3_on_a_tiny_run(train_data, tmp_path):
     assert "| joint-baseline | " in md and "| 0.8827 | 0.8203 | - |" in md  # the paper's Table III beside ours
     again = CliRunner().invoke(main, args)  # finished runs are kept, not redone
     assert again.exit_code == 0 and again.output.count("already scored") == 3, again.output
+
+
+@pytest.mark.slow  # four trainings (aodnet and the small joint network, two seeds each)
+def test_a_two_seed_experiment_reports_two_runs_per_row_and_their_spread(train_data, tmp_path):
+    """Issue 24: seeds as an axis. Each trained entry is trained and scored under seeds 0 and 1
+    (its own runs/ and results/ folders), DCP once; the table gives the mean over seeds, their
+    spread and, for adjacent rows, whether the difference has one sign in both seeds."""
+    out = tmp_path / "exp"
+    args = ["experiment", "table4", "--data", str(train_data), "--out", str(out), "--variant", "small",
+            "--epochs", "1", "--size", "32", "32", "--limit", "2", "--seeds", "2"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    board = read_leaderboard(out / "table4.csv")
+    measured = board[board.source == "measured"]
+    assert measured.groupby("model").size().to_dict() == {"aodnet": 2, "dcp": 1, "joint": 2}
+    seeds = sorted(measured[measured.model == "aodnet"].model_params)
+    assert seeds == ["training_seed=0", "training_seed=1"]
+    for entry in ("aodnet", "joint"):
+        for s in (0, 1):
+            assert (out / "runs" / entry / f"seed-{s}" / "best.pt").exists()
+            assert (out / "results" / entry / f"seed-{s}" / "run.json").exists()
+    a = measured[measured.model == "aodnet"].sort_values("model_params").ssim_dehazed.tolist()
+    assert a[0] != a[1]  # two trainings, not one scored twice
+    md = (out / "table4.md").read_text()
+    mean, sd = sum(a) / 2, abs(a[0] - a[1]) / 2 ** 0.5
+    assert f"| aodnet | {mean:.4f} (sd {sd:.4f}; {min(a):.4f} to {max(a):.4f})" in md
+    assert "mean over 2 training seeds" in md and "- ssim_dehazed: aodnet vs dcp: " in md
+    assert "seeds (mean difference" in md
+    again = CliRunner().invoke(main, args)  # per seed, finished runs are kept
+    assert again.exit_code == 0 and again.output.count("already scored") == 5, again.output
+
+
+def test_seed_summary_and_the_across_seeds_verdict():
+    import pandas as pd
+
+    from hazebench.experiments import _holds, seed_summary
+
+    def rows(vals):
+        return pd.DataFrame({"m": vals, "m_ci_low": [v - 0.1 for v in vals], "m_ci_high": [v + 0.1 for v in vals],
+                             "model_params": [f"training_seed={i}" for i in range(len(vals))]})
+
+    a, b = seed_summary(rows([0.80, 0.82, 0.81]), "m"), seed_summary(rows([0.85, 0.84, 0.86]), "m")
+    assert a["mean"] == pytest.approx(0.81) and a["sd"] == pytest.approx(0.01) and a["n"] == 3
+    assert (a["min"], a["max"]) == (0.80, 0.82) and a["ci_low"] == pytest.approx(0.71)
+    assert "holds across seeds" in _holds(a, b) and "higher in all 3 seeds" in _holds(a, b)
+    c = seed_summary(rows([0.79, 0.83, 0.80]), "m")
+    assert "does not hold" in _holds(a, c) and "higher in 1, lower in 2 of 3" in _holds(a, c)
