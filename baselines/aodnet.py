@@ -60,6 +60,21 @@ class AODNetTask:
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "parameters": 1761}
 
+    def predictions(self, net, hazy: list[np.ndarray], device) -> list[Prediction]:
+        return predictions(net, hazy, device)
+
+
+@torch.no_grad()
+def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
+    """The dehazed images, clipped to [0, 1]: :class:`AODNetModel`'s and the training loop's
+    validation's (:meth:`AODNetTask.predictions`)."""
+    was_training = net.training
+    net.eval()
+    x, _, _ = images_to_batch(hazy, device)
+    j = net(x).clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
+    net.train(was_training)
+    return [Prediction(dehazed=j[i]) for i in range(len(hazy))]
+
 
 class AODNetModel(Model):
     """AOD-Net inference; without ``weights`` it uses the shipped rooms-trained ones."""
@@ -76,11 +91,8 @@ class AODNetModel(Model):
         self.net = AODNet().to(self.device).eval()
         load_state_into(self.net, state["model"], state["path"], "aodnet")
 
-    @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        x, _, _ = images_to_batch(hazy, self.device)
-        j = self.net(x).clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
-        return [Prediction(dehazed=j[i]) for i in range(len(hazy))]
+        return predictions(self.net, hazy, self.device)
 
     def predict(self, hazy: np.ndarray) -> Prediction:
         return self.predict_batch([hazy])[0]

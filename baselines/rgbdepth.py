@@ -193,10 +193,25 @@ class RGBDepthTask:
         l1 = (pred[known] - batch["depth"][known]).abs().mean() if known.any() else pred.sum() * 0
         return {"depth_l1": l1, "total": l1}
 
+    def predictions(self, net, hazy: list[np.ndarray], device) -> list[Prediction]:
+        return predictions(net, hazy, device)
+
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "encoder": self.encoder, "decoder": self.decoder,
                 "encoder_weights": (None if self.encoder_weights is None
                                     else str(self.encoder_weights).rsplit("/", 1)[-1])}
+
+
+@torch.no_grad()
+def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
+    """Metric depth (at least 1 mm): :class:`RGBDepthModel`'s and the training loop's
+    validation's (:meth:`RGBDepthTask.predictions`)."""
+    was_training = net.training
+    net.eval()
+    x, h, w = images_to_batch(hazy, device, multiple=32)
+    d = net(x)[:, 0, :h, :w].clamp(min=1e-3).cpu().numpy()
+    net.train(was_training)
+    return [Prediction(depth=d[i]) for i in range(len(hazy))]
 
 
 class RGBDepthModel(Model):
@@ -220,11 +235,8 @@ class RGBDepthModel(Model):
         self.net = net.to(self.device).eval()
         load_state_into(self.net, state["model"], weights, "rgbdepth")  # tensors already on the device
 
-    @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        x, h, w = images_to_batch(hazy, self.device, multiple=32)
-        d = self.net(x)[:, 0, :h, :w].clamp(min=1e-3).cpu().numpy()
-        return [Prediction(depth=d[i]) for i in range(len(hazy))]
+        return predictions(self.net, hazy, self.device)
 
     def predict(self, hazy: np.ndarray) -> Prediction:
         return self.predict_batch([hazy])[0]

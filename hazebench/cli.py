@@ -941,6 +941,8 @@ def _task(name: str):
 
 def _train_options(cfg) -> list[click.Option]:
     """The training loop's options, with ``cfg``'s values (a TrainConfig) as defaults."""
+    from hazebench.train import VAL_METRICS
+
     return [
         click.Option(["--data"], required=True, type=click.Path(file_okay=False, path_type=str),
                      help="A generated dataset."),
@@ -965,6 +967,10 @@ def _train_options(cfg) -> list[click.Option]:
         click.Option(["--val-fraction"], type=click.FloatRange(0, 0.5), default=cfg.val_fraction, show_default=True,
                      help="Last frames of the train split held out to pick best.pt (0: train on all, best = last)."),
         click.Option(["--seed"], type=int, default=cfg.seed, show_default=True),
+        click.Option(["--select"], type=click.Choice(["val_total", "last", *(f"val_{m}" for m in VAL_METRICS)]),
+                     default=cfg.select, show_default=True,
+                     help="Which epoch best.pt keeps: the lowest validation loss, the last, or the best validation "
+                          "score of a metric (scored as evaluate does)."),
         click.Option(["--device"], type=click.Choice(["auto", "cpu", "cuda"]), default=cfg.device, show_default=True),
         click.Option(["--resume"], is_flag=True, help="Continue the run in --out exactly where it stopped."),
     ]

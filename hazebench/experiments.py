@@ -70,6 +70,7 @@ EXPERIMENTS: dict[str, dict[str, Any]] = {
     "table3": {
         "title": "Table III: ablation of the joint network",
         "metrics": ("ssim_dehazed", "ssim_transmission", "depth_rmse"),
+        "select": "val_ssim_dehazed",
         "entries": (Entry("joint-baseline", "joint", _joint(depth_decoder=False)),
                     Entry("joint-no-consistency", "joint", _joint(no_consistency=True)),
                     Entry("joint", "joint", _joint())),
@@ -77,11 +78,13 @@ EXPERIMENTS: dict[str, dict[str, Any]] = {
     "table4": {
         "title": "Table IV: dehazing",
         "metrics": ("ssim_dehazed", "ssim_transmission"),
+        "select": "val_ssim_dehazed",
         "entries": (Entry("dcp", "dcp", None), Entry("aodnet", "aodnet", _aodnet), Entry("joint", "joint", _joint())),
     },
     "table5": {
         "title": "Table V: depth",
         "metrics": ("depth_rmse", "depth_rel", "depth_delta1", "depth_delta2", "depth_delta3"),
+        "select": "val_depth_rmse",
         "entries": (Entry("rgbdepth", "rgbdepth", _rgbdepth), Entry("joint", "joint", _joint())),
     },
 }
@@ -127,7 +130,11 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
             if entry.task is not None:
                 task = entry.task(options)
                 run = out / "runs" / where
-                overrides = train_overrides if seeds == 1 else {**train_overrides, "seed": seed}
+                # best.pt: the epoch of the best validation score of the table's own metric, scored as
+                # evaluate scores (not the lowest total loss, which Lee et al.'s depth term dominates)
+                overrides = {"select": spec["select"], **train_overrides}
+                if seeds > 1:
+                    overrides["seed"] = seed
                 if not (results / "run.json").exists():
                     resume = (run / "last.pt").exists()
                     on_message(f"{name}: training {tag}{' (resumed)' if resume else ''} -> {run}")
@@ -147,6 +154,20 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
             if seeds > 1 and entry.task is not None:
                 row["model_params"] = f"training_seed={seed}"
             update_leaderboard(board, row)
+    for entry in spec["entries"]:  # the learning curves, every seed of an entry in one picture
+        if entry.task is None:
+            continue
+        logs = {("one run" if seeds == 1 else f"seed {s}"): out / "runs" / (entry.label if seeds == 1 else
+                                                                            f"{entry.label}/seed-{s}") / "log.csv"
+                for s in range(seeds)}
+        try:
+            from hazebench.report import learning_curves
+
+            written = learning_curves(logs, out / "curves" / f"{entry.label}.png", title=f"{name}: {entry.label}",
+                                      select=spec["select"])
+            on_message(f"{name}: learning curves of {entry.label}: {written[0]}")
+        except ImportError as exc:  # matplotlib is an extra
+            on_message(f"{name}: no learning curves ({exc})")
     md = out / f"{name}.md"
     _io.atomic_write_bytes(md, paper_table(name, read_leaderboard(board)).encode())
     on_message(f"{name}: {board} (and .parquet), {md}")
@@ -203,6 +224,9 @@ def paper_table(name: str, board) -> str:
     lines = [f"# {spec['title']}", "",
              f"Ours: {', '.join(protocols) or 'no runs'}, test split, {how}. The paper's: NYU-Depth V2 under lee2020 "
              "(Lee et al. 2020), comparable only on lee2020 data.", "",
+             f"Each trained entry's weights are those of the epoch with the best validation {spec['select'][4:]} "
+             "(scored as evaluate scores, on the last 10 % of the train split's frames); its learning curves are in "
+             "curves/ENTRY.png.", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     summaries = {}
     for entry in spec["entries"]:

@@ -246,6 +246,46 @@ def parameter_plot(result_dirs: Sequence[str | Path], out: str | Path, *, parame
     return _save_figure(fig, plt, Path(out))
 
 
+# the validation curves a training log holds (hazebench.train: val_total, then the scores)
+CURVES = (("val_ssim_dehazed", "dehazed SSIM"), ("val_ssim_transmission", "transmission SSIM"),
+          ("val_airlight_abs_error", "airlight error"), ("val_depth_rmse", "depth RMSE (m)"),
+          ("val_total", "validation loss"))
+
+
+def learning_curves(logs: dict[str, str | Path], out: str | Path, *, title: str,
+                    select: str | None = None) -> list[Path]:
+    """One panel per validation curve the training logs hold (``log.csv`` of
+    :func:`hazebench.train.train`: dehazed and transmission SSIM, airlight error, depth RMSE,
+    the loss) against epoch, one line per log (``logs``: label -> path, e.g. one per training
+    seed), the epoch ``select`` chose (best.pt) marked on each line; writes ``out`` (.png) and
+    the same as .svg. So a reader sees whether the budget ran past the plateau."""
+    import pandas as pd
+
+    plt = _pyplot()
+    tables = {label: pd.read_csv(path) for label, path in logs.items()}
+    panels = [(c, name) for c, name in CURVES if any(c in t and t[c].notna().any() for t in tables.values())]
+    if not panels:
+        raise ValueError(f"the training logs {', '.join(map(str, logs.values()))} hold no validation curve")
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels), 2.9), squeeze=False)
+    for ax, (column, name) in zip(axes[0], panels):
+        for label, t in tables.items():
+            if column not in t:
+                continue
+            line, = ax.plot(t["epoch"], t[column], marker="o", ms=3, label=label)
+            if select and select in t and t[select].notna().any():
+                from hazebench.train import best_epoch
+
+                e = best_epoch(t, select)
+                ax.plot([e], [t.loc[t.epoch == e, column].iloc[0]], marker="*", ms=11, color=line.get_color())
+        ax.set_xlabel("epoch")
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(title + (f" (star: the epoch best.pt keeps, by {select})" if select else ""), fontsize=9)
+    fig.tight_layout()
+    return _save_figure(fig, plt, Path(out))
+
+
 def _pyplot():
     """matplotlib's pyplot, drawing to files (the plots extra)."""
     try:

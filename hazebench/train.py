@@ -63,6 +63,10 @@ class TrainConfig:
     # fresh haze every epoch, made on the fly on the device from the split's stored frames
     # (hazebench.online, keyed by seed and epoch); validation keeps the stored tuples
     online: bool = False
+    # which epoch best.pt keeps: "val_total" (the lowest validation loss: Lee et al.'s total,
+    # which the depth term dominates), "last", or "val_METRIC" for a metric the validation
+    # scores as the harness does (VAL_METRICS: the best value in its own direction)
+    select: str = "val_total"
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -86,6 +90,43 @@ class TrainConfig:
             raise ValueError(f"task {getattr(task, 'name', task)!r} declares a schedule with unknown fields "
                              f"{', '.join(unknown)}; TrainConfig has {', '.join(fields)}")
         return cls(**{**schedule, **overrides})
+
+
+# what the validation scores each epoch, as the harness does (tasks with ``predictions``)
+VAL_METRICS = ("ssim_dehazed", "psnr_dehazed", "ssim_transmission", "airlight_abs_error", "depth_rmse")
+
+
+def _check_select(select: str) -> None:
+    if select not in ("val_total", "last", *(f"val_{m}" for m in VAL_METRICS)):
+        raise ValueError(f"select must be val_total, last or one of {', '.join(f'val_{m}' for m in VAL_METRICS)}, "
+                         f"got {select!r}")
+
+
+def _better(select: str, new: float, old: float) -> bool:
+    """Whether validation value ``new`` beats ``old`` under the selection rule ``select``."""
+    if math.isnan(new):
+        return False
+    if math.isnan(old) or math.isinf(old):
+        return True
+    if select == "val_total":
+        return new < old
+    from hazebench.metrics.records import metric_record
+
+    return new < old if metric_record(select[4:]).lower_is_better else new > old
+
+
+def best_epoch(log, select: str) -> int:
+    """The epoch (1-based) that ``select`` keeps among a training log's rows (``log.csv`` as a
+    DataFrame), as :func:`train` chose it: the last for ``"last"``, else the first epoch with the
+    best value in the metric's direction."""
+    _check_select(select)
+    if select == "last":
+        return int(log["epoch"].iloc[-1])
+    best, chosen = math.inf, int(log["epoch"].iloc[-1])
+    for epoch, value in zip(log["epoch"], log[select]):
+        if _better(select, float(value), best):
+            best, chosen = float(value), int(epoch)
+    return chosen
 
 
 class Task(Protocol):
@@ -210,12 +251,17 @@ def train(
 ) -> dict[str, Any]:
     """Train ``task``'s model on ``split`` of the dataset at ``data``; checkpoints go to ``out``.
 
-    Writes ``out/last.pt`` (every epoch), ``out/best.pt`` (lowest validation loss) and
-    ``out/log.csv``. Returns the final checkpoint state. Under ``torchrun`` (``WORLD_SIZE`` > 1)
-    each process trains on its share of every batch with DistributedDataParallel (gloo on
-    CPU, nccl on CUDA) and only rank 0 writes. Without ``cfg``: ``TrainConfig.for_task(task)``.
+    Writes ``out/last.pt`` (every epoch), ``out/best.pt`` (the epoch ``cfg.select`` keeps: by
+    default the lowest validation loss) and ``out/log.csv``, with the validation scores of
+    tasks that predict (``val_ssim_dehazed`` ...: :func:`_validation_scores`). Returns the
+    final checkpoint state. Under ``torchrun`` (``WORLD_SIZE`` > 1) each process trains on its
+    share of every batch with DistributedDataParallel (gloo on CPU, nccl on CUDA) and only rank
+    0 writes. Without ``cfg``: ``TrainConfig.for_task(task)``.
     """
     cfg = TrainConfig.for_task(task) if cfg is None else cfg
+    _check_select(cfg.select)
+    if cfg.select.startswith("val_") and cfg.select != "val_total" and not hasattr(task, "predictions"):
+        raise ValueError(f"task {task.name!r} cannot be scored during training: select val_total or last")
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     device = resolve_device(cfg.device)
@@ -321,10 +367,17 @@ def train(
             dist.all_reduce(vec)
             means = dict(zip(keys, (vec / world).tolist()))
         val = _validate(task, model, view, val_idx, cfg, device) if val_idx and rank == 0 else math.nan
-        row = {"epoch": epoch + 1, **means, "val_total": val, "lr": lr, "seconds": time.perf_counter() - t0}
+        scores = _validation_scores(task, model, ds, split, val_idx, device) if val_idx and rank == 0 else {}
+        row = {"epoch": epoch + 1, **means, "val_total": val, **scores, "lr": lr,
+               "seconds": time.perf_counter() - t0}
         history.append(row)
-        improved = not math.isnan(val) and val < best
-        best = val if improved else best
+        if cfg.select == "last":
+            improved = True
+            best = val
+        else:
+            chosen = row.get(cfg.select, math.nan)
+            improved = _better(cfg.select, chosen, best)
+            best = chosen if improved else best
         state = {
             "format": CHECKPOINT_FORMAT, "task": task.describe(), "train_config": cfg.as_dict(), "epoch": epoch,
             "model": model.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
@@ -381,6 +434,34 @@ def _validate(task, model, view, idx, cfg, device) -> float:
         total += float(task.loss(model, batch)["total"]) * len(chunk)
         n += len(chunk)
     return total / n
+
+
+@torch.no_grad()
+def _validation_scores(task, model, ds, split: str, idx: list[int], device) -> dict[str, float]:
+    """The validation tuples scored as ``hazebench evaluate`` scores a split: the stored tuple,
+    the hazy image resized to the protocol's input size, the task's predictions
+    (``task.predictions``), :func:`hazebench.scoring.score_tuple`; the mean of each of
+    :data:`VAL_METRICS` the task predicts, as ``val_METRIC``. Empty for a task without
+    ``predictions``."""
+    predict = getattr(task, "predictions", None)
+    if predict is None or not idx:
+        return {}
+    from hazebench.scoring import check_prediction, score_tuple, unit_at
+
+    native = ds.split(split)
+    scoring = ds.protocol.scoring
+    sums: dict[str, list[float]] = {m: [] for m in VAL_METRICS}
+    for i in idx:
+        sample = native[i]
+        hazy = sample.hazy if scoring.input_size is None else unit_at(sample.hazy, scoring.input_size,
+                                                                       scoring.image_resize)
+        pred = check_prediction(task.name, sample.tuple_id, predict(model, [hazy], device)[0], hazy.shape[:2])
+        row = score_tuple(sample, pred, scoring)
+        for m in VAL_METRICS:
+            if not math.isnan(row[m]):
+                sums[m].append(float(row[m]))
+    native.close()
+    return {f"val_{m}": math.fsum(v) / len(v) for m, v in sums.items() if v}
 
 
 def _write_log(path: Path, history: list[dict]) -> None:

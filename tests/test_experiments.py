@@ -68,6 +68,9 @@ def test_a_two_seed_experiment_reports_two_runs_per_row_and_their_spread(train_d
     assert f"| aodnet | {mean:.4f} (sd {sd:.4f}; {min(a):.4f} to {max(a):.4f})" in md
     assert "mean over 2 training seeds" in md and "- ssim_dehazed: aodnet vs dcp: " in md
     assert "seeds (mean difference" in md
+    assert "weights are those of the epoch with the best validation ssim_dehazed" in md
+    for entry in ("aodnet", "joint"):  # the learning curves, both seeds in one picture
+        assert (out / "curves" / f"{entry}.png").stat().st_size > 1000
     again = CliRunner().invoke(main, args)  # per seed, finished runs are kept
     assert again.exit_code == 0 and again.output.count("already scored") == 5, again.output
 

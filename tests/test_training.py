@@ -43,3 +43,34 @@ def test_a_few_steps_overfit_four_tuples(name, train_data, tmp_path):
     totals = [r["total"] for r in state["history"]]
     assert len(totals) == cfg.epochs and all(math.isfinite(t) for t in totals), totals
     assert totals[-1] < 0.5 * totals[0], totals
+
+
+def test_validation_scores_each_epoch_as_evaluate_does_and_best_follows_select(train_data, tmp_path):
+    """Issue 24, part 3: the log holds validation scores (the harness's own scoring of the held-
+    out frames), and best.pt is the epoch of the best score of the chosen metric, in its
+    direction (AOD-Net: dehazed SSIM and PSNR; higher is better)."""
+    import pandas as pd
+
+    from hazebench.inference import load_checkpoint
+    from hazebench.train import best_epoch
+
+    cfg = TrainConfig(size=(32, 32), augment=False, epochs=4, batch_size=2, lr=5e-2, val_fraction=0.5,
+                      select="val_ssim_dehazed")
+    state = train(AODNetTask(), train_data, tmp_path / "run", cfg)
+    log = pd.read_csv(tmp_path / "run" / "log.csv")
+    assert {"val_total", "val_ssim_dehazed", "val_psnr_dehazed"} <= set(log.columns)
+    assert "val_depth_rmse" not in log.columns  # AOD-Net predicts no depth
+    assert log.val_ssim_dehazed.between(0, 1).all() and log.val_ssim_dehazed.nunique() > 1
+    best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert best["epoch"] + 1 == best_epoch(log, "val_ssim_dehazed")
+    assert best["best"] == pytest.approx(log.val_ssim_dehazed.max())
+    assert state["epoch"] + 1 == 4
+    last_cfg = TrainConfig(size=(32, 32), augment=False, epochs=1, val_fraction=0.5, select="last")
+    train(AODNetTask(), train_data, tmp_path / "last", last_cfg)
+    assert load_checkpoint(tmp_path / "last" / "best.pt")["epoch"] == 0
+
+
+def test_an_unknown_selection_rule_is_refused(train_data, tmp_path):
+    with pytest.raises(ValueError, match=r"select must be val_total, last or one of val_ssim_dehazed"):
+        train(AODNetTask(), train_data, tmp_path / "run", TrainConfig(size=(32, 32), epochs=1, select="val_x"))
+    assert not (tmp_path / "run").exists()

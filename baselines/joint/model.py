@@ -66,6 +66,10 @@ class JointTask:
                          f"the {self.variant} joint network's DenseNet encoder")
         return net
 
+    def predictions(self, net, hazy: list[np.ndarray], device) -> list[Prediction]:
+        """What the model scores as (the training loop's validation scores it so)."""
+        return predictions(net, hazy, device)
+
     def loss(self, model, batch):
         return joint_loss(model(batch["hazy"]), batch, self.weights, rehaze_from=self.rehaze_from)
 
@@ -100,18 +104,29 @@ class JointModel(Model):
         self.net = net.to(self.device).eval()
         load_state_into(self.net, state["model"], weights, "joint")  # tensors already on the device
 
-    @torch.no_grad()
     def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        x, h, w = images_to_batch(hazy, self.device, multiple=32)  # padded to the network's multiple, cropped back
-        out = self.net(x)
-        j = out.j_recon.clamp(0, 1)[..., :h, :w].permute(0, 2, 3, 1).cpu().numpy()
-        t = out.transmission[:, 0, :h, :w].cpu().numpy()
-        d = out.depth[:, 0, :h, :w].cpu().numpy() if out.depth is not None else [None] * len(hazy)
-        a = out.airlight.cpu().numpy().astype(np.float64)
-        return [Prediction(dehazed=j[i], transmission=t[i], airlight=a[i], depth=d[i]) for i in range(len(hazy))]
+        return predictions(self.net, hazy, self.device)
 
     def predict(self, hazy: np.ndarray) -> Prediction:
         return self.predict_batch([hazy])[0]
+
+
+@torch.no_grad()
+def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
+    """The network's outputs for H x W x 3 float images in [0, 1], as the harness scores them:
+    the Eq. 2 reconstruction clipped to [0, 1], transmission, airlight, depth (padded to the
+    network's multiple of 32 and cropped back). :class:`JointModel` and the training loop's
+    validation (:meth:`JointTask.predictions`) both predict through here."""
+    was_training = net.training
+    net.eval()
+    x, h, w = images_to_batch(hazy, device, multiple=32)
+    out = net(x)
+    net.train(was_training)
+    j = out.j_recon.clamp(0, 1)[..., :h, :w].permute(0, 2, 3, 1).cpu().numpy()
+    t = out.transmission[:, 0, :h, :w].cpu().numpy()
+    d = out.depth[:, 0, :h, :w].cpu().numpy() if out.depth is not None else [None] * len(hazy)
+    a = out.airlight.cpu().numpy().astype(np.float64)
+    return [Prediction(dehazed=j[i], transmission=t[i], airlight=a[i], depth=d[i]) for i in range(len(hazy))]
 
 
 def loss_weights_from(text: str | None) -> LossWeights:
