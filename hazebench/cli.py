@@ -847,10 +847,14 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
               help="torchvision densenet201 weights for the joint network's encoder.")
 @click.option("--rgbdepth-encoder-weights", type=click.Path(dir_okay=False, path_type=str),
               help="torchvision resnet50 weights for the RGB-only regressor (table5).")
+@click.option("--depth-term", type=click.Choice(["metres", "scene-max"]), default="metres", show_default=True,
+              help="The joint network's depth loss: metres^2 (the paper's) or depth over each image's deepest "
+                   "pixel (commensurate with the image terms).")
 @click.option("--seeds", type=click.IntRange(1, 100), default=1, show_default=True,
               help="Train every entry under training seeds 0..N-1; the table reports the mean, the seeds' spread and "
                    "whether adjacent rows differ in every seed.")
-def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weights, seeds, **schedule) -> None:
+def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weights, depth_term, seeds,
+               **schedule) -> None:
     """One of the paper's tables, trained, scored and tabulated beside the paper's numbers.
 
     \b
@@ -864,7 +868,7 @@ def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weigh
     overrides = {k: (tuple(v) if k == "size" else v) for k, v in schedule.items() if v is not None}
     try:
         run_experiment(name, data, out, train_overrides=overrides, seeds=seeds,
-                       options={"variant": variant, "encoder_weights": encoder_weights,
+                       options={"variant": variant, "encoder_weights": encoder_weights, "depth_term": depth_term,
                                 "rgbdepth_encoder_weights": rgbdepth_encoder_weights},
                        on_message=click.echo)
     except KeyboardInterrupt:
@@ -1013,7 +1017,9 @@ def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> N
             click.echo("hazebench: interrupted before the first epoch ended; nothing was saved", err=True)
         sys.exit(130)
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, the one process that writes says so
-        best = "lowest validation loss" if cfg.val_fraction > 0 else "the last epoch: no validation split"
+        best = ({"val_total": "lowest validation loss", "last": "the last epoch"}.get(
+            cfg.select, f"best validation {cfg.select[4:]}") if cfg.val_fraction > 0
+            else "the last epoch: no validation split")
         click.echo(f"done: {out}/best.pt ({best}), {out}/last.pt, {out}/log.csv")
 
 
@@ -1021,7 +1027,7 @@ DENSENET201_FILE = "densenet201-c1103571.pth"  # torchvision's ImageNet DenseNet
 # what --paper fixes (Sec. IV-A): the training loop's defaults are the paper's schedule
 _PAPER_FIXED = {"variant": "paper", "val_fraction": 0.0, "epochs": 100, "limit": None, "no_augment": False,
                 "online": False, "loss_weights": None, "no_depth_decoder": False, "airlight_channels": "1",
-                "rehaze_from": "clear"}
+                "rehaze_from": "clear", "depth_term": "metres"}
 
 
 @train.command("joint", cls=_TrainCommand)
@@ -1035,12 +1041,15 @@ _PAPER_FIXED = {"variant": "paper", "val_fraction": 0.0, "epochs": 100, "limit":
               help="1: one grey airlight, as the paper's alpha; 3: one per channel (tinted haze).")
 @click.option("--rehaze-from", type=click.Choice(["clear", "direct"]), default="clear", show_default=True,
               help="The J of the rehazing loss: the ground truth (the paper: 'the original image') or J_direct.")
+@click.option("--depth-term", type=click.Choice(["metres", "scene-max"]), default="metres", show_default=True,
+              help="The depth loss in metres^2 (the paper's), or of each image's depth over its deepest pixel "
+                   "(commensurate with the image terms).")
 @click.option("--paper", "paper_preset", is_flag=True,
               help="Exactly Sec. IV-A: the paper's network from ImageNet weights (--encoder-weights required), all "
                    "1000 lee2020 training frames (no validation hold-out), 100 epochs, the paper's schedule, size "
                    "and augmentation.")
 def train_joint(variant, loss_weights, no_depth_decoder, encoder_weights, airlight_channels, rehaze_from,
-                paper_preset, **common) -> None:
+                depth_term, paper_preset, **common) -> None:
     """The joint dehazing + depth network of Lee et al. 2020 (paper defaults)."""
     from hazebench.baselines.joint.model import loss_weights_from
 
@@ -1051,7 +1060,7 @@ def train_joint(variant, loss_weights, no_depth_decoder, encoder_weights, airlig
     if size[0] % 32 or size[1] % 32:
         raise click.UsageError(f"--size must be multiples of 32, got {size[0]} {size[1]}")
     task = _task("joint")(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder,
-                          airlight_channels=int(airlight_channels), rehaze_from=rehaze_from)
+                          airlight_channels=int(airlight_channels), rehaze_from=rehaze_from, depth_term=depth_term)
     _run_training(task, **common)
 
 

@@ -50,7 +50,7 @@ def _joint(**kw):
 
         weights = LossWeights(consistency=0.0) if kw.get("no_consistency") else LossWeights()
         return JointTask(opts.get("variant", "paper"), weights, opts.get("encoder_weights"),
-                         depth_decoder=kw.get("depth_decoder", True))
+                         depth_decoder=kw.get("depth_decoder", True), depth_term=opts.get("depth_term", "metres"))
     return make
 
 
@@ -98,8 +98,9 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
 
     ``train_overrides``: :class:`hazebench.train.TrainConfig` fields for every training
     (epochs, size, ...; empty: each task's paper schedule). ``options``: ``variant`` of the joint
-    network (default "paper") and ``encoder_weights`` (DenseNet-201) and
-    ``rgbdepth_encoder_weights`` (ResNet-50) for ImageNet initialisation. ``seeds``: every
+    network (default "paper"), ``encoder_weights`` (DenseNet-201) and
+    ``rgbdepth_encoder_weights`` (ResNet-50) for ImageNet initialisation, and ``depth_term``
+    of the joint network's loss (``"metres"``, the paper's, or ``"scene-max"``). ``seeds``: every
     trained entry is trained ``seeds`` times, with training seeds 0 to ``seeds - 1`` (the
     initialisation, the batch order and the augmentations), into ``runs/ENTRY/seed-S`` and
     scored into ``results/ENTRY/seed-S``; its board rows carry ``training_seed=S`` in
@@ -169,7 +170,8 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
         except ImportError as exc:  # matplotlib is an extra
             on_message(f"{name}: no learning curves ({exc})")
     md = out / f"{name}.md"
-    _io.atomic_write_bytes(md, paper_table(name, read_leaderboard(board)).encode())
+    _io.atomic_write_bytes(md, paper_table(name, read_leaderboard(board),
+                                           depth_term=options.get("depth_term", "metres")).encode())
     on_message(f"{name}: {board} (and .parquet), {md}")
     return board
 
@@ -204,7 +206,7 @@ def seed_summary(rows, metric: str) -> dict[str, Any] | None:
             "ci_low": math.fsum(lows) / n, "ci_high": math.fsum(highs) / n, "by_seed": dict(zip(seeds, vals))}
 
 
-def paper_table(name: str, board) -> str:
+def paper_table(name: str, board, *, depth_term: str = "metres") -> str:
     """The experiment's table in the paper's layout, Markdown: one row per entry, for each metric
     our mean [95 % interval] and the paper's number; with several training seeds, the mean over
     seeds, the seeds' spread and, for each pair of adjacent rows, whether their difference has
@@ -226,7 +228,9 @@ def paper_table(name: str, board) -> str:
              "(Lee et al. 2020), comparable only on lee2020 data.", "",
              f"Each trained entry's weights are those of the epoch with the best validation {spec['select'][4:]} "
              "(scored as evaluate scores, on the last 10 % of the train split's frames); its learning curves are in "
-             "curves/ENTRY.png.", "",
+             "curves/ENTRY.png. The joint network's depth loss: "
+             + ("in metres^2, the paper's." if depth_term == "metres" else
+                "each image's depth over its deepest measured pixel (scene-max), not the paper's.") + "", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     summaries = {}
     for entry in spec["entries"]:

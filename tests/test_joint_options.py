@@ -59,6 +59,23 @@ def test_the_rehazing_term_by_hand():
         joint_loss(out, batch, rehaze_from="recon")
 
 
+def test_the_depth_term_in_metres_and_over_the_scene_max_by_hand():
+    """Issue 24, part 4: depth (2, 1) m against a prediction (1.5, 1): 0.125 m^2 in metres (the
+    paper's); over the image's deepest pixel (2 m), (0.75 - 1)^2 / 2 = 0.03125. The other terms,
+    the consistency term included, are the same either way."""
+    batch, out = _tiny()
+    metres = joint_loss(out, batch)
+    scaled = joint_loss(out, batch, depth_term="scene-max")
+    assert float(metres["depth"]) == pytest.approx(0.25 / 2, rel=1e-6)
+    assert float(scaled["depth"]) == pytest.approx(0.0625 / 2, rel=1e-6)
+    for k in ("dehaze_direct", "rehaze", "airlight", "transmission", "consistency"):
+        assert float(metres[k]) == float(scaled[k])
+    with pytest.raises(ValueError, match=r"depth_term must be one of metres, scene-max, got 'km'"):
+        joint_loss(out, batch, depth_term="km")
+    assert "depth_term" not in JointTask("small").describe()  # the paper's: recorded as before the option
+    assert JointTask("small", depth_term="scene-max").describe()["depth_term"] == "scene-max"
+
+
 def test_the_rehazing_term_with_the_ground_truth_does_not_train_the_j_decoder():
     """From the ground truth, the rehazing gradient reaches t and A only; from J_direct, J too."""
     batch, out = _tiny()

@@ -30,9 +30,13 @@ import dataclasses
 
 import torch
 
-__all__ = ["LossWeights", "joint_loss", "consistency_loss", "REHAZE_FROM"]
+__all__ = ["LossWeights", "joint_loss", "consistency_loss", "REHAZE_FROM", "DEPTH_TERMS"]
 
 REHAZE_FROM = ("clear", "direct")  # the J of the rehazing term: the ground truth (the paper's), or J_direct
+# the depth term's units: metres (the paper's ||D_pred - D||^2, of order 1 m^2 at the start
+# against 0.01 for the image terms, so it dominates the gradient into the shared encoder), or
+# each image's depth over its deepest measured pixel ("scene-max", of order 0.01-0.1 like them)
+DEPTH_TERMS = ("metres", "scene-max")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,15 +61,20 @@ def consistency_loss(t: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
 
 
 def joint_loss(out, batch: dict, weights: LossWeights = LossWeights(), *,
-               rehaze_from: str = "clear") -> dict[str, torch.Tensor]:
+               rehaze_from: str = "clear", depth_term: str = "metres") -> dict[str, torch.Tensor]:
     """All terms and their weighted sum ``total``.
 
     ``out`` is a :class:`~hazebench.baselines.joint.network.JointOutput`; ``batch`` holds
     ``hazy``, ``clear`` (N x 3 x H x W), ``transmission``, ``depth`` (N x 1 x H x W) and
     ``airlight`` (N x 3). ``rehaze_from``: the J of the rehazing term (``REHAZE_FROM``).
+    ``depth_term``: ``"metres"`` (the paper's) or ``"scene-max"``, the MSE of both depths
+    divided by each image's deepest measured ground-truth depth (``DEPTH_TERMS``); the
+    consistency term keeps metres either way (a scale of D moves C's variance by its square).
     """
     if rehaze_from not in REHAZE_FROM:
         raise ValueError(f"rehaze_from must be one of {', '.join(REHAZE_FROM)}, got {rehaze_from!r}")
+    if depth_term not in DEPTH_TERMS:
+        raise ValueError(f"depth_term must be one of {', '.join(DEPTH_TERMS)}, got {depth_term!r}")
     mse = torch.nn.functional.mse_loss
     hazy, clear = batch["hazy"], batch["clear"]
     a = out.airlight[:, :, None, None]
@@ -81,7 +90,11 @@ def joint_loss(out, batch: dict, weights: LossWeights = LossWeights(), *,
     }
     if out.depth is not None:
         known = batch["depth"] > 0  # 0 = no measurement: not a depth to learn
-        terms["depth"] = mse(out.depth[known], batch["depth"][known]) if known.any() else out.depth.sum() * 0
+        pred, gt = out.depth, batch["depth"]
+        if depth_term == "scene-max":  # per image, over its deepest measured pixel (>= 1e-6 m)
+            scale = gt.flatten(1).amax(dim=1).clamp_min(1e-6)[:, None, None, None]
+            pred, gt = pred / scale, gt / scale
+        terms["depth"] = mse(pred[known], gt[known]) if known.any() else out.depth.sum() * 0
         terms["consistency"] = consistency_loss(out.transmission, out.depth)
     else:  # the ablation without decoder D
         zero = out.transmission.sum() * 0

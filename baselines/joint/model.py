@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from hazebench.baselines.joint.losses import REHAZE_FROM, LossWeights, joint_loss
+from hazebench.baselines.joint.losses import DEPTH_TERMS, REHAZE_FROM, LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
 from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
 from hazebench.models import Model, ModelError, Prediction
@@ -36,12 +36,14 @@ class JointTask:
 
     def __init__(self, variant: str = "paper", weights: LossWeights = _DEFAULT_LOSS_WEIGHTS,
                  encoder_weights: str | None = None, depth_decoder: bool = True, *, airlight_channels: int = 1,
-                 rehaze_from: str = "clear"):
+                 rehaze_from: str = "clear", depth_term: str = "metres"):
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
         if rehaze_from not in REHAZE_FROM:
             raise ValueError(f"rehaze_from must be one of {', '.join(REHAZE_FROM)}, got {rehaze_from!r}")
-        self.variant, self.weights, self.rehaze_from = variant, weights, rehaze_from
+        if depth_term not in DEPTH_TERMS:
+            raise ValueError(f"depth_term must be one of {', '.join(DEPTH_TERMS)}, got {depth_term!r}")
+        self.variant, self.weights, self.rehaze_from, self.depth_term = variant, weights, rehaze_from, depth_term
         self.cfg = dataclasses.replace(VARIANTS[variant], depth_decoder=depth_decoder,
                                        airlight_channels=airlight_channels)
         self.encoder_weights = encoder_weights
@@ -71,12 +73,16 @@ class JointTask:
         return predictions(net, hazy, device)
 
     def loss(self, model, batch):
-        return joint_loss(model(batch["hazy"]), batch, self.weights, rehaze_from=self.rehaze_from)
+        return joint_loss(model(batch["hazy"]), batch, self.weights, rehaze_from=self.rehaze_from,
+                          depth_term=self.depth_term)
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, "variant": self.variant, "config": self.cfg.as_dict(),
-                "loss_weights": self.weights.as_dict(), "rehaze_from": self.rehaze_from,
-                "encoder_weights": None if self.encoder_weights is None else Path(self.encoder_weights).name}
+        d = {"name": self.name, "variant": self.variant, "config": self.cfg.as_dict(),
+             "loss_weights": self.weights.as_dict(), "rehaze_from": self.rehaze_from,
+             "encoder_weights": None if self.encoder_weights is None else Path(self.encoder_weights).name}
+        if self.depth_term != "metres":  # (recorded only when not the paper's: older runs resume as they were)
+            d["depth_term"] = self.depth_term
+        return d
 
 
 class JointModel(Model):
