@@ -91,7 +91,7 @@ EXPERIMENTS: dict[str, dict[str, Any]] = {
 
 
 def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *, train_overrides: dict[str, Any],
-                   options: dict[str, Any] | None = None, seeds: int = 1,
+                   options: dict[str, Any] | None = None, seeds: int = 1, real_frames: str | os.PathLike | None = "",
                    on_message: Callable[[str], None] = print) -> Path:
     """Train, score and tabulate experiment ``name`` (:data:`EXPERIMENTS`) on the dataset at
     ``data`` into the folder ``out``; returns the leaderboard CSV.
@@ -107,6 +107,12 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     ``model_params``, and the table reports the mean over seeds, their spread and, for adjacent
     rows, whether the difference holds in every seed. An entry without training is scored once.
     With ``seeds=1`` the layout is the single-run one (``runs/ENTRY``, ``results/ENTRY``).
+
+    ``real_frames``: a folder of the real NYU frames with dense depth (``""``: the shared data's
+    ``nyu/labeled_dense``, where it exists; None: none). Every trained model is also scored on
+    them (:func:`_real_dataset`: lee2020's haze, :data:`REAL_DRAWS` draws per frame, the
+    experiment's data's input and scoring sizes), into ``OUT/TABLE-real.csv`` and a second
+    table, "real NYU frames (sim-to-real)", in ``TABLE.md``.
     """
     from hazebench import _io
     from hazebench.harness import evaluate
@@ -155,6 +161,24 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
             if seeds > 1 and entry.task is not None:
                 row["model_params"] = f"training_seed={seed}"
             update_leaderboard(board, row)
+    real = _real_dataset(out, data, real_frames, on_message)
+    if real is not None:  # the same trained models on the real NYU frames (sim-to-real)
+        real_board = out / f"{name}-real.csv"
+        for entry in spec["entries"]:
+            for seed in range(seeds if entry.task is not None else 1):
+                where = entry.label if seeds == 1 else f"{entry.label}/seed-{seed}"
+                results = out / "real" / "results" / where
+                weights = str(out / "runs" / where / "best.pt") if entry.task is not None else None
+                if (results / "run.json").exists():
+                    record = load_results(results)[1]
+                else:
+                    on_message(f"{name}: scoring {where} on the real NYU frames")
+                    record = evaluate(entry.model, real, weights=weights, out=results).record
+                row = leaderboard_row(record)
+                row["model"] = entry.label
+                if seeds > 1 and entry.task is not None:
+                    row["model_params"] = f"training_seed={seed}"
+                update_leaderboard(real_board, row)
     for entry in spec["entries"]:  # the learning curves, every seed of an entry in one picture
         if entry.task is None:
             continue
@@ -170,10 +194,61 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
         except ImportError as exc:  # matplotlib is an extra
             on_message(f"{name}: no learning curves ({exc})")
     md = out / f"{name}.md"
-    _io.atomic_write_bytes(md, paper_table(name, read_leaderboard(board),
-                                           depth_term=options.get("depth_term", "metres")).encode())
+    real_rows = read_leaderboard(out / f"{name}-real.csv") if real is not None else None
+    table = paper_table(name, read_leaderboard(board), depth_term=options.get("depth_term", "metres"), real=real_rows)
+    _io.atomic_write_bytes(md, table.encode())
     on_message(f"{name}: {board} (and .parquet), {md}")
     return board
+
+
+REAL_DRAWS = 8  # haze draws per real frame (4 frames: 32 tuples)
+
+
+def _real_dataset(out: Path, data, folder, on_message) -> Path | None:
+    """The real NYU frames with dense depth (``nyu_*`` with ``_depth_filled`` in 0.1 mm, as
+    ``../shared/data/nyu/labeled_dense`` holds them) hazed with lee2020's distribution, made once
+    into ``OUT/real/data`` by ``generate``; the protocol is ``folder``'s with the experiment
+    data's input and scoring sizes, so the models see the real frames as they saw their
+    training frames. None where there is no such folder (or ``folder`` is None)."""
+    from hazebench import realism
+    from hazebench.dataset import open_dataset
+    from hazebench.generate import generate
+    from hazebench.protocol import builtin_protocols, load_protocol
+    from hazebench.sources.folder import FolderSource
+
+    if folder is None:
+        return None
+    root = Path(folder) if folder else realism.default_reference_root() / "nyu" / "labeled_dense"
+    if not root.is_dir() or not any(root.glob("nyu_*_rgb.png")):
+        on_message(f"(no real NYU frames at {root}: the real-frames table is left out)")
+        return None
+    target = out / "real" / "data"
+    if (target / "dataset.json").exists():
+        return target
+    sc = open_dataset(data, check_pixels=False).protocol.scoring
+
+    def size(v):
+        return '"native"' if v is None else f"[{v[0]}, {v[1]}]"
+
+    text = builtin_protocols()["folder"].read_text()
+    text = (text.replace('name = "folder"', 'name = "real-nyu"')
+            .replace("draws_per_frame = 4", f"draws_per_frame = {REAL_DRAWS}")
+            .replace("input_size = [512, 512]", f"input_size = {size(sc.input_size)}")
+            .replace("image_score_size = [512, 512]", f"image_score_size = {size(sc.image_score_size)}")
+            .replace('depth_score_size = "native"', f"depth_score_size = {size(sc.depth_score_size)}"))
+    path = out / "real" / "real-nyu.toml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _io_write(path, text)
+    protocol = load_protocol(path)
+    on_message(f"hazing the real NYU frames of {root} ({REAL_DRAWS} draws each) -> {target}")
+    generate(protocol, FolderSource(root, depth_scale=10000, depth_suffix="_depth_filled", pattern="nyu_*"), target)
+    return target
+
+
+def _io_write(path: Path, text: str) -> None:
+    from hazebench import _io
+
+    _io.atomic_write_bytes(path, text.encode())
 
 
 def _seed_of(params) -> int | None:
@@ -206,7 +281,7 @@ def seed_summary(rows, metric: str) -> dict[str, Any] | None:
             "ci_low": math.fsum(lows) / n, "ci_high": math.fsum(highs) / n, "by_seed": dict(zip(seeds, vals))}
 
 
-def paper_table(name: str, board, *, depth_term: str = "metres") -> str:
+def paper_table(name: str, board, *, depth_term: str = "metres", real=None) -> str:
     """The experiment's table in the paper's layout, Markdown: one row per entry, for each metric
     our mean [95 % interval] and the paper's number; with several training seeds, the mean over
     seeds, the seeds' spread and, for each pair of adjacent rows, whether their difference has
@@ -239,16 +314,21 @@ def paper_table(name: str, board, *, depth_term: str = "metres") -> str:
         for m in spec["metrics"]:
             sm = seed_summary(rows, m) if len(rows) else None
             summaries[(entry.label, m)] = sm
-            if sm is None:
-                ours.append("-")
-            elif sm["n"] > 1:
-                ours.append(f"{sm['mean']:.4f} (sd {sm['sd']:.4f}; {sm['min']:.4f} to {sm['max']:.4f}) "
-                            f"[{sm['ci_low']:.4f}, {sm['ci_high']:.4f}]")
-            else:
-                ours.append(f"{sm['mean']:.4f} [{sm['ci_low']:.4f}, {sm['ci_high']:.4f}]")
+            ours.append(_cell(sm))
         theirs = [f"{paper[entry.label][m]:.4f}" if entry.label in paper and not _missing(paper[entry.label][m])
                   else "-" for m in spec["metrics"]]
         lines.append("| " + " | ".join([entry.label, *ours, *theirs]) + " |")
+    if real is not None and len(real):
+        lines += ["", "## Real NYU frames (sim-to-real)", "",
+                  "The same trained models on the real NYU frames with dense depth (../shared/data), hazed with "
+                  f"lee2020's distribution ({REAL_DRAWS} draws per frame), at the experiment's input and scoring "
+                  f"sizes; {how}.", "", "| " + " | ".join(["", *[f"{m} (real)" for m in spec["metrics"]]]) + " |",
+                  "|" + "---|" * (1 + len(spec["metrics"]))]
+        real_measured = real[real["source"] == "measured"]
+        for entry in spec["entries"]:
+            rows = real_measured[real_measured["model"] == entry.label]
+            cells = [_cell(seed_summary(rows, m) if len(rows) else None) for m in spec["metrics"]]
+            lines.append("| " + " | ".join([entry.label, *cells]) + " |")
     if seeded:
         lines += ["", "Adjacent rows, paired by training seed (an entry without training counts as the same value "
                   "in every seed):", ""]
@@ -260,6 +340,16 @@ def paper_table(name: str, board, *, depth_term: str = "metres") -> str:
                     continue
                 lines.append(f"- {m}: {b.label} vs {a.label}: {_holds(sa, sb)}")
     return "\n".join(lines) + "\n"
+
+
+def _cell(sm: dict[str, Any] | None) -> str:
+    """A table cell of :func:`seed_summary`: the mean (sd; min to max over seeds) [interval]."""
+    if sm is None:
+        return "-"
+    if sm["n"] > 1:
+        return (f"{sm['mean']:.4f} (sd {sm['sd']:.4f}; {sm['min']:.4f} to {sm['max']:.4f}) "
+                f"[{sm['ci_low']:.4f}, {sm['ci_high']:.4f}]")
+    return f"{sm['mean']:.4f} [{sm['ci_low']:.4f}, {sm['ci_high']:.4f}]"
 
 
 def _holds(a: dict[str, Any], b: dict[str, Any]) -> str:

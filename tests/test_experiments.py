@@ -71,8 +71,17 @@ def test_a_two_seed_experiment_reports_two_runs_per_row_and_their_spread(train_d
     assert "weights are those of the epoch with the best validation ssim_dehazed" in md
     for entry in ("aodnet", "joint"):  # the learning curves, both seeds in one picture
         assert (out / "curves" / f"{entry}.png").stat().st_size > 1000
+    # the same models on the real NYU frames (CI always has them)
+    from tests.support import require_shared
+
+    require_shared()
+    real = read_leaderboard(out / "table4-real.csv")
+    assert real[real.source == "measured"].groupby("model").size().to_dict() == {"aodnet": 2, "dcp": 1, "joint": 2}
+    assert set(real.protocol) == {"real-nyu"} and (real.n_tuples == 32).all()  # 4 frames x 8 draws
+    assert "## Real NYU frames (sim-to-real)" in md and "| joint | " in md.split("sim-to-real")[1]
     again = CliRunner().invoke(main, args)  # per seed, finished runs are kept
     assert again.exit_code == 0 and again.output.count("already scored") == 5, again.output
+    assert "on the real NYU frames" not in again.output  # kept too
 
 
 def test_seed_summary_and_the_across_seeds_verdict():
