@@ -850,11 +850,16 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
 @click.option("--depth-term", type=click.Choice(["metres", "scene-max"]), default="metres", show_default=True,
               help="The joint network's depth loss: metres^2 (the paper's) or depth over each image's deepest "
                    "pixel (commensurate with the image terms).")
+@click.option("--paper", "paper_preset", is_flag=True,
+              help="The paper's network and schedule: --variant paper at 512 x 512, Adam 1e-4, batch 4, 100 epochs "
+                   "(the training loop's defaults; with CUDA, mixed precision); any schedule option given still "
+                   "applies, e.g. --epochs 1 for a check.")
+@click.option("--no-real-frames", is_flag=True, help="Do not score the models on the real NYU frames as well.")
 @click.option("--seeds", type=click.IntRange(1, 100), default=1, show_default=True,
               help="Train every entry under training seeds 0..N-1; the table reports the mean, the seeds' spread and "
                    "whether adjacent rows differ in every seed.")
-def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weights, depth_term, seeds,
-               **schedule) -> None:
+def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weights, depth_term, paper_preset,
+               no_real_frames, seeds, **schedule) -> None:
     """One of the paper's tables, trained, scored and tabulated beside the paper's numbers.
 
     \b
@@ -866,8 +871,15 @@ def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weigh
     from hazebench.experiments import run_experiment
 
     overrides = {k: (tuple(v) if k == "size" else v) for k, v in schedule.items() if v is not None}
+    if paper_preset:
+        ctx = click.get_current_context()
+        if ctx.get_parameter_source("variant") == click.core.ParameterSource.COMMANDLINE and variant != "paper":
+            raise click.UsageError("--paper trains the paper's network: leave out --variant small")
+        variant = "paper"
+        overrides.setdefault("size", (512, 512))
     try:
         run_experiment(name, data, out, train_overrides=overrides, seeds=seeds,
+                       real_frames=None if no_real_frames else "",
                        options={"variant": variant, "encoder_weights": encoder_weights, "depth_term": depth_term,
                                 "rgbdepth_encoder_weights": rgbdepth_encoder_weights},
                        on_message=click.echo)

@@ -99,3 +99,24 @@ def test_seed_summary_and_the_across_seeds_verdict():
     assert "holds across seeds" in _holds(a, b) and "higher in all 3 seeds" in _holds(a, b)
     c = seed_summary(rows([0.79, 0.83, 0.80]), "m")
     assert "does not hold" in _holds(a, c) and "higher in 1, lower in 2 of 3" in _holds(a, c)
+
+
+@pytest.mark.slow  # the paper-size network (DenseNet-201 encoder) at 512 x 512: about a minute on 2 cores
+def test_the_paper_experiment_runs_end_to_end_for_one_step_on_the_cpu(train_data, tmp_path):
+    """Issue 24, part 7: `experiment --paper` is the paper's network at 512 x 512 (on CUDA with
+    mixed precision, which this CPU test cannot show); one training step per entry here. Table
+    IV (one joint network) rather than Table III (three) for time: the path is the same."""
+    out = tmp_path / "exp"
+    args = ["experiment", "table4", "--data", str(train_data), "--out", str(out), "--paper", "--epochs", "1",
+            "--limit", "1", "--batch-size", "1", "--no-real-frames"]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    from hazebench.inference import load_checkpoint
+
+    state = load_checkpoint(out / "runs" / "joint" / "best.pt")
+    assert state["task"]["variant"] == "paper" and state["train_config"]["size"] == [512, 512]
+    board = read_leaderboard(out / "table4.csv")
+    assert sorted(board[board.source == "measured"].model) == ["aodnet", "dcp", "joint"]
+    assert not (out / "real").exists()
+    refused = CliRunner().invoke(main, [*args, "--variant", "small"])
+    assert refused.exit_code == 2 and "--paper trains the paper's network" in refused.output
