@@ -28,7 +28,7 @@ def test_every_entry_names_a_registered_model_and_the_papers_row():
 @pytest.mark.slow  # three trainings
 def test_table3_on_a_tiny_run(train_data, tmp_path):
     args = ["experiment", "table3", "--data", str(train_data), "--out", str(tmp_path / "exp"), "--variant", "small",
-            "--epochs", "1", "--size", "32", "32", "--limit", "2"]
+            "--epochs", "1", "--size", "32", "32", "--limit", "2", "--no-real-frames"]  # (real frames: below)
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 0, res.output
     board = read_leaderboard(tmp_path / "exp" / "table3.csv")
