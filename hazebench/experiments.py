@@ -115,9 +115,7 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     table, "real NYU frames (sim-to-real)", in ``TABLE.md``.
     """
     from hazebench import _io
-    from hazebench.harness import evaluate
-    from hazebench.leaderboard import leaderboard_row, read_leaderboard, update_leaderboard
-    from hazebench.results import load_results
+    from hazebench.leaderboard import read_leaderboard
     from hazebench.train import TrainConfig, train
 
     if name not in EXPERIMENTS:
@@ -151,16 +149,10 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
                               f"{row['val_total']:.4f}), {row['seconds']:.0f} s"))
                 weights = str(run / "best.pt")
             if (results / "run.json").exists():
-                record = load_results(results)[1]
                 on_message(f"{name}: {tag} already scored ({results})")
             else:
                 on_message(f"{name}: scoring {tag}")
-                record = evaluate(entry.model, data, weights=weights, out=results).record
-            row = leaderboard_row(record)
-            row["model"] = entry.label
-            if seeds > 1 and entry.task is not None:
-                row["model_params"] = f"training_seed={seed}"
-            update_leaderboard(board, row)
+            _score_into(board, entry, seed if seeds > 1 else None, data, weights, results)
     real = _real_dataset(out, data, real_frames, on_message)
     if real is not None:  # the same trained models on the real NYU frames (sim-to-real)
         real_board = out / f"{name}-real.csv"
@@ -169,16 +161,9 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
                 where = entry.label if seeds == 1 else f"{entry.label}/seed-{seed}"
                 results = out / "real" / "results" / where
                 weights = str(out / "runs" / where / "best.pt") if entry.task is not None else None
-                if (results / "run.json").exists():
-                    record = load_results(results)[1]
-                else:
+                if not (results / "run.json").exists():
                     on_message(f"{name}: scoring {where} on the real NYU frames")
-                    record = evaluate(entry.model, real, weights=weights, out=results).record
-                row = leaderboard_row(record)
-                row["model"] = entry.label
-                if seeds > 1 and entry.task is not None:
-                    row["model_params"] = f"training_seed={seed}"
-                update_leaderboard(real_board, row)
+                _score_into(real_board, entry, seed if seeds > 1 else None, real, weights, results)
     for entry in spec["entries"]:  # the learning curves, every seed of an entry in one picture
         if entry.task is None:
             continue
@@ -199,6 +184,25 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     _io.atomic_write_bytes(md, table.encode())
     on_message(f"{name}: {board} (and .parquet), {md}")
     return board
+
+
+def _score_into(board: Path, entry: Entry, seed: int | None, data, weights: str | None, results: Path) -> None:
+    """Score ``entry`` (its ``weights``) on ``data`` into ``results``, or read the scores a
+    finished run left there, and put its row on ``board``, named for the entry and, for one of
+    several training seeds, marked ``training_seed=S``."""
+    from hazebench.harness import evaluate
+    from hazebench.leaderboard import leaderboard_row, update_leaderboard
+    from hazebench.results import load_results
+
+    if (results / "run.json").exists():
+        record = load_results(results)[1]
+    else:
+        record = evaluate(entry.model, data, weights=weights, out=results).record
+    row = leaderboard_row(record)
+    row["model"] = entry.label
+    if seed is not None and entry.task is not None:
+        row["model_params"] = f"training_seed={seed}"
+    update_leaderboard(board, row)
 
 
 REAL_DRAWS = 8  # haze draws per real frame (4 frames: 32 tuples)
