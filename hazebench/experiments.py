@@ -69,7 +69,9 @@ def _rgbdepth(opts):
 EXPERIMENTS: dict[str, dict[str, Any]] = {
     "table3": {
         "title": "Table III: ablation of the joint network",
-        "metrics": ("ssim_dehazed", "ssim_transmission", "depth_rmse"),
+        # the airlight error beside the paper's three: the first suspect of an ablation that
+        # does not reproduce (a head that learned nothing caps the reconstruction's SSIM)
+        "metrics": ("ssim_dehazed", "ssim_transmission", "depth_rmse", "airlight_abs_error"),
         "select": "val_ssim_dehazed",
         "entries": (Entry("joint-baseline", "joint", _joint(depth_decoder=False)),
                     Entry("joint-no-consistency", "joint", _joint(no_consistency=True)),
@@ -369,8 +371,9 @@ def _holds(a: dict[str, Any], b: dict[str, Any]) -> str:
     up, down = sum(d > 0 for d in diffs), sum(d < 0 for d in diffs)
     mean = math.fsum(diffs) / len(diffs)
     if up == len(diffs) or down == len(diffs):
-        return (f"{'higher' if up else 'lower'} in all {len(diffs)} seeds (mean difference {mean:+.4f}): the "
-                "difference holds across seeds")
+        every = "both" if len(diffs) == 2 else f"all {len(diffs)}"
+        return (f"{'higher' if up else 'lower'} in {every} seeds (mean difference {mean:+.4f}): the difference "
+                "holds across seeds")
     return (f"higher in {up}, lower in {down} of {len(diffs)} seeds (mean difference {mean:+.4f}): the difference does "
             "not hold across seeds")
 
