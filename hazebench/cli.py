@@ -830,6 +830,13 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
 
 # -- the paper's experiments ----------------------------------------------------------------
 
+# the joint network's depth loss (hazebench.baselines.joint.losses.DEPTH_TERMS, spelt out here:
+# importing the losses would import torch for every command), for experiment and train joint
+_DEPTH_TERM = click.option(
+    "--depth-term", type=click.Choice(["metres", "scene-max"]), default="metres", show_default=True,
+    help="The joint network's depth loss: metres^2 (the paper's) or each image's depth over its deepest pixel "
+         "(commensurate with the image terms).")
+
 
 @main.command()
 @click.argument("name", type=click.Choice(["table3", "table4", "table5"]))
@@ -847,9 +854,7 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
               help="torchvision densenet201 weights for the joint network's encoder.")
 @click.option("--rgbdepth-encoder-weights", type=click.Path(dir_okay=False, path_type=str),
               help="torchvision resnet50 weights for the RGB-only regressor (table5).")
-@click.option("--depth-term", type=click.Choice(["metres", "scene-max"]), default="metres", show_default=True,
-              help="The joint network's depth loss: metres^2 (the paper's) or depth over each image's deepest "
-                   "pixel (commensurate with the image terms).")
+@_DEPTH_TERM
 @click.option("--paper", "paper_preset", is_flag=True,
               help="The paper's network and schedule: --variant paper at 512 x 512, Adam 1e-4, batch 4, 100 epochs "
                    "(the training loop's defaults; with CUDA, mixed precision); any schedule option given still "
@@ -994,7 +999,7 @@ def _train_options(cfg) -> list[click.Option]:
 
 def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> None:
     from hazebench.progress import Progress
-    from hazebench.train import TrainConfig
+    from hazebench.train import TrainConfig, selection_rule
     from hazebench.train import train as run_train
 
     cfg = TrainConfig(size=tuple(size), augment=not no_augment, **schedule)
@@ -1029,10 +1034,7 @@ def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> N
             click.echo("hazebench: interrupted before the first epoch ended; nothing was saved", err=True)
         sys.exit(130)
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, the one process that writes says so
-        best = ({"val_total": "lowest validation loss", "last": "the last epoch"}.get(
-            cfg.select, f"best validation {cfg.select[4:]}") if cfg.val_fraction > 0
-            else "the last epoch: no validation split")
-        click.echo(f"done: {out}/best.pt ({best}), {out}/last.pt, {out}/log.csv")
+        click.echo(f"done: {out}/best.pt ({selection_rule(cfg)}), {out}/last.pt, {out}/log.csv")
 
 
 DENSENET201_FILE = "densenet201-c1103571.pth"  # torchvision's ImageNet DenseNet-201 weights
@@ -1053,9 +1055,7 @@ _PAPER_FIXED = {"variant": "paper", "val_fraction": 0.0, "epochs": 100, "limit":
               help="1: one grey airlight, as the paper's alpha; 3: one per channel (tinted haze).")
 @click.option("--rehaze-from", type=click.Choice(["clear", "direct"]), default="clear", show_default=True,
               help="The J of the rehazing loss: the ground truth (the paper: 'the original image') or J_direct.")
-@click.option("--depth-term", type=click.Choice(["metres", "scene-max"]), default="metres", show_default=True,
-              help="The depth loss in metres^2 (the paper's), or of each image's depth over its deepest pixel "
-                   "(commensurate with the image terms).")
+@_DEPTH_TERM
 @click.option("--paper", "paper_preset", is_flag=True,
               help="Exactly Sec. IV-A: the paper's network from ImageNet weights (--encoder-weights required), all "
                    "1000 lee2020 training frames (no validation hold-out), 100 epochs, the paper's schedule, size "

@@ -130,7 +130,7 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     board = out / f"{name}.csv"
     for entry in spec["entries"]:
         for seed in range(seeds if entry.task is not None else 1):
-            where = entry.label if seeds == 1 else f"{entry.label}/seed-{seed}"
+            where = _where(entry.label, seed, seeds)
             tag = entry.label if seeds == 1 else f"{entry.label} (seed {seed})"
             results = out / "results" / where
             weights = None
@@ -160,7 +160,7 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
         real_board = out / f"{name}-real.csv"
         for entry in spec["entries"]:
             for seed in range(seeds if entry.task is not None else 1):
-                where = entry.label if seeds == 1 else f"{entry.label}/seed-{seed}"
+                where = _where(entry.label, seed, seeds)
                 results = out / "real" / "results" / where
                 weights = str(out / "runs" / where / "best.pt") if entry.task is not None else None
                 if not (results / "run.json").exists():
@@ -169,8 +169,7 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     for entry in spec["entries"]:  # the learning curves, every seed of an entry in one picture
         if entry.task is None:
             continue
-        logs = {("one run" if seeds == 1 else f"seed {s}"): out / "runs" / (entry.label if seeds == 1 else
-                                                                            f"{entry.label}/seed-{s}") / "log.csv"
+        logs = {("one run" if seeds == 1 else f"seed {s}"): out / "runs" / _where(entry.label, s, seeds) / "log.csv"
                 for s in range(seeds)}
         try:
             from hazebench.report import learning_curves
@@ -186,6 +185,12 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     _io.atomic_write_bytes(md, table.encode())
     on_message(f"{name}: {board} (and .parquet), {md}")
     return board
+
+
+def _where(label: str, seed: int, seeds: int) -> str:
+    """An entry's folder under runs/ and results/: its label, and seed-S below it for one of
+    several training seeds."""
+    return label if seeds == 1 else f"{label}/seed-{seed}"
 
 
 def _score_into(board: Path, entry: Entry, seed: int | None, data, weights: str | None, results: Path) -> None:
@@ -216,7 +221,7 @@ def _real_dataset(out: Path, data, folder, on_message) -> Path | None:
     into ``OUT/real/data`` by ``generate``; the protocol is ``folder``'s with the experiment
     data's input and scoring sizes, so the models see the real frames as they saw their
     training frames. None where there is no such folder (or ``folder`` is None)."""
-    from hazebench import realism
+    from hazebench import _io, realism
     from hazebench.dataset import open_dataset
     from hazebench.generate import generate
     from hazebench.protocol import builtin_protocols, load_protocol
@@ -244,17 +249,11 @@ def _real_dataset(out: Path, data, folder, on_message) -> Path | None:
             .replace('depth_score_size = "native"', f"depth_score_size = {size(sc.depth_score_size)}"))
     path = out / "real" / "real-nyu.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
-    _io_write(path, text)
+    _io.atomic_write_bytes(path, text.encode())
     protocol = load_protocol(path)
     on_message(f"hazing the real NYU frames of {root} ({REAL_DRAWS} draws each) -> {target}")
     generate(protocol, FolderSource(root, depth_scale=10000, depth_suffix="_depth_filled", pattern="nyu_*"), target)
     return target
-
-
-def _io_write(path: Path, text: str) -> None:
-    from hazebench import _io
-
-    _io.atomic_write_bytes(path, text.encode())
 
 
 def _seed_of(params) -> int | None:

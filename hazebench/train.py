@@ -115,6 +115,14 @@ def _better(select: str, new: float, old: float) -> bool:
     return new < old if metric_record(select[4:]).lower_is_better else new > old
 
 
+def selection_rule(cfg: TrainConfig) -> str:
+    """Which epoch ``best.pt`` holds under ``cfg``, in words."""
+    if cfg.val_fraction <= 0:
+        return "the last epoch: no validation split"
+    return {"val_total": "lowest validation loss", "last": "the last epoch"}.get(
+        cfg.select, f"best validation {cfg.select[4:]}")
+
+
 def best_epoch(log, select: str) -> int:
     """The epoch (1-based) that ``select`` keeps among a training log's rows (``log.csv`` as a
     DataFrame), as :func:`train` chose it: the last for ``"last"``, else the first epoch with the

@@ -41,7 +41,7 @@ def _independent_dcp_scores(pairs) -> tuple[list[float], list[float]]:
     """DCP's dehazed SSIM and PSNR on (hazy path, clear path) pairs, outside the harness: the
     images read with OpenCV here, dehazed by DCP's own function, SSIM by scikit-image at Wang's
     settings (float64) and PSNR written out. The harness scores in float32 with its own
-    filters: the two agree to about 1e-7 (TOL_HARNESS_VS_SKIMAGE)."""
+    filters: the two agree within TOL_HARNESS_VS_SKIMAGE."""
     skimage = pytest.importorskip("skimage.metrics")
     from baselines.dcp import DarkChannelPrior
 
