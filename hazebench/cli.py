@@ -844,7 +844,8 @@ _DEPTH_TERM = click.option(
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str),
               help="Folder: runs/, results/, NAME.csv (and .parquet), NAME.md.")
 @click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
-              help="The joint network's sizes.")
+              help="The networks' sizes: the joint network's, and the RGB-only regressor's encoder "
+                   "(paper: ResNet-50; small: ResNet-18).")
 @click.option("--epochs", type=click.IntRange(min=1), help="Every training's epochs [default: each paper's].")
 @click.option("--size", type=(int, int), metavar="H W", help="Training size [default: each paper's].")
 @click.option("--batch-size", type=click.IntRange(min=1))

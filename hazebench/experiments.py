@@ -14,7 +14,8 @@ only lee2020 data makes them comparable).
 - ``table4``: Table IV's dehazing comparison among the models hazebench has: DCP (no
   training), AOD-Net and the joint network, each trained here.
 - ``table5``: Table V's depth comparison: the RGB-only regressor (Ma and Karaman's ResNet-50
-  with up-projection, as the paper's) and the joint network, each trained here.
+  with up-projection, as the paper's; ResNet-18 with the small variant) and the joint network,
+  each trained here.
 
 An interrupted experiment is run again with the same command: finished runs (a results folder
 with its ``run.json``) are kept, an interrupted training resumes.
@@ -60,10 +61,15 @@ def _aodnet(opts):
     return AODNetTask()
 
 
+# the RGB-only regressor's encoder per experiment variant: the paper's (Ma and Karaman's
+# ResNet-50), or ResNet-18 for the small variant (about 9x fewer step seconds on a CPU at 64 x 96)
+RGBDEPTH_ENCODERS = {"paper": "resnet50", "small": "resnet18"}
+
+
 def _rgbdepth(opts):
     from hazebench.baselines.rgbdepth import RGBDepthTask
 
-    return RGBDepthTask("resnet50", "upproj", opts.get("rgbdepth_encoder_weights"))
+    return RGBDepthTask(RGBDEPTH_ENCODERS[opts.get("variant", "paper")], "upproj", opts.get("rgbdepth_encoder_weights"))
 
 
 EXPERIMENTS: dict[str, dict[str, Any]] = {
@@ -99,8 +105,9 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     ``data`` into the folder ``out``; returns the leaderboard CSV.
 
     ``train_overrides``: :class:`hazebench.train.TrainConfig` fields for every training
-    (epochs, size, ...; empty: each task's paper schedule). ``options``: ``variant`` of the joint
-    network (default "paper"), ``encoder_weights`` (DenseNet-201) and
+    (epochs, size, ...; empty: each task's paper schedule). ``options``: ``variant`` (default
+    "paper"; "small": the joint network's small sizes and the RGB-only regressor on ResNet-18,
+    :data:`RGBDEPTH_ENCODERS`), ``encoder_weights`` (DenseNet-201) and
     ``rgbdepth_encoder_weights`` (ResNet-50) for ImageNet initialisation, and ``depth_term``
     of the joint network's loss (``"metres"``, the paper's, or ``"scene-max"``). ``seeds``: every
     trained entry is trained ``seeds`` times, with training seeds 0 to ``seeds - 1`` (the

@@ -120,3 +120,9 @@ def test_the_paper_experiment_runs_end_to_end_for_one_step_on_the_cpu(train_data
     assert not (out / "real").exists()
     refused = CliRunner().invoke(main, [*args, "--variant", "small"])
     assert refused.exit_code == 2 and "--paper trains the paper's network" in refused.output
+
+
+def test_the_small_variant_trains_the_rgb_only_regressor_on_resnet18():
+    rgbdepth = next(e for e in EXPERIMENTS["table5"]["entries"] if e.label == "rgbdepth")
+    assert rgbdepth.task({"variant": "small"}).encoder == "resnet18"
+    assert rgbdepth.task({}).encoder == "resnet50"  # the paper's, Ma and Karaman's
