@@ -832,6 +832,8 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
 
 # the joint network's depth loss (hazebench.baselines.joint.losses.DEPTH_TERMS, spelt out here:
 # importing the losses would import torch for every command), for experiment and train joint
+_PATIENCE_HELP = ("The stopping rule: end a training once this many epochs in a row have not bettered the validation "
+                  "value --select keeps [default: every epoch].")
 _DEPTH_TERM = click.option(
     "--depth-term", type=click.Choice(["metres", "scene-max"]), default="metres", show_default=True,
     help="The joint network's depth loss: metres^2 (the paper's) or each image's depth over its deepest pixel "
@@ -851,6 +853,7 @@ _DEPTH_TERM = click.option(
 @click.option("--batch-size", type=click.IntRange(min=1))
 @click.option("--lr", type=float)
 @click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples.")
+@click.option("--patience", type=click.IntRange(min=1), help=_PATIENCE_HELP + " --epochs is then the cap.")
 @click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
               help="torchvision densenet201 weights for the joint network's encoder.")
 @click.option("--rgbdepth-encoder-weights", type=click.Path(dir_okay=False, path_type=str),
@@ -993,6 +996,7 @@ def _train_options(cfg) -> list[click.Option]:
                      default=cfg.select, show_default=True,
                      help="Which epoch best.pt keeps: the lowest validation loss, the last, or the best validation "
                           "score of a metric (scored as evaluate does)."),
+        click.Option(["--patience"], type=click.IntRange(min=1), help=_PATIENCE_HELP),
         click.Option(["--device"], type=click.Choice(["auto", "cpu", "cuda"]), default=cfg.device, show_default=True),
         click.Option(["--resume"], is_flag=True, help="Continue the run in --out exactly where it stopped."),
     ]
@@ -1000,7 +1004,7 @@ def _train_options(cfg) -> list[click.Option]:
 
 def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> None:
     from hazebench.progress import Progress
-    from hazebench.train import TrainConfig, selection_rule
+    from hazebench.train import TrainConfig, selection_rule, stopped_early
     from hazebench.train import train as run_train
 
     cfg = TrainConfig(size=tuple(size), augment=not no_augment, **schedule)
@@ -1026,7 +1030,7 @@ def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> N
                    f"{row['seconds']:.1f} s")
 
     try:
-        run_train(task, data, out, cfg, resume=resume, on_step=on_step, on_epoch=on_epoch)
+        state = run_train(task, data, out, cfg, resume=resume, on_step=on_step, on_epoch=on_epoch)
     except KeyboardInterrupt:
         if (Path(out) / "last.pt").exists():
             click.echo(f"hazebench: interrupted; the last complete epoch is in {out}/last.pt: --resume continues",
@@ -1035,6 +1039,9 @@ def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> N
             click.echo("hazebench: interrupted before the first epoch ended; nothing was saved", err=True)
         sys.exit(130)
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, the one process that writes says so
+        if stopped_early(state["history"], cfg) and len(state["history"]) < cfg.epochs:
+            click.echo(f"stopped after epoch {len(state['history'])} of {cfg.epochs}: {cfg.patience} epochs without "
+                       f"a better {cfg.select}")
         click.echo(f"done: {out}/best.pt ({selection_rule(cfg)}), {out}/last.pt, {out}/log.csv")
 
 

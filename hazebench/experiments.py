@@ -149,10 +149,12 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
                 overrides = {"select": spec["select"], **train_overrides}
                 if seeds > 1:
                     overrides["seed"] = seed
+                cfg = TrainConfig.for_task(task, **overrides)
+                _check_same_training(name, run, task, cfg)
                 if not (results / "run.json").exists():
                     resume = (run / "last.pt").exists()
                     on_message(f"{name}: training {tag}{' (resumed)' if resume else ''} -> {run}")
-                    train(task, data, run, TrainConfig.for_task(task, **overrides), resume=resume,
+                    train(task, data, run, cfg, resume=resume,
                           on_epoch=lambda row, label=tag: on_message(
                               f"  {label} epoch {row['epoch']}: total {row['total']:.4f} (val "
                               f"{row['val_total']:.4f}), {row['seconds']:.0f} s"))
@@ -192,6 +194,21 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     _io.atomic_write_bytes(md, table.encode())
     on_message(f"{name}: {board} (and .parquet), {md}")
     return board
+
+
+def _check_same_training(name: str, run: Path, task, cfg) -> None:
+    """Refuse to reuse or resume the training in ``run`` (an earlier experiment's, in the same
+    folder) when it was made otherwise than ``name`` asks now: table5 picks best.pt by depth
+    RMSE where table3 and table4 pick it by dehazed SSIM, so they share runs only through their
+    own folders, and a changed schedule must not be scored under the old one's name."""
+    from hazebench.train import load_checkpoint, other_configuration
+
+    if not (run / "last.pt").exists():
+        return
+    differ = other_configuration(load_checkpoint(run / "last.pt"), task, cfg)
+    if differ:
+        raise ValueError(f"{run} holds a training made with other settings than {name} asks for ({', '.join(differ)} "
+                         "differ): give this experiment another --out, or the settings that made it")
 
 
 def _where(label: str, seed: int, seeds: int) -> str:

@@ -67,6 +67,9 @@ class TrainConfig:
     # which the depth term dominates), "last", or "val_METRIC" for a metric the validation
     # scores as the harness does (VAL_METRICS: the best value in its own direction)
     select: str = "val_total"
+    # the stopping rule: end before ``epochs`` once this many epochs in a row have not bettered
+    # the validation value that ``select`` keeps (None: train every epoch)
+    patience: int | None = None
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -268,6 +271,12 @@ def train(
     """
     cfg = TrainConfig.for_task(task) if cfg is None else cfg
     _check_select(cfg.select)
+    if cfg.patience is not None:
+        if isinstance(cfg.patience, bool) or not isinstance(cfg.patience, int) or cfg.patience < 1:
+            raise ValueError(f"patience must be a whole number of epochs from 1, got {cfg.patience!r}")
+        if cfg.val_fraction == 0 or cfg.select == "last":
+            raise ValueError("patience stops on the validation value that select keeps: it needs a validation split "
+                             "(val_fraction > 0) and a select other than last")
     if cfg.select.startswith("val_") and cfg.select != "val_total" and not hasattr(task, "predictions"):
         raise ValueError(f"task {task.name!r} cannot be scored during training: select val_total or last")
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -311,13 +320,10 @@ def train(
     resumed_state: dict[str, Any] = {}
     if resume and last.exists():
         state = load_checkpoint(last, map_location=device)
-        same = {k: v for k, v in cfg.as_dict().items() if k not in ("epochs", "device")}
-        # fields added since default to what runs made before them did
-        old = {**TrainConfig().as_dict(), **state["train_config"]}
-        old = {k: v for k, v in old.items() if k not in ("epochs", "device")}
-        if state["task"] != task.describe() or old != same:
-            raise ValueError(f"{last} was made with another configuration; resume with the same arguments "
-                             "(only --epochs and --device may change)")
+        differ = other_configuration(state, task, cfg)
+        if differ:
+            raise ValueError(f"{last} was made with another configuration ({', '.join(differ)} differ); resume with "
+                             "the same arguments (only --epochs, --patience and --device may change)")
         if state["dataset_fingerprint"] != ds.fingerprint:
             raise ValueError(f"{last} was trained on another dataset (fingerprints differ)")
         model.load_state_dict(state["model"])
@@ -336,6 +342,8 @@ def train(
 
     state: dict[str, Any] = resumed_state if resume and last.exists() else {}
     for epoch in range(start_epoch, cfg.epochs):
+        if stopped_early(history, cfg):  # also where a resumed run had already stopped
+            break
         t0 = time.perf_counter()
         gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
         order = [train_idx[i] for i in torch.randperm(len(train_idx), generator=gen).tolist()]
@@ -401,6 +409,38 @@ def train(
             if on_epoch:
                 on_epoch(row)
     return state
+
+
+# what a resumed run may change: how long it goes on and where it runs
+_MAY_CHANGE = ("epochs", "patience", "device")
+
+
+def other_configuration(state: dict[str, Any], task, cfg: TrainConfig) -> list[str]:
+    """What a checkpoint's training (``state``, as :func:`train` writes it) did otherwise than
+    ``task`` under ``cfg`` would: ``"task"`` and the names of the TrainConfig fields that
+    differ, besides those a resumed run may change (epochs, patience, device). Empty: the same
+    training."""
+    # fields added since default to what runs made before them did
+    old = {**TrainConfig().as_dict(), **state.get("train_config", {})}
+    new = cfg.as_dict()
+    differ = ["task"] if state.get("task") != task.describe() else []
+    return differ + [k for k in new if k not in _MAY_CHANGE and old.get(k) != new[k]]
+
+
+def stopped_early(history: list[dict[str, Any]], cfg: TrainConfig) -> bool:
+    """Whether a run with ``history`` (its epochs' log rows) has met ``cfg``'s stopping rule:
+    ``cfg.patience`` epochs in a row without a better validation value of ``cfg.select`` (the
+    rule is off without patience, without a validation split and under ``select="last"``)."""
+    if cfg.patience is None or cfg.select == "last" or not history:
+        return False
+    values = [float(row.get(cfg.select, math.nan)) for row in history]
+    if all(math.isnan(v) for v in values):
+        return False
+    best, best_at = math.inf, -1
+    for i, value in enumerate(values):
+        if _better(cfg.select, value, best):
+            best, best_at = value, i
+    return len(values) - 1 - best_at >= cfg.patience
 
 
 def export_weights(src: str | os.PathLike, dest: str | os.PathLike, *, note: str = "") -> dict[str, Any]:

@@ -126,3 +126,21 @@ def test_the_small_variant_trains_the_rgb_only_regressor_on_resnet18():
     rgbdepth = next(e for e in EXPERIMENTS["table5"]["entries"] if e.label == "rgbdepth")
     assert rgbdepth.task({"variant": "small"}).encoder == "resnet18"
     assert rgbdepth.task({}).encoder == "resnet50"  # the paper's, Ma and Karaman's
+
+
+def test_an_experiment_refuses_a_run_of_its_folder_made_with_other_settings(train_data, tmp_path):
+    """table5 picks best.pt by depth RMSE, table3 and table4 by dehazed SSIM: one folder can
+    hold the runs of both only if a run made under the other rule is refused, not reused."""
+    from hazebench.baselines.aodnet import AODNetTask
+    from hazebench.experiments import _check_same_training
+    from hazebench.train import TrainConfig, train
+
+    cfg = TrainConfig(size=(32, 32), augment=False, epochs=1, batch_size=2, val_fraction=0.5, select="val_ssim_dehazed")
+    run = tmp_path / "exp" / "runs" / "aodnet"
+    _check_same_training("table4", run, AODNetTask(), cfg)  # nothing there yet
+    train(AODNetTask(), train_data, run, cfg)
+    _check_same_training("table4", run, AODNetTask(), TrainConfig(**{**cfg.as_dict(), "size": (32, 32), "epochs": 3}))
+    other = TrainConfig(**{**cfg.as_dict(), "size": (32, 32), "select": "val_psnr_dehazed"})
+    with pytest.raises(ValueError, match=r"aodnet holds a training made with other settings than table5 asks for "
+                                         r"\(select differ\): give this experiment another --out"):
+        _check_same_training("table5", run, AODNetTask(), other)

@@ -74,3 +74,55 @@ def test_an_unknown_selection_rule_is_refused(train_data, tmp_path):
     with pytest.raises(ValueError, match=r"select must be val_total, last or one of val_ssim_dehazed"):
         train(AODNetTask(), train_data, tmp_path / "run", TrainConfig(size=(32, 32), epochs=1, select="val_x"))
     assert not (tmp_path / "run").exists()
+
+
+def test_the_stopping_rule_counts_epochs_without_a_better_value_in_the_metrics_direction():
+    """Issue 24, part 3: patience P ends a run once the P latest epochs have not bettered the
+    value ``select`` keeps, read in that metric's own direction."""
+    from hazebench.train import stopped_early
+
+    ssim = [{"val_ssim_dehazed": v} for v in (0.80, 0.85, 0.84, 0.85)]  # the best, 0.85, at epoch 2
+    assert not stopped_early(ssim, TrainConfig(select="val_ssim_dehazed", patience=3))
+    assert stopped_early(ssim, TrainConfig(select="val_ssim_dehazed", patience=2))  # 0.85 again is no better
+    rmse = [{"val_depth_rmse": v} for v in (0.9, 0.5, 0.6)]  # lower is better
+    assert stopped_early(rmse, TrainConfig(select="val_depth_rmse", patience=1))
+    assert not stopped_early(rmse, TrainConfig(select="val_depth_rmse", patience=2))
+    assert not stopped_early(rmse, TrainConfig(select="val_depth_rmse"))  # no patience: every epoch
+    assert not stopped_early([{"val_total": math.nan}] * 5, TrainConfig(patience=1))  # nothing scored yet
+
+
+def test_a_run_that_has_met_its_stopping_rule_stays_stopped_when_resumed(train_data, tmp_path):
+    """The rule is read from the saved history, so a resumed run that had already stopped
+    trains no further epoch, whatever --epochs now says; bad patience is refused first."""
+    from hazebench.inference import load_checkpoint
+
+    run = tmp_path / "run"
+    cfg = TrainConfig(size=(32, 32), augment=False, epochs=2, batch_size=2, lr=1e-2, val_fraction=0.5,
+                      select="val_ssim_dehazed")
+    train(AODNetTask(), train_data, run, cfg)
+    state = load_checkpoint(run / "last.pt")
+    state["history"][0]["val_ssim_dehazed"] = 0.99  # epoch 1 the best: one epoch since without better
+    torch.save(state, run / "last.pt")
+    more = TrainConfig(**{**cfg.as_dict(), "size": (32, 32), "epochs": 6, "patience": 1})
+    assert len(train(AODNetTask(), train_data, run, more, resume=True)["history"]) == 2
+    with pytest.raises(ValueError, match="patience stops on the validation value"):
+        train(AODNetTask(), train_data, tmp_path / "x", TrainConfig(size=(32, 32), val_fraction=0, patience=2))
+    with pytest.raises(ValueError, match="patience must be a whole number"):
+        train(AODNetTask(), train_data, tmp_path / "x", TrainConfig(size=(32, 32), patience=0))
+
+
+def test_a_resumed_run_names_the_settings_that_differ(train_data, tmp_path):
+    from hazebench.inference import load_checkpoint
+    from hazebench.train import other_configuration
+
+    cfg = TrainConfig(size=(32, 32), augment=False, epochs=1, batch_size=2, val_fraction=0.5)
+    train(AODNetTask(), train_data, tmp_path / "run", cfg)
+    state = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert other_configuration(state, AODNetTask(), cfg) == []
+    assert other_configuration(state, AODNetTask(), TrainConfig(**{**cfg.as_dict(), "size": (32, 32), "epochs": 9,
+                                                                   "patience": 3})) == []
+    assert other_configuration(state, AODNetTask(), TrainConfig(**{**cfg.as_dict(), "size": (32, 32), "lr": 1.0,
+                                                                   "select": "last"})) == ["lr", "select"]
+    with pytest.raises(ValueError, match=r"another configuration \(lr differ\)"):
+        train(AODNetTask(), train_data, tmp_path / "run", TrainConfig(**{**cfg.as_dict(), "size": (32, 32), "lr": 1.0}),
+              resume=True)
