@@ -74,6 +74,9 @@ def test_the_depth_term_in_metres_and_over_the_scene_max_by_hand():
         joint_loss(out, batch, depth_term="km")
     assert "depth_term" not in JointTask("small").describe()  # the paper's: recorded as before the option
     assert JointTask("small", depth_term="scene-max").describe()["depth_term"] == "scene-max"
+    # without decoder D there is no depth term: the same training (and run) under either
+    assert (JointTask("small", depth_decoder=False, depth_term="scene-max").describe()
+            == JointTask("small", depth_decoder=False).describe())
 
 
 def test_the_rehazing_term_with_the_ground_truth_does_not_train_the_j_decoder():

@@ -80,7 +80,9 @@ class JointTask:
         d = {"name": self.name, "variant": self.variant, "config": self.cfg.as_dict(),
              "loss_weights": self.weights.as_dict(), "rehaze_from": self.rehaze_from,
              "encoder_weights": None if self.encoder_weights is None else Path(self.encoder_weights).name}
-        if self.depth_term != "metres":  # (recorded only when not the paper's: older runs resume as they were)
+        # recorded only when not the paper's (older runs resume as they were), and only with decoder D:
+        # without it there is no depth term, so the training is the same whatever it would have been
+        if self.depth_term != "metres" and self.cfg.depth_decoder:
             d["depth_term"] = self.depth_term
         return d
 
