@@ -50,9 +50,10 @@ def adrishyam_dcp(img):
 def steps(data: Path, repeat: int) -> None:
     """Median milliseconds of each harness step on tuple 0 of the test split."""
     from hazebench import open_dataset
+    from hazebench.contract import check_prediction
     from hazebench.metrics import depth_metrics, median_scale_factor, psnr, ssim
     from hazebench.models import load_model
-    from hazebench.scoring import check_prediction, resize, unit_at
+    from hazebench.scoring import resize, unit_at
 
     ds = open_dataset(data)
     scoring = ds.protocol.scoring

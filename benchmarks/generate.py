@@ -33,7 +33,8 @@ import h5py
 import numpy as np
 
 from hazebench import store
-from hazebench.generate import draw_parameters, generate
+from hazebench.generate import generate
+from hazebench.haze import draw_parameters
 from hazebench.protocol import load_protocol
 from hazebench.sources import NYUSource
 from hazebench.sources.rooms import render_room

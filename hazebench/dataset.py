@@ -195,7 +195,7 @@ _INFO_LAYOUT = {"format": str, "fingerprint": str, "protocol": dict, "splits": d
 def _check_manifest(path: Path, manifest, protocol: Protocol, fingerprint: str) -> None:
     """The manifest against what made it: the fingerprint in dataset.json is the manifest's,
     and every tuple is one of the protocol's, once, with the airlight and beta the protocol
-    draws for it (``draw_parameters``): a manifest edited to claim other haze, other frames
+    draws for it (:func:`hazebench.haze.draw_parameters`): a manifest edited to claim other haze, other frames
     or a subset of another protocol is refused, whatever checksums were updated with it."""
     if store.dataset_fingerprint(manifest) != fingerprint:
         raise DatasetError(f"{path}: the fingerprint in dataset.json is not the manifest's: one of them was edited")

@@ -38,14 +38,13 @@ import numpy as np
 
 from hazebench import __version__, _io, haze, physics, store
 from hazebench.jobs import Job, claim_json, job_of, parse_job
-from hazebench.protocol import Protocol, ProtocolError, draw_parameters, recorded_protocol
+from hazebench.protocol import Protocol, ProtocolError, recorded_protocol
 from hazebench.sources.base import Frame, Source, SourceError
 from hazebench.store import DATASET_FORMAT_VERSION, FORMATS, JOBS_FILE, PLAN_FILE, file_entry, shard_stem
 
 __all__ = [
     "generate",
     "merge",
-    "draw_parameters",
     "GenerateError",
     "BadFrameError",
     "GenerateSummary",

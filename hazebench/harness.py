@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from hazebench.bootstrap import bootstrap_ci
+from hazebench.contract import PredictionError, check_prediction
 from hazebench.dataset import HazyDataset, open_dataset
 from hazebench.jobs import Job, parse_job
 from hazebench.metrics.records import FLAVOURED, METRICS, PSNR_CAP_DB
@@ -53,7 +54,7 @@ from hazebench.results import (
     write_part,
     write_results,
 )
-from hazebench.scoring import DepthOptions, PredictionError, check_prediction, score_tuple, unit_at
+from hazebench.scoring import DepthOptions, score_tuple, unit_at
 
 __all__ = [
     "evaluate",

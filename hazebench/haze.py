@@ -45,15 +45,20 @@ from __future__ import annotations
 
 import dataclasses
 import decimal
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hazebench import physics
-from hazebench.protocol import KOSCHMIEDER, Protocol
+from hazebench.physics import KOSCHMIEDER
+
+if TYPE_CHECKING:  # the haze reads a protocol it is given; the protocol module never needs this one
+    from hazebench.protocol import Protocol
 
 __all__ = [
     "HazeDraw",
     "draw_haze",
+    "draw_parameters",
     "tuple_key",
     "transmission",
     "beta_field",
@@ -163,6 +168,15 @@ def draw_haze(protocol: Protocol, frame: int, draw: int, *, fresh: tuple[int, in
         if c.jpeg_quality is not None:
             cam["jpeg_quality"] = int(r.integers(c.jpeg_quality[0], c.jpeg_quality[1] + 1))
     return HazeDraw(key, airlight, beta, beta_rgb, visibility=visibility, temperature=temperature, **cam)
+
+
+def draw_parameters(protocol: Protocol, frame: int, draw: int) -> tuple[np.ndarray, float]:
+    """Airlight (RGB triple, float64) and beta of tuple ``(frame, draw)``: the paper's two
+    draws of :func:`draw_haze`. Nothing but the protocol's seed, the frame and the draw enters
+    the seed, so a tuple's haze never depends on which other tuples are made, in which order,
+    or by which worker."""
+    d = draw_haze(protocol, frame, draw)
+    return d.airlight, d.beta
 
 
 def per_channel(protocol: Protocol) -> bool:

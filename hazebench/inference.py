@@ -353,9 +353,9 @@ def dehaze_photo(model, photo: np.ndarray, *, max_side: int = 1024, name: str = 
     ------
     ValueError
         A photograph that is not H x W x 3 uint8, a ``max_side`` below 1, or a prediction the
-        harness would refuse (:func:`hazebench.scoring.check_prediction`).
+        harness would refuse (:func:`hazebench.contract.check_prediction`).
     """
-    from hazebench.scoring import check_prediction
+    from hazebench.contract import check_prediction
 
     if photo.ndim != 3 or photo.shape[2] != 3 or photo.dtype != np.uint8:
         raise ValueError(f"photo must be H x W x 3 uint8 RGB, got shape {photo.shape} of {photo.dtype}")

@@ -8,11 +8,12 @@ optional. ``predict_batch`` may be defined for models that batch.
 Models are found through the entry-point group ``hazebench.models`` (hazebench's own
 baselines are registered the same way), or named directly as ``package.module:attr`` or
 ``path/to/file.py:attr``, where ``attr`` is a class, a factory function or an instance.
+``DEHAZER+DEPTH`` names a pipeline of two (:mod:`hazebench.pipelines`). The contract itself,
+and the check of every prediction, is :mod:`hazebench.contract`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import difflib
 import importlib
 import importlib.metadata
@@ -23,9 +24,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from hazebench import pipelines
+from hazebench.contract import OUTPUTS, Model, ModelError, Prediction, model_outputs
+from hazebench.pipelines import PipelineModel
 
+# the contract (hazebench.contract) is re-exported here, where a third party has always found it
 __all__ = [
+    "OUTPUTS",
     "Prediction",
     "Model",
     "model_parameters",
@@ -43,69 +48,6 @@ __all__ = [
 ]
 
 ENTRY_POINT_GROUP = "hazebench.models"
-OUTPUTS = ("dehazed", "transmission", "airlight", "depth")
-
-
-class ModelError(ValueError):
-    """A model that cannot be found, built, or whose prediction is unusable."""
-
-
-@dataclasses.dataclass
-class Prediction:
-    """What a model predicts for one hazy image; every field is optional.
-
-    Attributes
-    ----------
-    dehazed : (H, W, 3) float array in [0, 1], optional
-    transmission : (H, W) float array in [0, 1], optional
-    airlight : float or (3,) float array in [0, 1], optional
-    depth : (H, W) float array, optional
-        Metres, or known only up to scale when ``depth_scale_free`` is true (the harness then
-        median-scales it to the ground truth before scoring, and says so).
-    depth_scale_free : bool
-    disparity : (H, W) float array, optional
-        In place of ``depth``: a relative disparity (inverse depth) known only up to scale and
-        shift, as MiDaS, DPT and Depth Anything's relative models predict; any sign. Scored as
-        depth after a least-squares scale and shift in disparity (``depth_scaling =
-        "scale-shift"``, :func:`hazebench.metrics.depth.scale_shift_align`).
-    """
-
-    dehazed: np.ndarray | None = None
-    transmission: np.ndarray | None = None
-    airlight: float | np.ndarray | None = None
-    depth: np.ndarray | None = None
-    depth_scale_free: bool = False
-    disparity: np.ndarray | None = None
-
-
-class Model:
-    """Convenience base class. Subclasses set ``name`` and ``outputs`` and define ``predict``.
-
-    ``outputs`` lists what the model predicts (a subset of dehazed, transmission, airlight,
-    depth) for ``hazebench models list``; ``depth_scale_free`` says its depth is up to scale.
-    ``needs_weights`` says it cannot be built without ``weights`` (a network with none
-    shipped), so the demo leaves it out. A model that loads default weights of its own when
-    given none sets ``weights_path`` to that file, so results record (and leaderboards key
-    on) the weights actually used. A trainable model names its training task as ``task``
-    (see :class:`hazebench.train.Task`; ``hazebench train NAME`` builds it).
-    """
-
-    name: str = ""
-    outputs: tuple[str, ...] = ()
-    depth_scale_free: bool = False
-    needs_weights: bool = False
-
-    def predict(self, hazy: np.ndarray) -> Prediction:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def predict_batch(self, hazy: Sequence[np.ndarray]) -> list[Prediction]:
-        return [self.predict(h) for h in hazy]
-
-
-def model_outputs(model) -> tuple[str, ...] | None:
-    """What a model says it predicts, or None if it does not say."""
-    outputs = getattr(model, "outputs", None)
-    return tuple(outputs) if outputs else None
 
 
 def registered_models() -> dict[str, importlib.metadata.EntryPoint]:
@@ -247,7 +189,7 @@ def parse_model_params(spec: str, pairs: Sequence[str]) -> dict[str, Any]:
     """
     if not pairs:
         return {}
-    known = pipeline_parameters(spec) if _is_pipeline(spec) else model_parameters(_target(spec))
+    known = pipeline_parameters(spec) if pipelines.is_pipeline(spec) else model_parameters(_target(spec))
     out: dict[str, Any] = {}
     for pair in pairs:
         name, eq, text = pair.partition("=")
@@ -307,98 +249,18 @@ def load_model(spec: str, *, weights: str | None = None, params: dict[str, Any] 
         ``load_weights`` that fails (naming ``spec`` and the cause: an unreadable weights file,
         for one).
     """
-    if _is_pipeline(spec):
-        return _pipeline(spec, weights, params or {})
-    return _instantiate(_target(spec), spec, weights, params or {})
+    if pipelines.is_pipeline(spec):
+        return pipelines.build_pipeline(spec, weights, params or {}, _build_stage)
+    return _build_stage(spec, weights, params or {})
 
 
-# -- pipelines: a dehazer, then a depth model on its output ------------------------------------------
-
-
-def _is_pipeline(spec: str) -> bool:
-    return "+" in spec
-
-
-def _stages(spec: str) -> list[str]:
-    stages = [s.strip() for s in spec.split("+")]
-    if len(stages) != 2 or not all(stages):
-        raise ModelError(f"a pipeline is DEHAZER+DEPTH (two models, e.g. dcp+rgbdepth), got {spec!r}")
-    return stages
+def _build_stage(spec: str, weights: str | None, params: dict[str, Any]):
+    return _instantiate(_target(spec), spec, weights, params)
 
 
 def pipeline_parameters(spec: str) -> dict[str, Any]:
     """A pipeline's parameters: each stage's, named ``STAGE.NAME`` (``dcp.omega``)."""
-    return {f"{stage}.{k}": v for stage in _stages(spec) for k, v in model_parameters(_target(stage)).items()}
-
-
-class PipelineModel(Model):
-    """``DEHAZER+DEPTH`` (``dcp+rgbdepth``): the first model dehazes the hazy image, the second
-    estimates depth from that dehazed image, as one model, so that "dehaze first, then estimate
-    depth" is one leaderboard row beside the depth model on the raw hazy input. The prediction
-    holds the dehazer's dehazed image, transmission and airlight and the depth model's depth
-    (scale-free where that model's is). The dehazed image is clipped to [0, 1] before it is
-    passed on, as a saved image would be."""
-
-    def __init__(self, dehazer, depth, spec: str):
-        self.dehazer, self.depth = dehazer, depth
-        self.name = f"{dehazer.name}+{depth.name}"
-        self.outputs = tuple(o for o in OUTPUTS if o != "depth" and o in (model_outputs(dehazer) or OUTPUTS)) + (
-            "depth",)
-        self.depth_scale_free = bool(getattr(depth, "depth_scale_free", False))
-        self.weights_path = getattr(depth, "weights_path", None)
-        self.spec = spec
-
-    def _dehazed(self, hazy: np.ndarray, raw) -> tuple[Prediction, np.ndarray]:
-        from hazebench.scoring import check_prediction
-
-        first = check_prediction(self.dehazer.name, "(pipeline stage 1)", raw, hazy.shape[:2])
-        if first.dehazed is None:
-            raise ModelError(f"pipeline {self.spec!r}: {self.dehazer.name!r} predicts no dehazed image to pass on")
-        return first, np.clip(first.dehazed, 0.0, 1.0).astype(np.float32)
-
-    def _joined(self, first: Prediction, raw_depth, shape) -> Prediction:
-        from hazebench.scoring import check_prediction
-
-        second = check_prediction(self.depth.name, "(pipeline stage 2)", raw_depth, shape,
-                                  scale_free=self.depth_scale_free)
-        if second.depth is None and second.disparity is None:
-            raise ModelError(f"pipeline {self.spec!r}: {self.depth.name!r} predicts no depth")
-        return Prediction(dehazed=first.dehazed, transmission=first.transmission, airlight=first.airlight,
-                          depth=second.depth, depth_scale_free=second.depth_scale_free, disparity=second.disparity)
-
-    def predict(self, hazy: np.ndarray) -> Prediction:
-        first, clear = self._dehazed(hazy, self.dehazer.predict(hazy))
-        return self._joined(first, self.depth.predict(clear), hazy.shape[:2])
-
-    def predict_batch(self, hazy: Sequence[np.ndarray]) -> list[Prediction]:
-        def batch(model, images):
-            fn = getattr(model, "predict_batch", None)
-            return list(fn(images)) if callable(fn) else [model.predict(h) for h in images]
-
-        firsts = [self._dehazed(h, raw) for h, raw in zip(hazy, batch(self.dehazer, list(hazy)))]
-        depths = batch(self.depth, [c for _, c in firsts])
-        return [self._joined(f, d, h.shape[:2]) for (f, _), d, h in zip(firsts, depths, hazy)]
-
-
-def _pipeline(spec: str, weights: str | None, params: dict[str, Any]) -> PipelineModel:
-    """The pipeline ``spec`` with ``params`` split by stage (``dcp.omega`` to dcp's ``omega``);
-    ``weights`` go to the depth model (a dehazer uses its own defaults, or shipped weights)."""
-    a, b = _stages(spec)
-    per = {a: {}, b: {}}
-    for key, value in params.items():
-        stage, _, name = key.partition(".")
-        if stage not in per or not name:
-            raise ModelError(f"pipeline {spec!r}: parameter {key!r} must be STAGE.NAME with STAGE {a!r} or {b!r}")
-        per[stage][name] = value
-    dehazer = _instantiate(_target(a), a, None, per[a])
-    depth = _instantiate(_target(b), b, weights, per[b])
-    if "dehazed" not in (model_outputs(dehazer) or ("dehazed",)):
-        raise ModelError(f"pipeline {spec!r}: {a!r} does not predict a dehazed image (its outputs: "
-                         f"{', '.join(model_outputs(dehazer))}); the first stage must dehaze")
-    if "depth" not in (model_outputs(depth) or ("depth",)):
-        raise ModelError(f"pipeline {spec!r}: {b!r} does not predict depth (its outputs: "
-                         f"{', '.join(model_outputs(depth))}); the second stage must estimate depth")
-    return PipelineModel(dehazer, depth, spec)
+    return pipelines.stage_parameters(spec, lambda stage: model_parameters(_target(stage)))
 
 
 def _why(exc: Exception) -> str:

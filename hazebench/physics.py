@@ -73,6 +73,11 @@ def as_airlight(airlight) -> np.ndarray:
 # farthest pixel; no haze model uses values within orders of magnitude of it.
 BETA_MAX = 80.0
 
+VISIBILITY_CONTRAST = 0.02  # Koschmieder: visibility is where contrast falls to 2 %: beta V = -ln 0.02
+# -ln 0.02 = 3.91202300542814605861..., the float nearest to it, written out: libm's log may
+# differ in the last bit between CPUs' code paths, and beta goes into every fingerprint
+KOSCHMIEDER = 3.912023005428146
+
 
 def _airlight64(airlight) -> np.ndarray:
     """The validated airlight as float64, without a detour through float32."""

@@ -22,10 +22,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hazebench.names import MAX_NAME, UnsafeNameError, check_name, is_safe_name
-from hazebench.physics import BETA_MAX
+from hazebench.physics import BETA_MAX, KOSCHMIEDER
 
 __all__ = [
     "Protocol",
@@ -35,7 +33,6 @@ __all__ = [
     "load_protocol",
     "builtin_protocols",
     "recorded_protocol",
-    "draw_parameters",
     "PROTOCOL_DIR",
     "SOURCE_KINDS",
     "RESIZE_METHODS",
@@ -213,23 +210,6 @@ class Protocol:
 _NESTED = {HazeSpec: {"heterogeneity": HeterogeneitySpec, "camera": CameraSpec}}
 
 
-def draw_parameters(protocol: Protocol, frame: int, draw: int) -> tuple[np.ndarray, float]:
-    """Airlight (RGB triple, float64) and beta of tuple ``(frame, draw)``.
-
-    The paper's draws come from ``numpy.random.Generator(PCG64(SeedSequence([protocol.seed,
-    frame, draw])))``: first the airlight (one uniform value, or three for ``airlight_channels
-    = "rgb"``), then beta (or a visibility, beta = 3.912 / V), each uniform in the protocol's
-    range; the options beyond the paper draw from that sequence's children
-    (:func:`hazebench.haze.draw_haze` has them all). Nothing else enters the seed, so a
-    tuple's haze never depends on which other tuples are made, in which order, or by which
-    worker.
-    """
-    from hazebench.haze import draw_haze
-
-    d = draw_haze(protocol, frame, draw)
-    return d.airlight, d.beta
-
-
 def _err(path, key, msg) -> ProtocolError:
     return ProtocolError(f"{path}: {key}: {msg}")
 
@@ -370,10 +350,6 @@ NOISE_MODELS = ("gaussian", "poisson-gaussian")
 # the Planckian-locus approximation of hazebench.haze.blackbody_rgb holds over this range (kelvin)
 TEMPERATURE_RANGE = (1667.0, 25000.0)
 METRIC_BETA_MAX = 20.0  # per metre: t = exp(-80) at 4 m, far denser than any haze data set
-VISIBILITY_CONTRAST = 0.02  # Koschmieder: visibility is where contrast falls to 2 %: beta V = -ln 0.02
-# -ln 0.02 = 3.91202300542814605861..., the float nearest to it, written out: libm's log may
-# differ in the last bit between CPUs' code paths, and beta goes into every fingerprint
-KOSCHMIEDER = 3.912023005428146
 
 
 def _parse_haze(h: _Table, draws: int, path: str) -> HazeSpec:

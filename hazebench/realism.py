@@ -124,9 +124,9 @@ def frame_statistics(rgb: np.ndarray, depth: np.ndarray | None = None) -> dict[s
 
 def haze_draws(protocol, n: int) -> list[tuple[np.ndarray, float]]:
     """``n`` (airlight, beta) pairs from ``protocol``'s haze distribution: those of its tuples
-    ``(i, 0)`` for ``i < n`` (:func:`hazebench.generate.draw_parameters`). Every frame hazed by
+    ``(i, 0)`` for ``i < n`` (:func:`hazebench.haze.draw_parameters`). Every frame hazed by
     :func:`hazy_input_ssim` meets all of them, so two sets of frames meet the same haze."""
-    from hazebench.generate import draw_parameters
+    from hazebench.haze import draw_parameters
 
     if n < 1:
         raise ValueError(f"the number of haze draws must be >= 1, got {n}")

@@ -15,11 +15,12 @@ import numpy as np
 
 from hazebench import _io
 from hazebench.bootstrap import bootstrap_ci
+from hazebench.contract import check_prediction
 from hazebench.dataset import open_dataset
 from hazebench.metrics.records import headline, metric_record
 from hazebench.models import load_model, params_text
 from hazebench.results import load_results, weights_sha256
-from hazebench.scoring import DepthOptions, check_prediction, depth_as_scored, unit_at
+from hazebench.scoring import DepthOptions, depth_as_scored, unit_at
 
 __all__ = ["comparison_grid", "select_tuples", "haze_density_plot", "KINDS"]
 

@@ -28,14 +28,14 @@ from typing import Any
 import cv2
 import numpy as np
 
+from hazebench.contract import Prediction
 from hazebench.dataset import INTERPOLATION, resize_depth, resize_unit
 from hazebench.metrics import depth_metrics, median_scale_factor
 from hazebench.metrics.depth import DEPTH_CROPS, crop_mask, scale_shift_align, valid_depth
 from hazebench.metrics.records import FLAVOURED, METRIC_RECORDS, Pair
-from hazebench.models import ModelError, Prediction
 from hazebench.protocol import ScoringSpec
 
-__all__ = ["PredictionError", "check_prediction", "score_tuple", "depth_as_scored", "resize", "unit_at",
+__all__ = ["score_tuple", "depth_as_scored", "resize", "unit_at",
            "DepthOptions", "DEPTH_ALIGNMENTS", "score_flavours", "image_pairs"]
 
 DEPTH_ALIGNMENTS = ("auto", "none", "median", "scale-shift")
@@ -123,67 +123,6 @@ class DepthOptions:
             raise ValueError("a depth known only up to scale cannot be scored with depth alignment 'none': "
                              "use 'median', 'scale-shift' or 'auto'")
         return self.align
-
-
-class PredictionError(ModelError):
-    """A prediction the harness cannot score; the message names the model, tuple and problem."""
-
-
-def _check_array(model_name, tuple_id, field, arr, shape) -> np.ndarray:
-    where = f"model {model_name!r}, tuple {tuple_id}: {field}"
-    if not isinstance(arr, np.ndarray):
-        raise PredictionError(f"{where} must be a numpy array, got {type(arr).__name__}")
-    if arr.dtype.kind != "f":
-        raise PredictionError(f"{where} must be floating point, got dtype {arr.dtype}")
-    if arr.shape != shape:
-        raise PredictionError(f"{where} must have shape {shape}, got {arr.shape}")
-    lo, hi = float(arr.min()), float(arr.max())
-    if not (math.isfinite(lo) and math.isfinite(hi)):
-        bad = int(arr.size - np.count_nonzero(np.isfinite(arr)))
-        raise PredictionError(f"{where} has {bad} non-finite value(s) (NaN or inf)")
-    if field in ("dehazed", "transmission") and (lo < 0 or hi > 1):
-        raise PredictionError(f"{where} must lie in [0, 1], got values in [{lo:.6g}, {hi:.6g}]")
-    if field == "depth" and lo < 0:
-        raise PredictionError(f"{where} must be >= 0, got a minimum of {lo:.6g}")
-    return arr.astype(np.float32, copy=False)
-
-
-def check_prediction(model_name: str, tuple_id: str, pred, size: tuple[int, int], *,
-                     scale_free: bool = False) -> Prediction:
-    """Validate a model's output for one tuple; returns it with float32 arrays. ``scale_free``:
-    the model declares (its ``depth_scale_free``) that all its depth is up to scale, so the
-    prediction's depth is marked so whatever the prediction itself says."""
-    if not isinstance(pred, Prediction):
-        raise PredictionError(
-            f"model {model_name!r}, tuple {tuple_id}: predict() must return a hazebench.models.Prediction, "
-            f"got {type(pred).__name__}"
-        )
-    h, w = size
-    out = dataclasses.replace(pred)
-    if pred.dehazed is not None:
-        out.dehazed = _check_array(model_name, tuple_id, "dehazed", pred.dehazed, (h, w, 3))
-    if pred.transmission is not None:
-        out.transmission = _check_array(model_name, tuple_id, "transmission", pred.transmission, (h, w))
-    if pred.depth is not None:
-        out.depth = _check_array(model_name, tuple_id, "depth", pred.depth, (h, w))
-        out.depth_scale_free = bool(pred.depth_scale_free or scale_free)
-    if pred.disparity is not None:
-        if pred.depth is not None:
-            raise PredictionError(f"model {model_name!r}, tuple {tuple_id}: a prediction holds depth or a relative "
-                                  "disparity, not both")
-        out.disparity = _check_array(model_name, tuple_id, "disparity", pred.disparity, (h, w))
-    if pred.airlight is not None:
-        a = np.asarray(pred.airlight, dtype=np.float64)
-        if a.shape not in ((), (3,)) or not np.all(np.isfinite(a)) or a.min() < 0 or a.max() > 1:
-            raise PredictionError(
-                f"model {model_name!r}, tuple {tuple_id}: airlight must be a scalar or RGB triple in [0, 1], "
-                f"got {pred.airlight!r}"
-            )
-        out.airlight = np.broadcast_to(a, (3,)).astype(np.float64)
-    if not (pred.dehazed is not None or pred.transmission is not None or pred.depth is not None
-            or pred.airlight is not None or pred.disparity is not None):
-        raise PredictionError(f"model {model_name!r}, tuple {tuple_id}: the prediction is empty")
-    return out
 
 
 def resize(arr: np.ndarray, size: tuple[int, int], method: str) -> np.ndarray:

@@ -494,7 +494,8 @@ def _validation_scores(task, model, ds, split: str, idx: list[int], device) -> d
     predict = getattr(task, "predictions", None)
     if predict is None or not idx:
         return {}
-    from hazebench.scoring import check_prediction, score_tuple, unit_at
+    from hazebench.contract import check_prediction
+    from hazebench.scoring import score_tuple, unit_at
 
     native = ds.split(split)
     scoring = ds.protocol.scoring

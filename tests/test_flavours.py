@@ -334,9 +334,10 @@ def dataset(tmp_path_factory):
 
 
 def test_score_flavours_is_score_tuple_in_the_protocols_flavour(dataset):
+    from hazebench.contract import check_prediction
     from hazebench.dataset import open_dataset
     from hazebench.models import load_model
-    from hazebench.scoring import check_prediction, score_flavours, score_tuple, unit_at
+    from hazebench.scoring import score_flavours, score_tuple, unit_at
 
     ds = open_dataset(dataset)
     sc = ds.protocol.scoring

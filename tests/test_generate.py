@@ -20,7 +20,8 @@ from click.testing import CliRunner
 from hazebench import open_dataset
 from hazebench.cli import main
 from hazebench.dataset import DatasetError
-from hazebench.generate import BadFrameError, GenerateError, draw_parameters, generate
+from hazebench.generate import BadFrameError, GenerateError, generate
+from hazebench.haze import draw_parameters
 from hazebench.protocol import load_protocol
 from hazebench.sources import FolderSource, NYUSource, RoomsSource
 from tests.support import generate_rooms, nyu_real_frames, require_shared, small_rooms_protocol, write_nyu_mat

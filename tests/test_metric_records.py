@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 
 from hazebench import leaderboard, report, results, scoring
+from hazebench.contract import check_prediction
 from hazebench.generate import generate
 from hazebench.harness import evaluate
 from hazebench.metrics import records
@@ -209,7 +210,7 @@ def test_depth_panel_is_scaled_by_the_factor_behind_its_label(holed, monkeypatch
     assert texts[1] == f"dcp  RMSE {row.depth_rmse:.3f} (median-scaled)"
 
     model = load_model("dcp")
-    pred = scoring.check_prediction("dcp", sample.tuple_id, model.predict(scoring.unit_at(sample.hazy, (512, 512),
+    pred = check_prediction("dcp", sample.tuple_id, model.predict(scoring.unit_at(sample.hazy, (512, 512),
                                                                                           "bilinear")), (512, 512),
                                     scale_free=bool(getattr(model, "depth_scale_free", False)))
     at_score_size = np.maximum(cv2.resize(pred.depth, (128, 96), interpolation=cv2.INTER_LINEAR), 0)

@@ -33,7 +33,8 @@ def test_the_depth_model_sees_the_dehazed_image(data, tmp_path):
     """The pipeline's depth is the depth model's on DCP's output, clipped to [0, 1]: scored
     here by hand from those two models run one after the other."""
     from hazebench import open_dataset
-    from hazebench.scoring import check_prediction, score_tuple, unit_at
+    from hazebench.contract import check_prediction
+    from hazebench.scoring import score_tuple, unit_at
 
     spec = "dcp+tests.test_pipelines:BrightnessDepth"
     res = evaluate(spec, data, out=tmp_path / "r")
