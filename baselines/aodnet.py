@@ -82,9 +82,10 @@ class AODNetModel(Model):
     name = "aodnet"
     outputs = ("dehazed",)
     task = AODNetTask
+    shipped_weights = "aodnet-rooms.pt"
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "aodnet", device)
+        self.device, state = load_for_inference(weights, "aodnet", device, shipped=self.shipped_weights)
         if weights is None:
             self.weights_path = state["path"]  # recorded with results as if passed with --weights
         self.provenance = state.get("provenance", {})

@@ -221,9 +221,12 @@ class RGBDepthModel(Model):
     name = "rgbdepth"
     outputs = ("depth",)
     task = RGBDepthTask
+    shipped_weights = "rgbdepth-resnet18-rooms.pt"
+    demo_tuples = 16
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "rgbdepth", device)  # no weights: the shipped ones
+        # no weights: the shipped ones
+        self.device, state = load_for_inference(weights, "rgbdepth", device, shipped=self.shipped_weights)
         if weights is None:
             self.weights_path = weights = state["path"]  # recorded with results as if passed with --weights
         task = state["task"]

@@ -65,12 +65,19 @@ class Model:
     given none sets ``weights_path`` to that file, so results record (and leaderboards key
     on) the weights actually used. A trainable model names its training task as ``task``
     (see :class:`hazebench.train.Task`; ``hazebench train NAME`` builds it).
+
+    A model declares its own facts, which the core only reads: ``shipped_weights``, the file
+    name, in the baselines' ``weights/`` folder, of the weights it loads when given none
+    (:func:`hazebench.inference.load_for_inference`); ``demo_tuples``, at most this many test
+    tuples for ``hazebench demo`` to score (a slow network; None: all).
     """
 
     name: str = ""
     outputs: tuple[str, ...] = ()
     depth_scale_free: bool = False
     needs_weights: bool = False
+    shipped_weights: str | None = None
+    demo_tuples: int | None = None
 
     def predict(self, hazy: np.ndarray) -> Prediction:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -1,7 +1,7 @@
 """The demo: the whole tool in one call, on the built-in rooms, with nothing to download or train.
 
 It generates the rooms protocol's test split, scores every registered model that needs no
-weights (two at a time, in threads; the slow networks on the first tuples, ``DEMO_TUPLES``),
+weights (two at a time, in threads; the slow networks on the first tuples, as many as each declares: ``demo_tuples``),
 writes a leaderboard, comparison grids and a haze-density plot, and says where they are.
 ``hazebench demo`` prints what it returns.
 """
@@ -23,9 +23,6 @@ SPLIT = "test"
 # The networks whose forward pass at the protocol's 512 x 512 takes seconds on a CPU core score
 # only the split's first tuples in the demo, so that it stays a minute's look (their rows say
 # n); `hazebench evaluate` scores them on the whole split.
-DEMO_TUPLES = {"joint": 8, "rgbdepth": 16}
-
-
 @dataclasses.dataclass(frozen=True)
 class DemoResult:
     """What :func:`run_demo` wrote.
@@ -53,11 +50,12 @@ class DemoResult:
     plot_error: str | None
 
 
-def demo_models() -> list[str]:
-    """The registered models that load and need no weights (``needs_weights`` false), by name."""
+def demo_models() -> dict[str, int | None]:
+    """The registered models that load and need no weights (``needs_weights`` false), by name,
+    each with the most test tuples it scores (its declared ``demo_tuples``; None: all)."""
     from hazebench.models import describe_registered
 
-    return [r["name"] for r in describe_registered() if not r["error"] and not r["needs_weights"]]
+    return {r["name"]: r["demo_tuples"] for r in describe_registered() if not r["error"] and not r["needs_weights"]}
 
 
 def _check_same_limit(data: Path, limit: int | None) -> None:
@@ -75,11 +73,11 @@ def _check_same_limit(data: Path, limit: int | None) -> None:
 
 
 def evaluate_side_by_side(names: Sequence[str], data: str | os.PathLike, out_dir: str | os.PathLike, *,
-                          limits: dict[str, int] | None = None,
+                          limits: dict[str, int | None] | None = None,
                           on_progress: Callable[[int, int], None] | None = None) -> list:
     """Evaluate the models ``names`` on the test split of ``data``, each into ``out_dir/NAME``,
     two at a time on two cores or more (threads: NumPy, OpenCV, zlib, hashing and torch let go
-    of the interpreter while they work); ``limits`` caps some models' tuples. ``on_progress(done,
+    of the interpreter while they work); ``limits`` caps some models' tuples (None: all). ``on_progress(done,
     total)`` counts the tuples of all of them together. Returns their
     :class:`hazebench.harness.EvaluationResult` in the order of ``names``; each one's scores are
     those of a run of its own."""
@@ -88,7 +86,7 @@ def evaluate_side_by_side(names: Sequence[str], data: str | os.PathLike, out_dir
 
     out_dir, limits = Path(out_dir), dict(limits or {})
     n = len(open_dataset(data, check_pixels=False).split(SPLIT))
-    total = sum(min(n, limits.get(name, n)) for name in names)
+    total = sum(min(n, limits.get(name) or n) for name in names)
     done, lock = dict.fromkeys(names, 0), threading.Lock()
     if on_progress is not None:
         on_progress(0, total)
@@ -145,9 +143,10 @@ def run_demo(out: str | os.PathLike, *, limit: int | None = None,
     _check_same_limit(data, limit)
     generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), data, splits=[SPLIT], limit=limit,
              resume=True, workers=min(2, os.cpu_count() or 1), on_progress=stage(f"generate rooms/{SPLIT}"))
-    names = demo_models()
+    limits = demo_models()
+    names = list(limits)
     board = out_dir / "leaderboard.csv"
-    results = evaluate_side_by_side(names, data, out_dir / "results", limits=DEMO_TUPLES,
+    results = evaluate_side_by_side(names, data, out_dir / "results", limits=limits,
                                     on_progress=stage(f"evaluate {', '.join(names)}"))
     for res in results:
         update_leaderboard(board, leaderboard_row(res.record))

@@ -244,26 +244,22 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
 
 # the weights shipped in the package (hazebench/baselines/weights, README.md there says how each
 # was trained), used by a network's model when no --weights is given
-SHIPPED_WEIGHTS = {"aodnet": "aodnet-rooms.pt", "joint": "joint-small-rooms.pt",
-                   "rgbdepth": "rgbdepth-resnet18-rooms.pt"}
-
-
-def shipped_weights(task_name: str) -> Path | None:
-    """The weights file shipped for ``task_name`` (:data:`SHIPPED_WEIGHTS`), or None."""
+def shipped_weights(file_name: str | None) -> Path | None:
+    """The shipped weights file ``file_name`` (a model's declared ``shipped_weights``) in the
+    baselines' ``weights/`` folder, or None: no name, or no such file."""
     from importlib import resources
 
-    name = SHIPPED_WEIGHTS.get(task_name)
-    if name is None:
+    if file_name is None:
         return None
-    path = Path(str(resources.files("hazebench.baselines") / "weights" / name))
+    path = Path(str(resources.files("hazebench.baselines") / "weights" / file_name))
     return path if path.is_file() else None
 
 
-def load_for_inference(weights: str | os.PathLike | None, task_name: str,
-                       device: str = "auto") -> tuple[torch.device, dict[str, Any]]:
+def load_for_inference(weights: str | os.PathLike | None, task_name: str, device: str = "auto", *,
+                       shipped: str | None = None) -> tuple[torch.device, dict[str, Any]]:
     """(device, checkpoint state) for a registered network's inference; without ``weights``
-    the shipped ones (:func:`shipped_weights`), whose path the state records as
-    ``state["path"]``.
+    the shipped ones (``shipped``, the model's declared file name: :func:`shipped_weights`),
+    whose path the state records as ``state["path"]``.
 
     Raises
     ------
@@ -274,7 +270,7 @@ def load_for_inference(weights: str | os.PathLike | None, task_name: str,
         of another task than ``task_name``.
     """
     if weights is None:
-        weights = shipped_weights(task_name)
+        weights = shipped_weights(shipped)
     if weights is None:
         raise ModelError(f"model {task_name!r} needs --weights (a checkpoint from `hazebench train {task_name}`)")
     dev = resolve_device(device)

@@ -270,8 +270,8 @@ def _why(exc: Exception) -> str:
 
 
 def describe_registered() -> list[dict[str, Any]]:
-    """Name, target, declared outputs, ``depth_scale_free`` and ``needs_weights`` of every
-    registered model, and ``error``: why it failed to load, or None (loads their classes)."""
+    """Name, target, declared outputs, ``depth_scale_free``, ``needs_weights`` and
+    ``demo_tuples`` of every registered model, and ``error``: why it failed to load, or None (loads their classes)."""
     rows = []
     for name, ep in sorted(registered_models().items()):
         try:
@@ -279,11 +279,12 @@ def describe_registered() -> list[dict[str, Any]]:
             outputs = model_outputs(target)
             scale_free = bool(getattr(target, "depth_scale_free", False))
             needs_weights = bool(getattr(target, "needs_weights", False))
+            demo_tuples = getattr(target, "demo_tuples", None)
             error = None
         except Exception as exc:  # a broken plug-in must not hide the others
-            outputs, scale_free, needs_weights, error = None, False, False, _why(exc)
+            outputs, scale_free, needs_weights, demo_tuples, error = None, False, False, None, _why(exc)
         rows.append({"name": name, "target": ep.value, "outputs": outputs, "depth_scale_free": scale_free,
-                     "needs_weights": needs_weights, "error": error})
+                     "needs_weights": needs_weights, "demo_tuples": demo_tuples, "error": error})
     return rows
 
 

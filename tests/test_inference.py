@@ -242,3 +242,25 @@ def test_the_demo_leaves_out_models_that_need_weights(monkeypatch):
     assert {"hazy", "dcp", "cap"} <= set(chosen)
     out = CliRunner().invoke(main, ["models", "list"]).output
     assert "needs-weights" in out and "(needs --weights)" in out.split("needs-weights", 1)[1].splitlines()[0]
+
+
+def test_the_demo_reads_each_models_own_tuple_budget(monkeypatch):
+    """A slow model declares how many test tuples the demo scores (``demo_tuples``); the demo
+    has no list of its own."""
+    from hazebench import models
+    from hazebench.demo import demo_models
+
+    real = models.registered_models()
+    extra = importlib.metadata.EntryPoint("slow-one", f"{__name__}:SlowOne", models.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(models, "registered_models", lambda: {**real, "slow-one": extra})
+    chosen = demo_models()
+    assert chosen["slow-one"] == 3 and chosen["dcp"] is None
+
+
+class SlowOne(Model):
+    name = "slow-one"
+    outputs = ("dehazed",)
+    demo_tuples = 3
+
+    def predict(self, hazy):
+        return Prediction(dehazed=hazy)

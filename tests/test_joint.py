@@ -345,9 +345,7 @@ def test_joint_model_pads_inputs_that_are_not_multiples_of_32(one_epoch_run):
 
 
 def test_joint_without_weights_and_none_shipped_says_so(monkeypatch):
-    from hazebench import inference
-
-    monkeypatch.setattr(inference, "SHIPPED_WEIGHTS", {})
+    monkeypatch.setattr(JointModel, "shipped_weights", None)
     with pytest.raises(ModelError, match=r"model 'joint' needs --weights"):
         JointModel()
 

@@ -150,7 +150,7 @@ def test_demo_again_with_another_limit_says_so(tmp_path):
     out = str(tmp_path / "demo")
     stages = []
     made = run_demo(out, limit=1, on_progress=lambda stage, done, total: stages.append((stage, done, total)))
-    names = demo_models()  # every registered model that needs no weights
+    names = list(demo_models())  # every registered model that needs no weights
     assert made.models == names and [p.name for p in made.results] == names
     assert {"hazy", "dcp", "cap"} <= set(names)  # and, with torch, the networks with their shipped weights
     assert made.leaderboard.exists() and all(p.exists() for p in made.grids + made.plots)

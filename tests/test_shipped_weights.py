@@ -11,16 +11,21 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from hazebench.harness import evaluate  # noqa: E402
-from hazebench.inference import SHIPPED_WEIGHTS, shipped_weights  # noqa: E402
-from hazebench.models import Model, Prediction, load_model  # noqa: E402
+from hazebench.inference import shipped_weights  # noqa: E402
+from hazebench.models import Model, Prediction, load_model, registered_models  # noqa: E402
 from hazebench.protocol import load_protocol  # noqa: E402
 from tests.support import generate_rooms  # noqa: E402
 
 
 def test_every_network_ships_weights_named_for_their_training_data():
-    for task, name in SHIPPED_WEIGHTS.items():
-        path = shipped_weights(task)
-        assert path is not None and path.name == name and "rooms" in name, task
+    """Each network declares its shipped file (``shipped_weights``); it is there, holds that
+    network's task and names the data it was trained on."""
+    shipping = {name: ep.load() for name, ep in registered_models().items()}
+    shipping = {name: target for name, target in shipping.items() if getattr(target, "shipped_weights", None)}
+    assert {"joint", "rgbdepth", "aodnet"} <= set(shipping)
+    for task, target in shipping.items():
+        path = shipped_weights(target.shipped_weights)
+        assert path is not None and path.name == target.shipped_weights and "rooms" in path.name, task
         state = torch.load(path, weights_only=True)
         assert state["task"]["name"] == task
         assert state["provenance"]["protocol"].startswith("rooms v"), state["provenance"]
@@ -30,7 +35,7 @@ def test_every_network_ships_weights_named_for_their_training_data():
 @pytest.mark.parametrize("name", ["joint", "rgbdepth"])
 def test_the_networks_load_without_weights(name):
     model = load_model(name)
-    assert model.weights_path == str(shipped_weights(name))
+    assert model.weights_path == str(shipped_weights(type(model).shipped_weights))
     pred = model.predict(np.full((64, 64, 3), 0.5, np.float32))
     assert pred.depth.shape == (64, 64) and np.isfinite(pred.depth).all()
 

@@ -311,9 +311,9 @@ def test_a_factory_that_raises_names_the_model(failing_plugins, monkeypatch):
         assert result.exit_code == 2
         assert result.output == f"hazebench: error: model {name!r} could not be built: {cause}\n"
     # hazebench's own error that names the model already is not prefixed a second time
-    from hazebench import inference
+    from hazebench.baselines.joint.model import JointModel
 
-    monkeypatch.setattr(inference, "SHIPPED_WEIGHTS", {})
+    monkeypatch.setattr(JointModel, "shipped_weights", None)
     with pytest.raises(ModelError, match=r"^model 'joint' needs --weights"):
         load_model("joint")
 

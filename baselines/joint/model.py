@@ -94,9 +94,12 @@ class JointModel(Model):
     name = "joint"
     outputs = ("dehazed", "transmission", "airlight", "depth")
     task = JointTask
+    shipped_weights = "joint-small-rooms.pt"
+    demo_tuples = 8  # about 0.3 s a tuple at 512 x 512 on one core
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "joint", device)  # no weights: the shipped ones
+        # no weights: the shipped ones
+        self.device, state = load_for_inference(weights, "joint", device, shipped=self.shipped_weights)
         if weights is None:
             self.weights_path = weights = state["path"]  # recorded with results as if passed with --weights
         try:
