@@ -45,10 +45,13 @@ class AODNet(nn.Module):
 
 
 class AODNetTask:
-    """AOD-Net on the training loop's default schedule (Lee et al.'s, as in their comparison)."""
+    """AOD-Net (Li et al. 2017): MSE between its output and the clear image.
+
+    It trains on the training loop's default schedule (Lee et al.'s, as in their comparison)."""
 
     name = "aodnet"
     schedule: dict[str, Any] = {}
+    term_labels = {"dehaze": "J"}
 
     def build(self) -> AODNet:
         return AODNet()

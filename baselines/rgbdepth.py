@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from hazebench.contract import TaskOption
 from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
 from hazebench.models import Model, ModelError, Prediction
 
@@ -161,8 +162,20 @@ def load_resnet_weights(encoder: ResNetEncoder, state_dict: dict) -> list[str]:
 
 
 class RGBDepthTask:
+    """Ma and Karaman's RGB-only depth regressor, on the hazy images (L1 on measured depth).
+
+    Their schedule by default (SGD, lr 0.01 / 10 every 5 epochs, batch 8, 15 epochs)."""
+
     name = "rgbdepth"
     schedule = MA_KARAMAN
+    options = (
+        TaskOption("encoder", "resnet50", choices=tuple(_LAYOUTS)),
+        TaskOption("decoder", "upproj", choices=("upproj", "deconv3")),
+        TaskOption("encoder_weights", None, "torchvision resnet50 / resnet18 weights (.pth) for ImageNet "
+                   "initialisation.", path=True),
+    )
+    size_multiple = 32  # the ResNet encoder's stride
+    term_labels = {"depth_l1": "L1"}
 
     def __init__(self, encoder: str = "resnet50", decoder: str = "upproj", encoder_weights: str | None = None):
         self.encoder, self.decoder, self.encoder_weights = encoder, decoder, encoder_weights

@@ -932,36 +932,92 @@ def dehaze(photos, model_spec, weights, out, max_side, sets) -> None:
 # -- train ----------------------------------------------------------------------------------
 
 
-@main.group(cls=_Group)
+class _TrainGroup(_Group):
+    """``hazebench train NAME`` for every registered model that declares a training task: its
+    command is made from the task's declared facts (``hazebench.train.Task``) when asked for,
+    so the CLI names no network, and torch is imported then and not for the rest of the CLI."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        from hazebench.models import trainable_models
+
+        return sorted({*trainable_models(), *super().list_commands(ctx)})
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The commands, and the networks that cannot be loaded here with why (no torch, say)."""
+        from hazebench.models import trainable_models
+
+        rows = [(n, c.get_short_help_str(formatter.width - 14)) for n, c in sorted(self.commands.items())]
+        for name, why in trainable_models().items():
+            if why:
+                rows.append((name, "(cannot load here: " + why.split("failed to load: ")[-1] + ")"))
+            else:
+                rows.append((name, self.get_command(ctx, name).get_short_help_str(formatter.width - 14)))
+        with formatter.section("Commands"):
+            formatter.write_dl(sorted(rows))
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        own = super().get_command(ctx, name)
+        if own is not None:
+            return own
+        from hazebench.models import ModelError, registered_models, registered_task
+
+        if name not in registered_models():
+            return None
+        try:
+            task = registered_task(name)  # first: without torch it says what to install
+        except ModelError as exc:
+            raise click.UsageError(str(exc)) from None
+        return _train_command(name, task)
+
+
+@main.group(cls=_TrainGroup)
 def train() -> None:
     """Train hazebench's networks (needs the nets extra: torch)."""
 
 
-class _TrainCommand(click.Command):
-    """``hazebench train NAME``: the options of the one training loop, defaulting to the
-    schedule that registered model NAME's training task declares (``TrainConfig.for_task``).
-    They are made when the command is first parsed or its help shown, so that torch is
-    imported then and not for the rest of the CLI."""
+def _train_command(name: str, task_cls) -> click.Command:
+    """``hazebench train NAME``: the training loop's options, defaulting to the schedule the
+    task declares (``TrainConfig.for_task``), then the task's own options and, where it
+    declares a paper preset, ``--paper``."""
+    from hazebench.train import TrainConfig, task_from_options
 
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self._loop_options: list[click.Option] | None = None
+    own = [_task_option(o) for o in getattr(task_cls, "options", ())]
+    params = _train_options(TrainConfig.for_task(task_cls)) + own
+    if hasattr(task_cls, "paper_preset"):
+        params.append(click.Option(["--paper", "paper_preset"], is_flag=True, help=getattr(task_cls, "paper_help", "")))
 
-    def get_params(self, ctx: click.Context) -> list[click.Parameter]:
-        if self._loop_options is None:
-            task = _task(self.name)  # first: without torch it says what to install
-            from hazebench.train import TrainConfig
+    def run(paper_preset: bool = False, **values) -> None:
+        ctx = click.get_current_context()
+        task_values = {p.name: values.pop(p.name) for p in own}
+        if paper_preset:
+            given = {k: v for k, v in ctx.params.items() if k != "paper_preset"
+                     and ctx.get_parameter_source(k) == click.core.ParameterSource.COMMANDLINE}
+            try:
+                values.update(task_cls.paper_preset(given, values["data"]))
+            except ValueError as exc:
+                raise click.UsageError(str(exc)) from None
+        multiple = getattr(task_cls, "size_multiple", 1)
+        if any(v % multiple for v in values["size"]):
+            raise click.UsageError(f"--size must be multiples of {multiple}, got {' '.join(map(str, values['size']))}")
+        _run_training(task_from_options(task_cls, task_values), **values)
 
-            self._loop_options = _train_options(TrainConfig.for_task(task))
-            self.params[:0] = self._loop_options
-        return super().get_params(ctx)
+    doc = " ".join((task_cls.__doc__ or f"Train {name}.").split("\n\n")[0].split())
+    return click.Command(name, params=params, callback=run, help=doc, short_help=doc.rstrip("."))
 
 
-def _task(name: str):
-    """The training task class registered model ``name`` declares."""
-    from hazebench.models import registered_task
-
-    return registered_task(name)
+def _task_option(option) -> click.Option:
+    """A task's declared option (``hazebench.train.TaskOption``) as a click option."""
+    flag = "--" + option.name.replace("_", "-")
+    if option.flag:
+        return click.Option([flag], is_flag=True, help=option.help)
+    if option.choices:
+        kind = click.Choice(list(option.choices))
+    elif option.path:
+        kind = click.Path(dir_okay=False, path_type=str)
+    else:
+        kind = str
+    return click.Option([flag], type=kind, default=option.default, show_default=option.default is not None,
+                        metavar=option.metavar, help=option.help)
 
 
 def _train_options(cfg) -> list[click.Option]:
@@ -1010,8 +1066,7 @@ def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> N
     cfg = TrainConfig(size=tuple(size), augment=not no_augment, **schedule)
     epochs = cfg.epochs
     bars: dict[str, Progress] = {}
-    short = {"dehaze_recon": "Jr", "dehaze_direct": "Jd", "rehaze": "I", "airlight": "A", "transmission": "t",
-             "depth": "D", "consistency": "C", "dehaze": "J", "depth_l1": "L1"}
+    short = dict(getattr(task, "term_labels", None) or {})  # the task's own labels of its loss terms
 
     def on_step(epoch, step, n, terms):
         bar = bars.setdefault("current", Progress("epoch", "steps"))
@@ -1043,89 +1098,6 @@ def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> N
             click.echo(f"stopped after epoch {len(state['history'])} of {cfg.epochs}: {cfg.patience} epochs without "
                        f"a better {cfg.select}")
         click.echo(f"done: {out}/best.pt ({selection_rule(cfg)}), {out}/last.pt, {out}/log.csv")
-
-
-DENSENET201_FILE = "densenet201-c1103571.pth"  # torchvision's ImageNet DenseNet-201 weights
-# what --paper fixes (Sec. IV-A): the training loop's defaults are the paper's schedule
-_PAPER_FIXED = {"variant": "paper", "val_fraction": 0.0, "epochs": 100, "limit": None, "no_augment": False,
-                "online": False, "loss_weights": None, "no_depth_decoder": False, "airlight_channels": "1",
-                "rehaze_from": "clear", "depth_term": "metres"}
-
-
-@train.command("joint", cls=_TrainCommand)
-@click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
-              help="paper: the published sizes; small: trains on 2 CPU cores in minutes.")
-@click.option("--loss-weights", metavar="TERM=W,...", help="e.g. consistency=0 (Table III's ablation).")
-@click.option("--no-depth-decoder", is_flag=True, help="Table III's ablation without decoder D.")
-@click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
-              help=f"torchvision densenet201 weights ({DENSENET201_FILE}) for ImageNet initialisation.")
-@click.option("--airlight-channels", type=click.Choice(["1", "3"]), default="1", show_default=True,
-              help="1: one grey airlight, as the paper's alpha; 3: one per channel (tinted haze).")
-@click.option("--rehaze-from", type=click.Choice(["clear", "direct"]), default="clear", show_default=True,
-              help="The J of the rehazing loss: the ground truth (the paper: 'the original image') or J_direct.")
-@_DEPTH_TERM
-@click.option("--paper", "paper_preset", is_flag=True,
-              help="Exactly Sec. IV-A: the paper's network from ImageNet weights (--encoder-weights required), all "
-                   "1000 lee2020 training frames (no validation hold-out), 100 epochs, the paper's schedule, size "
-                   "and augmentation.")
-def train_joint(variant, loss_weights, no_depth_decoder, encoder_weights, airlight_channels, rehaze_from,
-                depth_term, paper_preset, **common) -> None:
-    """The joint dehazing + depth network of Lee et al. 2020 (paper defaults)."""
-    from hazebench.baselines.joint.model import loss_weights_from
-
-    if paper_preset:
-        _check_paper_preset(click.get_current_context(), encoder_weights, common["data"])
-        common.update(val_fraction=0.0, epochs=100, limit=None, no_augment=False)
-    size = common["size"]
-    if size[0] % 32 or size[1] % 32:
-        raise click.UsageError(f"--size must be multiples of 32, got {size[0]} {size[1]}")
-    task = _task("joint")(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder,
-                          airlight_channels=int(airlight_channels), rehaze_from=rehaze_from, depth_term=depth_term)
-    _run_training(task, **common)
-
-
-def _check_paper_preset(ctx: click.Context, encoder_weights: str | None, data: str) -> None:
-    """--paper means Sec. IV-A exactly: refuse whatever would make it something else."""
-    from hazebench.dataset import open_dataset
-    from hazebench.train import TrainConfig
-
-    defaults = TrainConfig()
-    fixed = {**_PAPER_FIXED, **{k: getattr(defaults, k) for k in
-                                ("batch_size", "lr", "weight_decay", "lr_step", "lr_gamma", "optimizer", "seed")},
-             "size": defaults.size}
-    def given(name):  # set on the command line to something other than the paper's value
-        value = ctx.params.get(name)
-        value = tuple(value) if isinstance(value, list | tuple) else value
-        return ctx.get_parameter_source(name) == click.core.ParameterSource.COMMANDLINE and value != fixed[name]
-
-    changed = [name for name in fixed if given(name)]
-    if changed:
-        raise click.UsageError(f"--paper fixes {', '.join('--' + c.replace('_', '-') for c in changed)} to the paper's "
-                               "values: leave them out, or drop --paper")
-    if encoder_weights is None:
-        raise click.UsageError(f"--paper starts from ImageNet weights: pass --encoder-weights {DENSENET201_FILE} "
-                               f"(torchvision's DenseNet-201, https://download.pytorch.org/models/{DENSENET201_FILE})")
-    protocol = open_dataset(data).protocol
-    if protocol.name != "lee2020":
-        raise click.UsageError(f"--paper trains on the lee2020 protocol's 1000 training frames; {data} was made with "
-                               f"{protocol.name!r} (hazebench generate --protocol lee2020 --nyu FILE)")
-
-
-@train.command("aodnet", cls=_TrainCommand)
-def train_aodnet(**common) -> None:
-    """AOD-Net (Li et al. 2017): MSE between its output and the clear image."""
-    _run_training(_task("aodnet")(), **common)
-
-
-@train.command("rgbdepth", cls=_TrainCommand)
-@click.option("--encoder", type=click.Choice(["resnet50", "resnet18"]), default="resnet50", show_default=True)
-@click.option("--decoder", type=click.Choice(["upproj", "deconv3"]), default="upproj", show_default=True)
-@click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
-              help="torchvision resnet50 / resnet18 weights (.pth) for ImageNet initialisation.")
-def train_rgbdepth(encoder, decoder, encoder_weights, **common) -> None:
-    """Ma and Karaman's RGB-only depth regressor, on the hazy images (L1 on measured depth);
-    their schedule by default (SGD, lr 0.01 / 10 every 5 epochs, batch 8, 15 epochs)."""
-    _run_training(_task("rgbdepth")(encoder, decoder, encoder_weights), **common)
 
 
 @train.command("export")

@@ -5,7 +5,8 @@ A model is any object with a ``name`` and a ``predict(hazy) -> Prediction`` meth
 :class:`Model` for the defaults, or don't): it receives an H x W x 3 float32 RGB image in
 [0, 1] and returns a :class:`Prediction` whose fields are all optional.
 :func:`check_prediction` is the one reading of that contract, used by the harness, the
-training loop's validation, pipelines, pictures and ``hazebench dehaze`` alike. This module
+training loop's validation, pipelines, pictures and ``hazebench dehaze`` alike. A trainable
+model's task declares its own options as :class:`TaskOption` records. This module
 sits below the registry (:mod:`hazebench.models`) and the scorer (:mod:`hazebench.scoring`)
 and imports neither.
 """
@@ -15,10 +16,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-__all__ = ["OUTPUTS", "ModelError", "Prediction", "Model", "model_outputs", "PredictionError", "check_prediction"]
+__all__ = ["OUTPUTS", "ModelError", "Prediction", "Model", "model_outputs", "PredictionError", "check_prediction",
+           "TaskOption"]
 
 OUTPUTS = ("dehazed", "transmission", "airlight", "depth")
 
@@ -151,3 +154,18 @@ def check_prediction(model_name: str, tuple_id: str, pred, size: tuple[int, int]
             or pred.airlight is not None or pred.disparity is not None):
         raise PredictionError(f"model {model_name!r}, tuple {tuple_id}: the prediction is empty")
     return out
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskOption:
+    """One of a training task's own options, as ``hazebench train NAME`` shows it
+    (``--name-with-dashes``): ``choices``, a fixed list of texts; ``flag``, an on/off switch;
+    ``path``, a file that must exist; otherwise text (``metavar`` shown for it)."""
+
+    name: str
+    default: Any = None
+    help: str = ""
+    choices: tuple[str, ...] | None = None
+    flag: bool = False
+    path: bool = False
+    metavar: str | None = None

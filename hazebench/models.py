@@ -43,6 +43,7 @@ __all__ = [
     "model_outputs",
     "describe_registered",
     "registered_task",
+    "trainable_models",
     "PipelineModel",
     "pipeline_parameters",
 ]
@@ -286,6 +287,20 @@ def describe_registered() -> list[dict[str, Any]]:
         rows.append({"name": name, "target": ep.value, "outputs": outputs, "depth_scale_free": scale_free,
                      "needs_weights": needs_weights, "demo_tuples": demo_tuples, "error": error})
     return rows
+
+
+def trainable_models() -> dict[str, str | None]:
+    """The registered models that may be trained (``hazebench train NAME``): those that load
+    and declare a training task (None), and those that do not load here, with why (without
+    torch, say: whether they declare a task cannot be known until they load)."""
+    names: dict[str, str | None] = {}
+    for name in sorted(registered_models()):
+        try:
+            if getattr(_target(name), "task", None) is not None:
+                names[name] = None
+        except ModelError as exc:
+            names[name] = str(exc)
+    return names
 
 
 def registered_task(name: str):

@@ -30,10 +30,12 @@ import torch.nn.functional as F
 
 from hazebench import _io
 from hazebench._torch_data import batch as batch_of
+from hazebench.contract import TaskOption
 from hazebench.dataset import open_dataset
 from hazebench.inference import CHECKPOINT_FORMAT, load_checkpoint, resolve_device
 
-__all__ = ["TrainConfig", "Task", "train", "load_checkpoint", "augment_batch", "CHECKPOINT_FORMAT"]
+__all__ = ["TrainConfig", "Task", "TaskOption", "task_from_options", "train", "load_checkpoint", "augment_batch",
+           "CHECKPOINT_FORMAT"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,9 +143,19 @@ def best_epoch(log, select: str) -> int:
 
 
 class Task(Protocol):
-    """What :func:`train` needs to know about a network. A task may also declare
-    ``schedule``, a mapping of :class:`TrainConfig` fields to the values its paper trains with
-    (see :meth:`TrainConfig.for_task`)."""
+    """What :func:`train` needs to know about a network. A task may also declare, as class
+    attributes, the facts ``hazebench train NAME`` reads (the CLI knows no network by name):
+
+    - ``schedule``: :class:`TrainConfig` fields and the values its paper trains with
+      (:meth:`TrainConfig.for_task`);
+    - ``options``: its own options (:class:`TaskOption`), and ``from_options(**values)``, a
+      classmethod that builds the task from them (without it, the class is called with them);
+    - ``size_multiple``: training sizes must be multiples of it (an encoder's stride);
+    - ``term_labels``: short labels of its loss terms, for the progress line;
+    - ``paper_preset(given, data)``: a classmethod for ``--paper``, that refuses (ValueError)
+      what would make the run other than the paper's (``given``: the options set on the command
+      line, by name) and returns the training-loop options it fixes.
+    """
 
     name: str
 
@@ -441,6 +453,12 @@ def stopped_early(history: list[dict[str, Any]], cfg: TrainConfig) -> bool:
         if _better(cfg.select, value, best):
             best, best_at = value, i
     return len(values) - 1 - best_at >= cfg.patience
+
+
+def task_from_options(task_cls, values: dict[str, Any]):
+    """Task class ``task_cls`` built from the values of its declared ``options``."""
+    make = getattr(task_cls, "from_options", None)
+    return make(**values) if make is not None else task_cls(**values)
 
 
 def export_weights(src: str | os.PathLike, dest: str | os.PathLike, *, note: str = "") -> dict[str, Any]:

@@ -194,7 +194,7 @@ def test_train_cli_defaults_are_the_tasks_schedule(name):
     from hazebench.cli import train
     from hazebench.train import TrainConfig
 
-    cmd = train.commands[name]
+    cmd = train.get_command(click.Context(train), name)  # made from the task's declared facts
     ctx = click.Context(cmd)
     defaults = {p.name: p.get_default(ctx) for p in cmd.get_params(ctx) if isinstance(p, click.Option)}
     cfg = TrainConfig.for_task(registered_task(name))

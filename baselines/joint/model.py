@@ -16,23 +16,82 @@ import torch
 
 from hazebench.baselines.joint.losses import DEPTH_TERMS, REHAZE_FROM, LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
+from hazebench.contract import TaskOption
 from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
 from hazebench.models import Model, ModelError, Prediction
 
-__all__ = ["JointTask", "JointModel", "VARIANTS"]
+__all__ = ["JointTask", "JointModel", "VARIANTS", "DENSENET201_FILE"]
 
 VARIANTS = {"paper": PAPER, "small": SMALL}
+DENSENET201_FILE = "densenet201-c1103571.pth"  # torchvision's ImageNet DenseNet-201 weights
+
+# what --paper fixes in the training loop (Sec. IV-A; its other defaults are the paper's schedule)
+_PAPER_LOOP = {"val_fraction": 0.0, "epochs": 100, "limit": None, "no_augment": False, "online": False}
 
 # LossWeights is a frozen dataclass, so one shared default instance is safe
 _DEFAULT_LOSS_WEIGHTS = LossWeights()
 
 
 class JointTask:
-    """What the training loop needs to know about the joint network; it trains on the loop's
+    """The joint dehazing + depth network of Lee et al. 2020 (paper defaults).
+
+    What the training loop needs to know about the joint network; it trains on the loop's
     default schedule, which is this paper's (:class:`hazebench.train.TrainConfig`)."""
 
     name = "joint"
     schedule: dict[str, Any] = {}
+    options = (
+        TaskOption("variant", "paper", "paper: the published sizes; small: trains on 2 CPU cores in minutes.",
+                   choices=tuple(VARIANTS)),
+        TaskOption("loss_weights", None, "e.g. consistency=0 (Table III's ablation).", metavar="TERM=W,..."),
+        TaskOption("no_depth_decoder", False, "Table III's ablation without decoder D.", flag=True),
+        TaskOption("encoder_weights", None, f"torchvision densenet201 weights ({DENSENET201_FILE}) for ImageNet "
+                   "initialisation.", path=True),
+        TaskOption("airlight_channels", "1", "1: one grey airlight, as the paper's alpha; 3: one per channel "
+                   "(tinted haze).", choices=("1", "3")),
+        TaskOption("rehaze_from", "clear", "The J of the rehazing loss: the ground truth (the paper: 'the original "
+                   "image') or J_direct.", choices=REHAZE_FROM),
+        TaskOption("depth_term", "metres", "The depth loss: metres^2 (the paper's) or each image's depth over its "
+                   "deepest pixel (commensurate with the image terms).", choices=DEPTH_TERMS),
+    )
+    size_multiple = 32  # the DenseNet encoder's stride
+    term_labels = {"dehaze_recon": "Jr", "dehaze_direct": "Jd", "rehaze": "I", "airlight": "A", "transmission": "t",
+                   "depth": "D", "consistency": "C"}
+    paper_help = ("Exactly Sec. IV-A: the paper's network from ImageNet weights (--encoder-weights required), all "
+                  "1000 lee2020 training frames (no validation hold-out), 100 epochs, the paper's schedule, size and "
+                  "augmentation.")
+
+    @classmethod
+    def from_options(cls, *, variant, loss_weights, no_depth_decoder, encoder_weights, airlight_channels,
+                     rehaze_from, depth_term) -> JointTask:
+        return cls(variant, loss_weights_from(loss_weights), encoder_weights, depth_decoder=not no_depth_decoder,
+                   airlight_channels=int(airlight_channels), rehaze_from=rehaze_from, depth_term=depth_term)
+
+    @classmethod
+    def paper_preset(cls, given: dict[str, Any], data) -> dict[str, Any]:
+        """``--paper``: Sec. IV-A exactly. Refuses options set to other values than the paper's
+        (``given``, by option name), a start without ImageNet weights and data of another
+        protocol than lee2020; returns the loop options it fixes."""
+        from hazebench.dataset import open_dataset
+        from hazebench.train import TrainConfig
+
+        fixed = {**{o.name: o.default for o in cls.options if o.name != "encoder_weights"}, **_PAPER_LOOP,
+                 **{k: v for k, v in TrainConfig().as_dict().items()
+                    if k in ("batch_size", "lr", "weight_decay", "lr_step", "lr_gamma", "optimizer", "seed")},
+                 "size": tuple(TrainConfig().size)}
+        changed = [k for k in fixed if k in given
+                   and (tuple(given[k]) if isinstance(given[k], list | tuple) else given[k]) != fixed[k]]
+        if changed:
+            raise ValueError(f"--paper fixes {', '.join('--' + c.replace('_', '-') for c in changed)} to the paper's "
+                             "values: leave them out, or drop --paper")
+        if given.get("encoder_weights") is None:
+            raise ValueError(f"--paper starts from ImageNet weights: pass --encoder-weights {DENSENET201_FILE} "
+                             f"(torchvision's DenseNet-201, https://download.pytorch.org/models/{DENSENET201_FILE})")
+        protocol = open_dataset(data).protocol
+        if protocol.name != "lee2020":
+            raise ValueError(f"--paper trains on the lee2020 protocol's 1000 training frames; {data} was made with "
+                             f"{protocol.name!r} (hazebench generate --protocol lee2020 --nyu FILE)")
+        return dict(_PAPER_LOOP)
 
     def __init__(self, variant: str = "paper", weights: LossWeights = _DEFAULT_LOSS_WEIGHTS,
                  encoder_weights: str | None = None, depth_decoder: bool = True, *, airlight_channels: int = 1,
