@@ -8,10 +8,12 @@ Ctrl-C exits with 130 after cleaning up.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import click
@@ -36,6 +38,19 @@ class _Group(click.Group):
                 raise
             click.echo(f"hazebench: error: {exc}", err=True)
             sys.exit(2)
+
+
+@contextlib.contextmanager
+def _interruptible(says: str | Callable[[], str], *bars):
+    """Ctrl-C inside: close the progress ``bars``, say what was kept and how to go on (``says``,
+    or what it returns when called then), and exit with 130, the shell's code for it."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        for bar in bars:
+            bar.close()
+        click.echo(f"hazebench: interrupted; {says() if callable(says) else says}", err=True)
+        sys.exit(130)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -197,16 +212,11 @@ def generate(protocol_name, source_kind, nyu, folder, depth_scale, depth_suffix,
     splits = [s.strip() for s in split_names.split(",") if s.strip()] if split_names else None
 
     bar = Progress(f"generate {protocol.name}" + (f" (job {job})" if job else ""), "tuples")
-    try:
+    with _interruptible(f"complete shards are kept in {out}: run the same command with --resume to continue", bar):
         summary = run_generate(
             protocol, source, out, splits=splits, workers=workers, fmt=fmt, resume=resume, limit=limit,
             skip_bad=skip_bad, frames_per_shard=frames_per_shard, on_progress=bar.update, shard=job,
         )
-    except KeyboardInterrupt:
-        bar.close()
-        click.echo(f"hazebench: interrupted; complete shards are kept in {out}: run the same command with "
-                   "--resume to continue", err=True)
-        sys.exit(130)
     bar.close()
     if summary.job:
         click.echo(f"job {summary.job}: {'had made' if summary.already_complete else 'made'} {summary.tuples} tuples "
@@ -270,11 +280,9 @@ def fetch_nyu(out_dir: str, labeled_url: str | None, splits_url: str | None) -> 
         bars[name].update(done // 1_000_000, total // 1_000_000)
 
     try:
-        files = fetch.fetch_nyu(out_dir, labeled_url=labeled_url, splits_url=splits_url, on_progress=progress,
-                                on_notice=lambda line: click.echo(f"hazebench: {line}", err=True))
-    except KeyboardInterrupt:
-        click.echo("hazebench: interrupted; run the same command again to resume", err=True)
-        sys.exit(130)
+        with _interruptible("run the same command again to resume"):
+            files = fetch.fetch_nyu(out_dir, labeled_url=labeled_url, splits_url=splits_url, on_progress=progress,
+                                    on_notice=lambda line: click.echo(f"hazebench: {line}", err=True))
     finally:
         if bars:
             bars[next(reversed(bars))].close()
@@ -386,14 +394,10 @@ def evaluate(model_spec, data, layout, set_name, split, weights, limit, out, lea
     params = parse_model_params(model_spec, sets)
     depth = DepthOptions(align=depth_align, crop=depth_crop, cap=depth_cap)
     bar = Progress(f"evaluate {model_spec}" + (f" (job {job})" if job else ""), "tuples")
-    try:
+    with _interruptible("nothing was written", bar):
         result = run_evaluate(model_spec, data, split=split, weights=weights, limit=limit, out=out, flavour=flavour,
                               batch_size=batch_size, on_progress=bar.update, params=params, shard=job,
                               layout=layout, set_name=set_name, depth=depth)
-    except KeyboardInterrupt:
-        bar.close()
-        click.echo("hazebench: interrupted; nothing was written", err=True)
-        sys.exit(130)
     bar.close()
     if job:
         part = result.record["job"]
@@ -480,13 +484,9 @@ def compare_flavours(model_spec, data, layout, split, weights, limit, sets, batc
 
     params = parse_model_params(model_spec, sets)
     bar = Progress(f"compare-flavours {model_spec}", "tuples")
-    try:
+    with _interruptible("nothing was written", bar):
         cmp = run_compare(model_spec, data, flavours=list(flavours) or None, split=split, weights=weights,
                           limit=limit, params=params, batch_size=batch_size, layout=layout, on_progress=bar.update)
-    except KeyboardInterrupt:
-        bar.close()
-        click.echo("hazebench: interrupted; nothing was written", err=True)
-        sys.exit(130)
     bar.close()
     rec = cmp.record
     if not cmp.metrics:
@@ -791,12 +791,9 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
 
     bar = Progress(f"realism {source_kind}", "frames")
     try:
-        report = realism_report(SourceFrames(source, indices), reference, protocol, draws=draws,
-                                on_progress=bar.update)
-    except KeyboardInterrupt:
-        bar.close()
-        click.echo("hazebench: interrupted; nothing was written", err=True)
-        sys.exit(130)
+        with _interruptible("nothing was written", bar):
+            report = realism_report(SourceFrames(source, indices), reference, protocol, draws=draws,
+                                    on_progress=bar.update)
     finally:
         source.close()
     bar.close()
@@ -886,15 +883,12 @@ def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weigh
             raise click.UsageError("--paper trains the paper's network: leave out --variant small")
         variant = "paper"
         overrides.setdefault("size", (512, 512))
-    try:
+    with _interruptible("run the same command again to continue"):
         run_experiment(name, data, out, train_overrides=overrides, seeds=seeds,
                        real_frames=None if no_real_frames else "",
                        options={"variant": variant, "encoder_weights": encoder_weights, "depth_term": depth_term,
                                 "rgbdepth_encoder_weights": rgbdepth_encoder_weights},
                        on_message=click.echo)
-    except KeyboardInterrupt:
-        click.echo("hazebench: interrupted; run the same command again to continue", err=True)
-        sys.exit(130)
 
 
 # -- dehaze ---------------------------------------------------------------------------------
@@ -1084,15 +1078,13 @@ def _run_training(task, *, data, out, no_augment, resume, size, **schedule) -> N
         click.echo(f"epoch {row['epoch']}/{epochs}: total {row['total']:.4f} (val {row['val_total']:.4f}); {terms}; "
                    f"{row['seconds']:.1f} s")
 
-    try:
-        state = run_train(task, data, out, cfg, resume=resume, on_step=on_step, on_epoch=on_epoch)
-    except KeyboardInterrupt:
+    def kept() -> str:
         if (Path(out) / "last.pt").exists():
-            click.echo(f"hazebench: interrupted; the last complete epoch is in {out}/last.pt: --resume continues",
-                       err=True)
-        else:
-            click.echo("hazebench: interrupted before the first epoch ended; nothing was saved", err=True)
-        sys.exit(130)
+            return f"the last complete epoch is in {out}/last.pt: --resume continues"
+        return "the first epoch had not ended: nothing was saved"
+
+    with _interruptible(kept):
+        state = run_train(task, data, out, cfg, resume=resume, on_step=on_step, on_epoch=on_epoch)
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, the one process that writes says so
         if stopped_early(state["history"], cfg) and len(state["history"]) < cfg.epochs:
             click.echo(f"stopped after epoch {len(state['history'])} of {cfg.epochs}: {cfg.patience} epochs without "

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from click.testing import CliRunner
 
 import hazebench
@@ -141,3 +142,23 @@ def test_the_cli_starts_without_opencv_or_hdf5():
             "heavy = {'cv2', 'h5py', 'deflate', 'torch', 'pandas'} & {m.split('.')[0] for m in sys.modules}\n"
             "assert not heavy, heavy\n")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_ctrl_c_in_any_command_closes_its_bars_says_what_was_kept_and_exits_130(capsys):
+    """One handler for every long command (generate, fetch, evaluate, compare, realism,
+    experiment, train): the message may depend on what exists when Ctrl-C comes."""
+    from hazebench.cli import _interruptible
+
+    class Bar:
+        closed = 0
+
+        def close(self):
+            Bar.closed += 1
+
+    with pytest.raises(SystemExit) as stop, _interruptible(lambda: "shards are kept", Bar(), Bar()):
+        raise KeyboardInterrupt
+    assert stop.value.code == 130 and Bar.closed == 2
+    assert capsys.readouterr().err == "hazebench: interrupted; shards are kept\n"
+    with _interruptible("not reached", Bar()):
+        pass
+    assert Bar.closed == 2  # on the normal path the command closes its bars itself
