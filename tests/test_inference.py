@@ -4,8 +4,6 @@ the models the demo picks (needs_weights)."""
 from __future__ import annotations
 
 import importlib.metadata
-import subprocess
-import sys
 
 import cv2
 import numpy as np
@@ -130,18 +128,6 @@ def test_load_for_inference_errors(tmp_path):
 
 
 @pytest.mark.slow
-def test_models_do_not_import_the_training_loop():
-    pytest.importorskip("torch")
-    code = (
-        "import sys\n"
-        "from hazebench.models import load_model\n"
-        "import hazebench.baselines.joint.model, hazebench.baselines.rgbdepth\n"
-        "load_model('aodnet')\n"
-        "assert 'hazebench.train' not in sys.modules, sorted(m for m in sys.modules if m.startswith('hazebench'))\n"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)
-
-
 def test_a_batch_is_the_torch_split_items_stacked(tmp_path):
     torch = pytest.importorskip("torch")
     from hazebench import open_dataset
@@ -203,23 +189,6 @@ def test_train_cli_defaults_are_the_tasks_schedule(name):
         assert defaults[field] == getattr(cfg, field), field
     assert defaults["no_augment"] is (not cfg.augment)
     assert len(cmd.get_params(ctx)) == len(defaults)  # the loop's options are added once
-
-
-def test_train_help_and_the_rest_of_the_cli_need_no_torch():
-    code = (
-        "import sys; sys.modules['torch'] = None\n"
-        "from click.testing import CliRunner\n"
-        "from hazebench.cli import main\n"
-        "r = CliRunner().invoke(main, ['train', '--help'])\n"
-        "assert r.exit_code == 0 and 'rgbdepth' in r.output, r.output\n"
-        "r = CliRunner().invoke(main, ['train', 'rgbdepth', '--help'])\n"
-        "assert r.exit_code == 2 and \"needs torch: pip install 'hazebench[nets]'\" in r.output, r.output\n"
-        "assert 'Traceback' not in r.output\n"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)
-
-
-# -- what the demo runs --------------------------------------------------------------------------
 
 
 def test_registered_networks_say_whether_they_need_weights():

@@ -34,31 +34,47 @@ def test_console_script_is_installed():
     assert hazebench.__version__ in out.stdout
 
 
-def test_core_and_cli_import_without_torch():
-    """With torch made unimportable, the core and the CLI still import and work."""
-    code = (
+# What each way in imports, each in a fresh interpreter (issue 25, part 6: one test for what were
+# five): the CLI alone loads no OpenCV, h5py, ISA-L, torch or pandas (they tripled its start-up
+# when imported for two lists); without torch the core and the CLI work and the networks say what
+# to install; the models import no training loop.
+_IMPORT_COSTS = {
+    "the CLI starts light": (
+        "import sys, hazebench.cli\n"
+        "heavy = {'cv2', 'h5py', 'deflate', 'torch', 'pandas'} & {m.split('.')[0] for m in sys.modules}\n"
+        "assert not heavy, heavy\n"),
+    "no torch": (
         "import sys; sys.modules['torch'] = None\n"
         "import numpy as np\n"
-        "import hazebench.metrics, hazebench.physics, hazebench.cli\n"
-        "x = np.random.default_rng(0).random((32, 32))\n"
-        "assert hazebench.metrics.ssim(x, x, data_range=1.0) == 1.0\n"
-        "assert 'torch' not in {m.split('.')[0] for m in sys.modules if sys.modules[m] is not None}\n"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)
-
-
-def test_models_list_without_torch_says_what_to_install():
-    """The torch models are listed, with the install that enables them, when torch is absent."""
-    code = (
-        "import sys; sys.modules['torch'] = None\n"
+        "import hazebench.metrics, hazebench.physics\n"
         "from click.testing import CliRunner\n"
         "from hazebench.cli import main\n"
+        "x = np.random.default_rng(0).random((32, 32))\n"
+        "assert hazebench.metrics.ssim(x, x, data_range=1.0) == 1.0\n"
         "out = CliRunner().invoke(main, ['models', 'list']).output\n"
         "assert 'dcp ' in out and \"needs torch: pip install 'hazebench[nets]'\" in out, out\n"
         "r = CliRunner().invoke(main, ['evaluate', '--model', 'joint', '--data', 'x'])\n"
         "assert r.exit_code == 2, r.output\n"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True)
+        "r = CliRunner().invoke(main, ['train', '--help'])\n"
+        "assert r.exit_code == 0 and 'rgbdepth' in r.output, r.output\n"
+        "r = CliRunner().invoke(main, ['train', 'rgbdepth', '--help'])\n"
+        "assert r.exit_code == 2 and \"needs torch: pip install 'hazebench[nets]'\" in r.output, r.output\n"
+        "assert 'Traceback' not in r.output\n"
+        "assert 'torch' not in {m.split('.')[0] for m in sys.modules if sys.modules[m] is not None}\n"),
+    "the models without the training loop": (
+        "import sys, importlib.util\n"
+        "if importlib.util.find_spec('torch') is None: sys.exit(0)\n"
+        "from hazebench.models import load_model\n"
+        "import hazebench.baselines.joint.model, hazebench.baselines.rgbdepth\n"
+        "load_model('aodnet')\n"
+        "assert 'hazebench.train' not in sys.modules, sorted(m for m in sys.modules if m.startswith('hazebench'))\n"),
+}
+
+
+def test_what_each_way_in_imports():
+    for what, code in _IMPORT_COSTS.items():
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert done.returncode == 0, f"{what}: {done.stderr}"
 
 
 def _copy_checkout(dest):
@@ -133,15 +149,6 @@ def test_citations_point_inside_the_repository():
              for p in (repo / d).rglob("*") if p.suffix in (".py", ".md", ".toml")] + [repo / "README.md"]
     citing = [str(p.relative_to(repo)) for p in files if outside in p.read_text(errors="replace")]
     assert not citing, citing
-
-
-def test_the_cli_starts_without_opencv_or_hdf5():
-    """`hazebench --help` and friends load the CLI only: OpenCV, h5py and ISA-L are imported by
-    the commands that use them (they tripled the CLI's start-up when imported for two lists)."""
-    code = ("import sys, hazebench.cli\n"
-            "heavy = {'cv2', 'h5py', 'deflate', 'torch', 'pandas'} & {m.split('.')[0] for m in sys.modules}\n"
-            "assert not heavy, heavy\n")
-    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_ctrl_c_in_any_command_closes_its_bars_says_what_was_kept_and_exits_130(capsys):
