@@ -4,47 +4,32 @@ The core (``hazebench.physics``, ``hazebench.metrics``) is pure numpy/OpenCV and
 imports torch.
 """
 
-import importlib.abc
-import importlib.util
-import sys
 from pathlib import Path
 
 __version__ = "0.1.0"
 
 
-class _CheckoutFinder(importlib.abc.MetaPathFinder):
-    """``hazebench.protocols`` and ``hazebench.baselines`` from the repository this package
-    folder is in, in a source checkout.
+def _checkout_path() -> None:
+    """In a source checkout, look for subpackages beside this folder as well.
 
-    Those two live at the repository's top level (``protocols/``, ``baselines/``), and a wheel
-    installs them as subfolders of ``hazebench/``. A checkout on ``sys.path`` has no such
-    subfolders, so without this finder ``import hazebench.baselines`` would fail there, or,
-    with hazebench installed in editable mode from another clone, silently import that
-    clone's baselines and protocols beside this clone's code. Put first on ``sys.meta_path``,
-    it makes both come from beside this ``hazebench/``, always."""
-
-    def __init__(self, folders: dict[str, Path]):
-        self.folders = folders
-
-    def find_spec(self, name, path=None, target=None):
-        folder = self.folders.get(name)
-        if folder is None:
-            return None
-        return importlib.util.spec_from_file_location(name, folder / "__init__.py",
-                                                      submodule_search_locations=[str(folder)])
-
-
-def _install_checkout_finder() -> None:
+    ``hazebench.protocols`` and ``hazebench.baselines`` live at the repository's top level
+    (``protocols/``, ``baselines/``), and a wheel installs them as subfolders of
+    ``hazebench/``. A checkout has no such subfolders, so this package's ``__path__`` (where
+    Python looks for its subpackages) gets the repository's root after this folder: then
+    ``import hazebench.baselines`` finds this checkout's own ``baselines/``, with no import
+    hook, also when hazebench is installed in editable mode from another clone (the installed
+    finder is asked only after the path). Modules of this folder come first; the root's other
+    folders (tests, benchmarks) become importable under ``hazebench.`` too, which nothing does."""
     here = Path(__file__).resolve().parent
-    folders = {f"hazebench.{name}": here.parent / name for name in ("protocols", "baselines")}
-    if (here / "protocols").is_dir() or not all((f / "__init__.py").is_file() for f in folders.values()):
+    root = here.parent
+    if (here / "protocols").is_dir() or not all((root / name / "__init__.py").is_file()
+                                                 for name in ("protocols", "baselines")):
         return  # installed from a wheel: the subpackages are here
-    sys.meta_path[:] = [f for f in sys.meta_path if not isinstance(f, _CheckoutFinder)
-                        and type(f).__name__ != "_CheckoutFinder"]  # a reload's or another copy's
-    sys.meta_path.insert(0, _CheckoutFinder(folders))
+    if str(root) not in __path__:
+        __path__.append(str(root))
 
 
-_install_checkout_finder()
+_checkout_path()
 
 __all__ = ["__version__", "open_dataset"]
 
