@@ -33,7 +33,7 @@ from hazebench.baselines.dcp import dark_channel_prior
 from hazebench.generate import generate
 from hazebench.harness import evaluate
 from hazebench.protocol import load_protocol
-from hazebench.sources import RoomsSource
+from hazebench.sources import open_source
 from hazebench.sources.rooms import render_room
 
 
@@ -111,7 +111,7 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="hazebench-bench-"))
     try:
         proto = load_protocol("rooms")
-        generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), work / "rooms",
+        generate(proto, open_source(proto), work / "rooms",
                  splits=["test"], workers=2)
         t0 = time.perf_counter()
         result = evaluate("dcp", work / "rooms", out=work / "results", limit=args.tuples)

@@ -36,7 +36,7 @@ from hazebench import store
 from hazebench.generate import generate
 from hazebench.haze import draw_parameters
 from hazebench.protocol import load_protocol
-from hazebench.sources import NYUSource
+from hazebench.sources import open_source
 from hazebench.sources.rooms import render_room
 
 N_FRAMES = 1449
@@ -102,7 +102,7 @@ def compare_compressors(protocol, mat: Path, work: Path, frames: int, repeat: in
                 store.deflate = codec
                 out = work / "codec-out"
                 shutil.rmtree(out, ignore_errors=True)
-                run = generate(protocol, NYUSource(mat), out, workers=1, splits=["train"], limit=frames)
+                run = generate(protocol, open_source(protocol, nyu=mat), out, workers=1, splits=["train"], limit=frames)
                 rates[name].append(run.tuples / run.seconds)
     finally:
         store.deflate = ours
@@ -134,13 +134,14 @@ def main() -> None:
 
         out = work / "hazebench-out"
         shutil.rmtree(out, ignore_errors=True)
-        summary = generate(protocol, NYUSource(mat), out, workers=args.workers)
+        summary = generate(protocol, open_source(protocol, nyu=mat), out, workers=args.workers)
         ours_rate = summary.tuples / summary.seconds
 
         frames = list(protocol.splits["train"][: args.baseline_frames])
         one_out = work / "hazebench-1-worker"
         shutil.rmtree(one_out, ignore_errors=True)
-        one = generate(protocol, NYUSource(mat), one_out, workers=1, splits=["train"], limit=args.baseline_frames)
+        one = generate(protocol, open_source(protocol, nyu=mat), one_out, workers=1, splits=["train"],
+                       limit=args.baseline_frames)
         one_rate = one.tuples / one.seconds
         base_out = work / "loop-out"
         shutil.rmtree(base_out, ignore_errors=True)

@@ -23,7 +23,7 @@ from hazebench.dataset import INTERPOLATION, resize_unit
 from hazebench.metrics.image import ssim
 from hazebench.models import load_model
 from hazebench.protocol import load_protocol
-from hazebench.sources.rooms import RoomsSource
+from hazebench.sources import open_source
 
 
 def score(model, frames, protocol, draws) -> float:
@@ -52,7 +52,7 @@ def main() -> None:
     draws = realism.haze_draws(lee, args.draws)
     real = [(f.rgb, f.depth) for f in realism.reference_frames(args.reference) if f.dense]
     rp = load_protocol("rooms")
-    src = RoomsSource(seed=rp.rooms.seed, size=rp.rooms.size)
+    src = open_source(rp)
     rooms = [(f.rgb, f.depth) for f in (src.read(i) for i in rp.frames("test")[: args.rooms])]
 
     names = args.models.split(",")

@@ -19,7 +19,7 @@ import time
 
 from hazebench import realism
 from hazebench.protocol import load_protocol
-from hazebench.sources import RoomsSource
+from hazebench.sources import open_source
 
 
 def main() -> None:
@@ -31,7 +31,7 @@ def main() -> None:
     args = ap.parse_args()
 
     protocol = load_protocol("rooms")
-    source = RoomsSource(seed=protocol.rooms.seed, size=protocol.rooms.size)
+    source = open_source(protocol)
     indices = protocol.frames("test")[: args.frames]
     t0 = time.perf_counter()
     reference = list(realism.reference_frames(args.reference))

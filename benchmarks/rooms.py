@@ -26,7 +26,7 @@ from _timing import median_ms
 from hazebench import realism
 from hazebench.metrics.image import ssim
 from hazebench.protocol import load_protocol
-from hazebench.sources import rooms
+from hazebench.sources import open_source, rooms
 
 
 def main() -> None:
@@ -70,7 +70,7 @@ def main() -> None:
         print(f"\nrealism: skipped, no real frames at {ref} (pass --reference DIR)")
         return
     protocol = load_protocol("rooms")
-    src = rooms.RoomsSource(seed=protocol.rooms.seed, size=protocol.rooms.size)
+    src = open_source(protocol)
     frames = realism.SourceFrames(src, protocol.frames("test")[: args.frames])
     report = realism.realism_report(frames, realism.reference_frames(ref), load_protocol("lee2020"), draws=args.draws)
     print(f"\nrealism: {len(frames)} rooms test frames against the real frames of {ref}, lee2020 haze")

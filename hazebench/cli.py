@@ -126,9 +126,6 @@ def protocols_show(name: str, as_json: bool) -> None:
 
 # -- generate -------------------------------------------------------------------------------
 
-_DEFAULT_PROTOCOL = {"rooms": "rooms", "nyu": "lee2020", "folder": "folder"}
-
-
 def _source_files(f):
     """The options that say where a source's files are (generate and realism share them)."""
     for opt in reversed([
@@ -142,23 +139,6 @@ def _source_files(f):
     ]):
         f = opt(f)
     return f
-
-
-def _open_source(kind: str, protocol, nyu, folder, depth_scale, depth_suffix, pattern):
-    from hazebench.sources import FolderSource, NYUSource, RoomsSource
-
-    if kind == "nyu":
-        if nyu is None:
-            raise click.UsageError("--source nyu needs --nyu PATH "
-                                   "(nyu_depth_v2_labeled.mat; see `hazebench fetch-nyu`)")
-        return NYUSource(nyu)
-    if kind == "folder":
-        if folder is None:
-            raise click.UsageError("--source folder needs --folder DIR")
-        return FolderSource(folder, depth_scale=depth_scale, depth_suffix=depth_suffix, pattern=pattern)
-    if protocol.rooms is None:  # pragma: no cover - the protocol loader guarantees it
-        raise click.UsageError(f"protocol {protocol.name!r} has no [rooms] table")
-    return RoomsSource(seed=protocol.rooms.seed, size=protocol.rooms.size)
 
 
 @main.command()
@@ -195,20 +175,11 @@ def generate(protocol_name, source_kind, nyu, folder, depth_scale, depth_suffix,
     from hazebench.generate import generate as run_generate
     from hazebench.jobs import parse_job
     from hazebench.progress import Progress
-    from hazebench.protocol import load_protocol
+    from hazebench.sources import protocol_and_source
 
     job = parse_job(shard)  # before anything is opened: a bad K/N is one line
-    if source_kind is None:
-        source_kind = "nyu" if nyu else "folder" if folder else None
-    if protocol_name is None:
-        protocol_name = _DEFAULT_PROTOCOL[source_kind or "rooms"]
-    protocol = load_protocol(protocol_name)
-    source_kind = source_kind or protocol.source
-    if source_kind != protocol.source:
-        raise click.UsageError(
-            f"protocol {protocol.name!r} indexes frames of the {protocol.source!r} source, not {source_kind!r}"
-        )
-    source = _open_source(source_kind, protocol, nyu, folder, depth_scale, depth_suffix, pattern)
+    protocol, source = protocol_and_source(protocol_name, source_kind, nyu=nyu, folder=folder,
+                                           depth_scale=depth_scale, depth_suffix=depth_suffix, pattern=pattern)
     splits = [s.strip() for s in split_names.split(",") if s.strip()] if split_names else None
 
     bar = Progress(f"generate {protocol.name}" + (f" (job {job})" if job else ""), "tuples")
@@ -764,7 +735,6 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
 
     from hazebench import _io
     from hazebench.progress import Progress
-    from hazebench.protocol import load_protocol
     from hazebench.realism import (
         SourceFrames,
         default_reference_root,
@@ -775,17 +745,15 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
         write_histograms,
     )
     from hazebench.results import git_commit
+    from hazebench.sources import protocol_and_source
 
-    if source_kind is None:
-        source_kind = "nyu" if nyu else "folder" if folder else "rooms"
-    protocol = load_protocol(protocol_name or _DEFAULT_PROTOCOL[source_kind])
-    if source_kind == "rooms" and protocol.rooms is None:
-        raise click.UsageError(f"protocol {protocol.name!r} has no [rooms] table: use --protocol rooms")
     ref_root = Path(reference_dir) if reference_dir else default_reference_root()
     if not ref_root.is_dir():
         raise FileNotFoundError(f"reference folder not found: {ref_root} (the shared/data folder of real indoor "
                                 "frames: pass --reference DIR or set HAZEBENCH_SHARED_DATA)")
-    source = _open_source(source_kind, protocol, nyu, folder, depth_scale, depth_suffix, pattern)
+    protocol, source = protocol_and_source(protocol_name, source_kind, strict=False, nyu=nyu, folder=folder,
+                                           depth_scale=depth_scale, depth_suffix=depth_suffix, pattern=pattern)
+    source_kind = source.kind
     indices, chosen = _realism_frames(protocol, source_kind, len(source), start, limit)
     reference = list(reference_frames(ref_root))
 

@@ -132,16 +132,16 @@ def run_demo(out: str | os.PathLike, *, limit: int | None = None,
     from hazebench.leaderboard import leaderboard_row, update_leaderboard
     from hazebench.protocol import load_protocol
     from hazebench.report import comparison_grid, haze_density_plot
-    from hazebench.sources import RoomsSource
+    from hazebench.sources import DEFAULT_SOURCE, SOURCES, open_source
 
     def stage(label: str):
         return None if on_progress is None else (lambda done, total: on_progress(label, done, total))
 
     out_dir = Path(out)
-    proto = load_protocol("rooms")
+    proto = load_protocol(SOURCES[DEFAULT_SOURCE].default_protocol)
     data = out_dir / DATA_FOLDER
     _check_same_limit(data, limit)
-    generate(proto, RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size), data, splits=[SPLIT], limit=limit,
+    generate(proto, open_source(proto), data, splits=[SPLIT], limit=limit,
              resume=True, workers=min(2, os.cpu_count() or 1), on_progress=stage(f"generate rooms/{SPLIT}"))
     limits = demo_models()
     names = list(limits)

@@ -424,7 +424,7 @@ def test_cli_generate_nyu(nyu_full_mat, tmp_path):
 
 def test_cli_generate_usage_errors(tmp_path):
     r = CliRunner().invoke(main, ["generate", "--source", "nyu", "--out", str(tmp_path / "x")])
-    assert r.exit_code == 2 and "--source nyu needs --nyu PATH" in r.output
+    assert r.exit_code == 2 and "the nyu source needs the labeled .mat (--nyu nyu_depth_v2_labeled.mat" in r.output
     r = CliRunner().invoke(
         main, ["generate", "--protocol", "lee2020", "--source", "rooms", "--out", str(tmp_path / "x")]
     )

@@ -310,3 +310,26 @@ def test_rooms_source_size_and_bounds():
         src.read(10)
     with pytest.raises(SourceError, match=r"rooms seed must be an integer >= 0"):
         RoomsSource(seed=-1)
+
+
+def test_the_protocol_and_the_source_from_what_the_user_named(tmp_path):
+    """One function opens a source for generate, realism, the demo and the benchmarks: the
+    kind from the file given, else the built-in rooms; the protocol, else the kind's own."""
+    from hazebench.protocol import ProtocolError
+    from hazebench.sources import SOURCES, SourceError, protocol_and_source
+
+    proto, source = protocol_and_source()
+    assert (proto.name, source.kind) == ("rooms", "rooms")
+    assert source.describe() == RoomsSource(seed=proto.rooms.seed, size=proto.rooms.size).describe()
+    assert {k: c.default_protocol for k, c in SOURCES.items()} == {"nyu": "lee2020", "folder": "folder",
+                                                                    "rooms": "rooms"}
+    with pytest.raises(SourceError, match=r"the folder source needs a folder of RGB \+ depth files \(--folder DIR\)"):
+        protocol_and_source(kind="folder")
+    with pytest.raises(SourceError, match="folder not found"):
+        protocol_and_source(folder=str(tmp_path / "none"))  # the folder given: the folder source, its protocol
+    with pytest.raises(ProtocolError, match="indexes frames of the 'nyu' source, not 'rooms'"):
+        protocol_and_source("lee2020", "rooms")
+    proto, source = protocol_and_source("rooms-mini", strict=False)  # realism: any protocol's haze on rooms
+    assert source.kind == "rooms" and proto.name == "rooms-mini"
+    with pytest.raises(SourceError, match=r"protocol 'lee2020' has no \[rooms\] table"):
+        protocol_and_source("lee2020", strict=False)

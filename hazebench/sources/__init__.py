@@ -12,7 +12,53 @@ from hazebench.sources.folder import FolderSource
 from hazebench.sources.nyu import NYUSource, read_nyu_splits
 from hazebench.sources.rooms import RoomsSource
 
-__all__ = ["Frame", "Source", "SourceError", "FolderSource", "NYUSource", "RoomsSource", "read_nyu_splits", "SOURCES"]
+__all__ = ["Frame", "Source", "SourceError", "FolderSource", "NYUSource", "RoomsSource", "read_nyu_splits", "SOURCES",
+           "open_source", "protocol_and_source", "DEFAULT_SOURCE"]
 
-# every kind of source a protocol can name, and its class
-SOURCES: dict[str, type[Source]] = {"nyu": NYUSource, "folder": FolderSource, "rooms": RoomsSource}
+# every kind of source a protocol can name, by its kind
+SOURCES: dict[str, type[Source]] = {cls.kind: cls for cls in (NYUSource, FolderSource, RoomsSource)}
+
+
+# the frames hazebench makes when told of no others: the built-in rooms, the README's first command
+DEFAULT_SOURCE = "rooms"
+
+
+def protocol_and_source(protocol: str | None = None, kind: str | None = None, *, strict: bool = True, **given):
+    """The protocol (a name or .toml path) and the source to make or measure its frames from,
+    from what the user named: no kind, the one whose file is given (``nyu``, ``folder``: a
+    kind's declared ``needs``), else :data:`DEFAULT_SOURCE`; no protocol, that kind's
+    ``default_protocol``. ``strict``: the kind must be the protocol's own (generate: a
+    protocol's frame indices mean frames of its source); realism measures any source under a
+    protocol's haze.
+
+    Raises
+    ------
+    hazebench.protocol.ProtocolError, SourceError
+        A protocol that does not load, a kind that is not the protocol's (``strict``), or a
+        source that cannot be opened.
+    """
+    from hazebench.protocol import ProtocolError, load_protocol
+
+    named = [cls.kind for cls in SOURCES.values() if cls.needs and given.get(cls.needs) is not None]
+    kind = kind or (named[0] if named else None)
+    proto = load_protocol(protocol or SOURCES[kind or DEFAULT_SOURCE].default_protocol)
+    kind = kind or (proto.source if strict else DEFAULT_SOURCE)
+    if strict and kind != proto.source:
+        raise ProtocolError(f"protocol {proto.name!r} indexes frames of the {proto.source!r} source, not {kind!r}")
+    return proto, open_source(proto, kind, **given)
+
+
+def open_source(protocol, kind: str | None = None, **given) -> Source:
+    """The frames for ``protocol``: its own source kind, or ``kind``, opened from what the
+    user gave (:meth:`Source.from_protocol`). The one way generate, the demo, realism and the
+    benchmarks open a source.
+
+    Raises
+    ------
+    SourceError
+        An unknown kind, or one whose files are not given or cannot be opened.
+    """
+    kind = kind or protocol.source
+    if kind not in SOURCES:
+        raise SourceError(f"unknown source {kind!r}; valid: {', '.join(SOURCES)}")
+    return SOURCES[kind].from_protocol(protocol, **given)

@@ -24,9 +24,28 @@ class Frame:
 
 
 class Source(abc.ABC):
-    """A numbered collection of RGB-D frames."""
+    """A numbered collection of RGB-D frames.
+
+    A kind of source declares its own facts: ``kind`` (what protocols name it by),
+    ``default_protocol`` (the protocol ``generate`` uses for it when none is named) and
+    :meth:`from_protocol`, how to open it for a protocol from what the user gave."""
 
     kind: str = ""
+    default_protocol: str = ""
+    needs: str | None = None  # the file the user gives for it, by its from_protocol name (None: none)
+
+    @classmethod
+    def from_protocol(cls, protocol, **given) -> Source:
+        """This source for ``protocol``, from what the user gave (``nyu``: the labeled .mat;
+        ``folder``, ``depth_scale``, ``depth_suffix``, ``pattern``: a folder of frames; each
+        kind takes what it needs and ignores the rest).
+
+        Raises
+        ------
+        SourceError
+            What this kind needs is not given, or cannot be opened.
+        """
+        raise NotImplementedError  # pragma: no cover - every kind defines it
 
     @abc.abstractmethod
     def __len__(self) -> int: ...

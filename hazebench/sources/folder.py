@@ -55,6 +55,15 @@ class FolderSource(Source):
     """
 
     kind = "folder"
+    default_protocol = "folder"
+    needs = "folder"
+
+    @classmethod
+    def from_protocol(cls, protocol, *, folder=None, depth_scale=None, depth_suffix="_depth", pattern="*",
+                      **_) -> FolderSource:
+        if folder is None:
+            raise SourceError("the folder source needs a folder of RGB + depth files (--folder DIR)")
+        return cls(folder, depth_scale=depth_scale, depth_suffix=depth_suffix, pattern=pattern)
 
     def __init__(self, root: str | os.PathLike, *, depth_scale: float | None = None,
                  depth_suffix: str = "_depth", pattern: str = "*"):

@@ -55,6 +55,15 @@ class NYUSource(Source):
     """
 
     kind = "nyu"
+    default_protocol = "lee2020"
+    needs = "nyu"
+
+    @classmethod
+    def from_protocol(cls, protocol, *, nyu=None, **_) -> NYUSource:
+        if nyu is None:
+            raise SourceError("the nyu source needs the labeled .mat (--nyu nyu_depth_v2_labeled.mat; see "
+                              "`hazebench fetch-nyu`)")
+        return cls(nyu)
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)

@@ -81,6 +81,15 @@ class RoomsSource(Source):
     """
 
     kind = "rooms"
+    default_protocol = "rooms"
+
+    @classmethod
+    def from_protocol(cls, protocol, **_) -> RoomsSource:
+        """The rooms the protocol's ``[rooms]`` table draws (its seed and size)."""
+        if protocol.rooms is None:
+            raise SourceError(f"protocol {protocol.name!r} has no [rooms] table to draw rooms from: name a protocol "
+                              "of the rooms source (hazebench protocols list)")
+        return cls(seed=protocol.rooms.seed, size=protocol.rooms.size)
 
     def __init__(self, seed: int = 1, size: tuple[int, int] = (480, 640), n_frames: int = 1_000_000):
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
