@@ -18,7 +18,7 @@ from pathlib import Path
 
 import click
 
-from hazebench import __version__
+from hazebench import __version__, run_record
 from hazebench.pairs import LAYOUTS as PAIR_LAYOUTS
 from hazebench.protocol import SOURCE_KINDS
 from hazebench.store import FORMATS
@@ -390,12 +390,12 @@ def evaluate(model_spec, data, layout, set_name, split, weights, limit, out, lea
         if len(um) > 10:
             click.echo(f"  ... and {len(um) - 10} more", err=True)
     scaling = rec["model"]["depth_scaling"]
-    click.echo(f"{rec['model']['name']} on {_scored_on(rec)}: "
+    click.echo(f"{rec['model']['name']} on {run_record.scored_on(rec)}: "
                f"{rec['dataset']['tuples_scored']} {'pairs' if layout else 'tuples'}, "
                f"{1e3 * rec['seconds_per_image']:.1f} ms per image"
                + (f", depth scaling: {scaling}" if scaling else "")
                + (f" ({depth.describe()})" if scaling and depth.describe() else ""))
-    if rec["flavour"] != rec["protocol"]["scoring"]["ssim_flavour"]:
+    if not run_record.in_own_flavour(rec):
         from hazebench.metrics import FLAVOURS
 
         click.echo(f"image metrics in flavour {rec['flavour']}: {FLAVOURS[rec['flavour']].reproduces}")
@@ -404,14 +404,6 @@ def evaluate(model_spec, data, layout, set_name, split, weights, limit, out, lea
     if no_leaderboard or (limit is not None and leaderboard is None):
         return
     _add_row(rec, leaderboard)
-
-
-def _scored_on(rec) -> str:
-    """What a run scored, for its summary line: the protocol and split, or the published set."""
-    d, p = rec["dataset"], rec["protocol"]
-    if "layout" in d:
-        return f"{d['set']} ({d['layout']} layout, protocol {p['name']} v{p['version']})"
-    return f"{p['name']} v{p['version']} / {d['split']}"
 
 
 def _add_row(rec, leaderboard: str | None) -> None:
@@ -522,7 +514,7 @@ def _merge_results(paths, out, leaderboard, no_leaderboard) -> None:
 
     merged = merge_results(paths, out)
     rec = merged.record
-    click.echo(f"{rec['model']['name']} on {_scored_on(rec)}: {rec['dataset']['tuples_scored']} tuples from "
+    click.echo(f"{rec['model']['name']} on {run_record.scored_on(rec)}: {rec['dataset']['tuples_scored']} tuples from "
                f"{len(rec['jobs'])} jobs")
     click.echo(_summary_table(rec))
     click.echo(f"per-tuple results and run record: {merged.out}")

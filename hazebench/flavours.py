@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from hazebench import run_record
 from hazebench.metrics.image import FLAVOURS
 from hazebench.metrics.records import FLAVOURED
 
@@ -134,7 +135,7 @@ def compare_flavours(
                           model=model, batch_size=batch_size, on_progress=on_progress, params=params,
                           layout=layout, set_name=set_name, flavours=names)
     record = result.record
-    default = record["protocol"]["scoring"]["ssim_flavour"]
+    default = run_record.protocol_flavour(record)
     tuples = result.flavours
     if default not in names:  # the evaluation's own scores are the default's
         own = result.tuples[["tuple_id", "frame", *(m.name for m in FLAVOURED)]].assign(flavour=default)

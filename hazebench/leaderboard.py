@@ -21,7 +21,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from hazebench import _io
+from hazebench import _io, run_record
 from hazebench.metrics.records import METRIC_RECORDS, METRICS, metric_record
 from hazebench.models import params_text
 from hazebench.names import MAX_NAME, check_name, inside
@@ -58,7 +58,7 @@ def board_for(record: dict[str, Any]) -> Path:
     (``evaluate --layout``) one per set, ``leaderboards/pairs-<set>.csv``: SOTS-indoor's numbers
     and O-HAZE's are not one table."""
     data = record["dataset"]
-    return default_path(f"pairs-{data['set']}" if "layout" in data else record["protocol"]["name"])
+    return default_path(f"pairs-{data['set']}" if run_record.scored_pairs(record) else record["protocol"]["name"])
 
 
 def reported_rows(protocol: str = "lee2020", version: int | None = None) -> list[dict[str, Any]]:
@@ -114,15 +114,14 @@ def leaderboard_row(record: dict[str, Any]) -> dict[str, Any]:
         "dataset_fingerprint": record["dataset"]["scored_fingerprint"],
         "split": record["dataset"]["split"],
         # the protocol's own flavour is "" (as on boards written before evaluate --flavour)
-        "flavour": ("" if record.get("flavour", record["protocol"]["scoring"]["ssim_flavour"])
-                    == record["protocol"]["scoring"]["ssim_flavour"] else record["flavour"]),
+        "flavour": "" if run_record.in_own_flavour(record) else run_record.flavour(record),
         "depth_align": depth.align,
         "depth_crop": depth.crop,
         "depth_cap": math.nan if depth.cap is None else depth.cap,
         "n_tuples": record["dataset"]["tuples_scored"],
         # published pairs (evaluate --layout): which set, in which layout; a generated dataset: ""
         "data_set": (f"{record['dataset']['set']} ({record['dataset']['layout']} layout, "
-                     f"{record['dataset']['pairs']} pairs)" if "layout" in record["dataset"] else ""),
+                     f"{record['dataset']['pairs']} pairs)" if run_record.scored_pairs(record) else ""),
         "depth_scaling": (record["model"]["depth_scaling"]
                           if isinstance(record["model"]["depth_scaling"], str) else None),
         "seconds_per_image": record["seconds_per_image"],

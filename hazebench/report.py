@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hazebench import _io
+from hazebench import _io, run_record
 from hazebench.bootstrap import bootstrap_ci
 from hazebench.contract import check_prediction
 from hazebench.dataset import open_dataset
@@ -320,7 +320,7 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
     record = metric_record(metric)
     if not any(metric in t and t[metric].notna().any() for t, _ in results):
         raise ValueError(f"none of the results has {metric!r}")
-    if any("layout" in rec["dataset"] for _, rec in results):
+    if any(run_record.scored_pairs(rec) for _, rec in results):
         raise ValueError("published pairs (evaluate --layout) have no beta or airlight to plot against")
     labels = _run_labels(results, result_dirs)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)

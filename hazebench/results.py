@@ -30,7 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from hazebench import __version__, _io
+from hazebench import __version__, _io, run_record
 from hazebench.bootstrap import BOOTSTRAP_RESAMPLES, bootstrap_ci, paired_bootstrap_ci
 from hazebench.jobs import Job
 from hazebench.metrics.records import FLAVOURED, METRIC_RECORDS, OUTPUTS, Metric, headline
@@ -289,7 +289,7 @@ def _run_key(rec: dict[str, Any]) -> tuple:
     return (rec["model"]["spec"], rec["model"].get("params", {}), rec["model"]["weights"]["sha256"],
             rec["protocol"]["name"], rec["protocol"]["version"], rec["dataset"]["fingerprint"],
             rec["dataset"]["split"], rec["dataset"]["tuples_scored"], _depth_scoring(rec.get("depth_scoring")),
-            _flavour_of(rec))
+            run_record.flavour(rec))
 
 
 def _depth_scoring(options: dict[str, Any] | None) -> dict[str, Any]:
@@ -298,12 +298,6 @@ def _depth_scoring(options: dict[str, Any] | None) -> dict[str, Any]:
     from hazebench.scoring import DepthOptions
 
     return DepthOptions.from_dict(options).as_dict()
-
-
-def _flavour_of(rec: dict[str, Any]) -> str:
-    """The image-metric flavour a run record (or a job's part) was scored in; the protocol's own
-    for records written before ``evaluate --flavour``."""
-    return rec.get("flavour") or rec["protocol"]["scoring"]["ssim_flavour"]
 
 
 def _check_same_run(out: Path, path: Path, ours: tuple) -> None:
@@ -368,11 +362,11 @@ def compare(results_a, results_b, *, resamples: int = BOOTSTRAP_RESAMPLES) -> li
         raise ModelError("the two runs were scored on different data: tuples with the same id have different "
                          "hazy images")
     flavoured = [m.name for m in FLAVOURED]
-    if _flavour_of(ra) != _flavour_of(rb) and any(
+    if run_record.flavour(ra) != run_record.flavour(rb) and any(
             joined[f"{m}_a"].notna().any() and joined[f"{m}_b"].notna().any() for m in flavoured):
-        raise ModelError(f"the two runs were scored in different image-metric flavours ({_flavour_of(ra)}, "
-                         f"{_flavour_of(rb)}): their SSIM and PSNR are not the same measurement; compare runs of "
-                         "one flavour (evaluate --flavour)")
+        raise ModelError(f"the two runs were scored in different image-metric flavours ({run_record.flavour(ra)}, "
+                         f"{run_record.flavour(rb)}): their SSIM and PSNR are not the same measurement; compare runs "
+                         "of one flavour (evaluate --flavour)")
     frames = joined["frame_a"].to_numpy()
     # a run record's protocol, as written (records of older versions may lack newer keys)
     depth_aggregation = ra["protocol"]["scoring"].get("depth_aggregation", "image-mean")
@@ -517,7 +511,7 @@ def _check_part_scores(tuples, ref: dict[str, Any], parts: dict, n: int) -> None
             raise ModelError(f"{parts[k][0]}: {column} of tuple {tuples['tuple_id'].iloc[i]} is NaN among numbers: "
                              "the part is damaged; run its job again")
     data = Path(ref["dataset"].get("path", ""))
-    if "layout" in ref["dataset"] or not (data / "dataset.json").is_file():
+    if run_record.scored_pairs(ref) or not (data / "dataset.json").is_file():
         return  # published pairs, or a dataset not mounted here: the fingerprint still keys the run
     from hazebench.dataset import DatasetError, open_dataset
 
@@ -607,7 +601,7 @@ def merge_results(folders, out: str | os.PathLike | None = None) -> MergedResult
     except ProtocolError as exc:
         raise ModelError(str(exc)) from None
     check_out_folder(target, Path(ref["dataset"]["path"]), model=ref["model"], protocol=protocol,
-                     flavour=_flavour_of(ref),
+                     flavour=run_record.flavour(ref),
                      fingerprint=ref["dataset"]["fingerprint"], split=ref["dataset"]["split"], tuples=count, jobs=n,
                      depth_scoring=_depth_scoring(ref.get("depth_scoring")))
     jobs = [{"job": f"{k}/{n}", "tuples": len(parts[k][1]["rows"]), "date": parts[k][1]["date"],
@@ -616,7 +610,7 @@ def merge_results(folders, out: str | os.PathLike | None = None) -> MergedResult
     provenance = {"git_commit": ref["git_commit"], "date": max(j["date"] for j in jobs), "machine": ref["machine"],
                   "jobs": jobs}
     record = write_results(target, tuples, model=ref["model"], protocol=protocol, dataset=ref["dataset"],
-                           flavour=_flavour_of(ref),
+                           flavour=run_record.flavour(ref),
                            model_seconds=math.fsum(j["model_seconds"] for j in jobs),
                            total_seconds=math.fsum(j["total_seconds"] for j in jobs), provenance=provenance,
                            depth_scoring=_depth_scoring(ref.get("depth_scoring")))

@@ -193,3 +193,19 @@ def test_a_damaged_board_is_refused_and_nothing_is_overwritten(tmp_path, cut, me
 def test_an_intact_board_and_twin_read_as_before(tmp_path):
     path, _ = _damaged_copy(tmp_path, lambda t: t)
     assert len(read_leaderboard(path)) == len(pd.read_parquet(path.with_suffix(".parquet")))
+
+
+def test_the_questions_asked_of_a_run_record_have_one_answer_each():
+    """Own flavour and published pairs are asked in hazebench.run_record only, for records of
+    every age: one written before evaluate --flavour has no "flavour" and is in its own."""
+    from hazebench import run_record
+
+    old = {"protocol": {"name": "rooms", "version": 3, "scoring": {"ssim_flavour": "wang2004"}},
+           "dataset": {"split": "test"}}
+    assert run_record.flavour(old) == "wang2004" and run_record.in_own_flavour(old)
+    other = {**old, "flavour": "matlab"}
+    assert not run_record.in_own_flavour(other) and run_record.flavour(other) == "matlab"
+    assert not run_record.scored_pairs(old) and run_record.scored_on(old) == "rooms v3 / test"
+    pairs = {**old, "dataset": {"set": "sots-indoor", "layout": "sots", "pairs": 500}}
+    assert run_record.scored_pairs(pairs)
+    assert run_record.scored_on(pairs) == "sots-indoor (sots layout, protocol rooms v3)"
