@@ -681,20 +681,6 @@ class _StageProgress:
 # -- realism --------------------------------------------------------------------------------
 
 
-def _realism_frames(protocol, source_kind: str, n_source: int, start: int | None, limit: int):
-    """The frames to measure and how they were chosen: ``limit`` frames from ``start``, or
-    else the first ``limit`` of the protocol's test split where the protocol indexes this kind
-    of source (rooms: frames 160..199), or else from frame 0."""
-    if start is not None:
-        if start >= n_source:
-            raise click.UsageError(f"--start {start} is beyond the source's {n_source} frames "
-                                   f"(0-based 0..{n_source - 1})")
-        return tuple(range(start, min(start + limit, n_source))), f"from frame {start}"
-    if protocol.source == source_kind and "test" in protocol.splits:
-        return protocol.frames("test", n_source)[:limit], f"protocol {protocol.name}'s test split"
-    return tuple(range(min(limit, n_source))), "from frame 0"
-
-
 @main.command()
 @click.option("--source", "source_kind", type=click.Choice(FRAME_SOURCES),
               help="Where the frames come from [default: rooms, or nyu with --nyu, folder with --folder].")
@@ -723,66 +709,29 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
       hazebench realism --source folder --folder my-rgbd --depth-scale 1000
       hazebench realism --nyu nyu_depth_v2_labeled.mat --reference ../shared/data
     """
-    import datetime
-
-    from hazebench import _io
     from hazebench.progress import Progress
-    from hazebench.realism import (
-        SourceFrames,
-        default_reference_root,
-        format_frames,
-        format_table,
-        realism_report,
-        reference_frames,
-        write_histograms,
-    )
-    from hazebench.results import git_commit
+    from hazebench.realism import format_frames, format_table, run_realism
     from hazebench.sources import protocol_and_source
 
-    ref_root = Path(reference_dir) if reference_dir else default_reference_root()
-    if not ref_root.is_dir():
-        raise FileNotFoundError(f"reference folder not found: {ref_root} (the shared/data folder of real indoor "
-                                "frames: pass --reference DIR or set HAZEBENCH_SHARED_DATA)")
     protocol, source = protocol_and_source(protocol_name, source_kind, strict=False, nyu=nyu, folder=folder,
                                            depth_scale=depth_scale, depth_suffix=depth_suffix, pattern=pattern)
-    source_kind = source.kind
-    indices, chosen = _realism_frames(protocol, source_kind, len(source), start, limit)
-    reference = list(reference_frames(ref_root))
-
-    bar = Progress(f"realism {source_kind}", "frames")
+    bar = Progress(f"realism {source.kind}", "frames")
     try:
         with _interruptible("nothing was written", bar):
-            report = realism_report(SourceFrames(source, indices), reference, protocol, draws=draws,
-                                    on_progress=bar.update)
+            run = run_realism(protocol, source, out, reference=reference_dir, start=start, limit=limit, draws=draws,
+                              on_progress=bar.update)
     finally:
         source.close()
     bar.close()
-    click.echo(f"{len(indices)} frames of the {source_kind} source ({chosen}: {indices[0]}..{indices[-1]}) "
-               f"against {ref_root}")
-    click.echo(format_table(report))
+    click.echo(f"{len(run.frames)} frames of the {source.kind} source ({run.chosen}: {run.frames[0]}.."
+               f"{run.frames[-1]}) against {run.reference}")
+    click.echo(format_table(run.report))
     if per_frame:
         click.echo()
-        click.echo(format_frames(report))
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    record = {
-        "hazebench_realism": 1,
-        "source": source.describe(),
-        "frames": list(indices),
-        "frames_chosen": chosen,
-        "reference_root": str(ref_root.resolve()),
-        **report.as_dict(),
-        "hazebench_version": __version__,
-        "git_commit": git_commit(),
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-    }
-    _io.atomic_write_json(out_dir / "realism.json", record)
-    written = [str(out_dir / "realism.json")]
-    try:
-        written.append(str(write_histograms(report, out_dir / "realism.png")))
-    except ImportError as exc:
-        click.echo(f"(no picture: {exc})")
-    click.echo("wrote " + ", ".join(written))
+        click.echo(format_frames(run.report))
+    if run.no_picture:
+        click.echo(f"(no picture: {run.no_picture})")
+    click.echo("wrote " + ", ".join(map(str, run.written)))
 
 
 # -- the paper's experiments ----------------------------------------------------------------

@@ -48,7 +48,8 @@ __all__ = [
     "reference_frames", "default_reference_root", "trim_black_border", "summarise", "haze_draws",
     "ROWS", "ROW_LABELS", "WIDEN", "SSIM_TOLERANCE", "FrameSet", "RealismReport", "SourceFrames",
     "measure_frames", "realism_report", "reference_bounds", "within_reference", "ssim_bounds",
-    "close_to_reference", "format_table", "format_frames", "write_histograms",
+    "close_to_reference", "format_table", "format_frames", "write_histograms", "RealismRun", "run_realism",
+    "realism_frames",
 ]
 
 SIZE = (512, 512)
@@ -721,3 +722,88 @@ def write_histograms(report: RealismReport, path: str | Path, *, bins: int = 12)
     finally:
         plt.close(fig)
     return path
+
+
+# -- a whole measurement, as ``hazebench realism`` runs it -----------------------------------------
+
+
+def realism_frames(protocol, source_kind: str, n_source: int, start: int | None, limit: int
+                   ) -> tuple[tuple[int, ...], str]:
+    """The frames to measure and how they were chosen: ``limit`` frames from ``start``, or
+    else the first ``limit`` of the protocol's test split where the protocol indexes this kind
+    of source (rooms: frames 160..199), or else from frame 0.
+
+    Raises
+    ------
+    ValueError
+        ``start`` beyond the source.
+    """
+    if start is not None:
+        if start >= n_source:
+            raise ValueError(f"--start {start} is beyond the source's {n_source} frames (0-based 0..{n_source - 1})")
+        return tuple(range(start, min(start + limit, n_source))), f"from frame {start}"
+    if protocol.source == source_kind and "test" in protocol.splits:
+        return protocol.frames("test", n_source)[:limit], f"protocol {protocol.name}'s test split"
+    return tuple(range(min(limit, n_source))), "from frame 0"
+
+
+@dataclasses.dataclass(frozen=True)
+class RealismRun:
+    """What :func:`run_realism` measured and wrote: the report, the frames and how they were
+    chosen, the reference folder, the files written, and why there is no picture (or None)."""
+
+    report: RealismReport
+    frames: tuple[int, ...]
+    chosen: str
+    reference: Path
+    written: tuple[Path, ...]
+    no_picture: str | None
+
+
+def run_realism(protocol, source, out: str | os.PathLike, *, reference: str | os.PathLike | None = None,
+                start: int | None = None, limit: int = 40, draws: int = 10,
+                on_progress: Callable[[int, int], None] | None = None) -> RealismRun:
+    """Measure ``limit`` frames of ``source`` (:func:`realism_frames`) against the real frames
+    of ``reference`` (default :func:`default_reference_root`) under ``protocol``'s haze, and
+    write ``out/realism.json`` (the record: source, frames, reference, every statistic, version,
+    commit and date) and, with matplotlib, ``out/realism.png``.
+
+    Raises
+    ------
+    FileNotFoundError
+        No reference folder.
+    ValueError
+        ``start`` beyond the source.
+    """
+    import datetime
+
+    from hazebench import __version__
+    from hazebench.results import git_commit
+
+    ref_root = Path(reference) if reference else default_reference_root()
+    if not ref_root.is_dir():
+        raise FileNotFoundError(f"reference folder not found: {ref_root} (the shared/data folder of real indoor "
+                                "frames: pass --reference DIR or set HAZEBENCH_SHARED_DATA)")
+    indices, chosen = realism_frames(protocol, source.kind, len(source), start, limit)
+    report = realism_report(SourceFrames(source, indices), list(reference_frames(ref_root)), protocol, draws=draws,
+                            on_progress=on_progress)
+    out_dir = Path(out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    record = {
+        "hazebench_realism": 1,
+        "source": source.describe(),
+        "frames": list(indices),
+        "frames_chosen": chosen,
+        "reference_root": str(ref_root.resolve()),
+        **report.as_dict(),
+        "hazebench_version": __version__,
+        "git_commit": git_commit(),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    }
+    _io.atomic_write_json(out_dir / "realism.json", record)
+    written, no_picture = [out_dir / "realism.json"], None
+    try:
+        written.append(Path(write_histograms(report, out_dir / "realism.png")))
+    except ImportError as exc:
+        no_picture = str(exc)
+    return RealismRun(report, tuple(indices), chosen, ref_root, tuple(written), no_picture)

@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from numpy.lib.stride_tricks import sliding_window_view
 
 from hazebench import realism
-from hazebench.cli import _realism_frames, main
+from hazebench.cli import main
 from hazebench.protocol import load_protocol
 from tests.support import require_shared_root
 
@@ -346,11 +346,12 @@ def test_realism_frame_choice():
     """The frames `hazebench realism` measures: the rooms protocol's test split (160..199) by
     default, --start and --limit otherwise, cut at the source's end."""
     folder_protocol = load_protocol("folder")
-    assert _realism_frames(PROTOCOL, "rooms", 10**6, None, 40)[0] == tuple(range(160, 200))
-    assert _realism_frames(PROTOCOL, "rooms", 10**6, 5, 3)[0] == (5, 6, 7)
-    assert _realism_frames(folder_protocol, "folder", 3, None, 40)[0] == (0, 1, 2)
-    assert _realism_frames(folder_protocol, "rooms", 100, None, 4)[0] == (0, 1, 2, 3)  # another source's protocol
-    assert _realism_frames(PROTOCOL, "rooms", 10**6, 999_998, 40)[0] == (999_998, 999_999)
+    assert realism.realism_frames(PROTOCOL, "rooms", 10**6, None, 40)[0] == tuple(range(160, 200))
+    assert realism.realism_frames(PROTOCOL, "rooms", 10**6, 5, 3)[0] == (5, 6, 7)
+    assert realism.realism_frames(folder_protocol, "folder", 3, None, 40)[0] == (0, 1, 2)
+    # another source's protocol
+    assert realism.realism_frames(folder_protocol, "rooms", 100, None, 4)[0] == (0, 1, 2, 3)
+    assert realism.realism_frames(PROTOCOL, "rooms", 10**6, 999_998, 40)[0] == (999_998, 999_999)
 
 
 def test_cli_errors(tmp_path, monkeypatch):
