@@ -390,26 +390,27 @@ def evaluate(model_spec, data, layout, set_name, split, weights, limit, out, lea
         if len(um) > 10:
             click.echo(f"  ... and {len(um) - 10} more", err=True)
     scaling = rec["model"]["depth_scaling"]
-    click.echo(f"{rec['model']['name']} on {run_record.scored_on(rec)}: "
-               f"{rec['dataset']['tuples_scored']} {'pairs' if layout else 'tuples'}, "
-               f"{1e3 * rec['seconds_per_image']:.1f} ms per image"
-               + (f", depth scaling: {scaling}" if scaling else "")
-               + (f" ({depth.describe()})" if scaling and depth.describe() else ""))
+    _say_run(rec, result.out, f"{rec['dataset']['tuples_scored']} {'pairs' if layout else 'tuples'}, "
+             f"{1e3 * rec['seconds_per_image']:.1f} ms per image" + (f", depth scaling: {scaling}" if scaling else "")
+             + (f" ({depth.describe()})" if scaling and depth.describe() else ""),
+             limited=limit is not None, leaderboard=leaderboard, no_leaderboard=no_leaderboard)
+
+
+def _say_run(rec, out, what: str, *, limited: bool, leaderboard: str | None, no_leaderboard: bool) -> None:
+    """A finished run's summary (evaluate's and merge's): what it scored, its flavour where not
+    the protocol's, the metric table and where it is; then its leaderboard row, except for a
+    run on part of the data (--limit) with no board named, or with --no-leaderboard."""
+    from hazebench.leaderboard import board_for, leaderboard_row, update_leaderboard
+
+    click.echo(f"{rec['model']['name']} on {run_record.scored_on(rec)}: {what}")
     if not run_record.in_own_flavour(rec):
         from hazebench.metrics import FLAVOURS
 
         click.echo(f"image metrics in flavour {rec['flavour']}: {FLAVOURS[rec['flavour']].reproduces}")
     click.echo(_summary_table(rec))
-    click.echo(f"per-tuple results and run record: {result.out}")
-    if no_leaderboard or (limit is not None and leaderboard is None):
+    click.echo(f"per-tuple results and run record: {out}")
+    if no_leaderboard or (limited and leaderboard is None):
         return
-    _add_row(rec, leaderboard)
-
-
-def _add_row(rec, leaderboard: str | None) -> None:
-    """The run's leaderboard row, into ``leaderboard`` or the run's own board (board_for)."""
-    from hazebench.leaderboard import board_for, leaderboard_row, update_leaderboard
-
     board = Path(leaderboard) if leaderboard else board_for(rec)
     update_leaderboard(board, leaderboard_row(rec))
     click.echo(f"leaderboard: {board} and {board.with_suffix('.parquet')}")
@@ -514,13 +515,8 @@ def _merge_results(paths, out, leaderboard, no_leaderboard) -> None:
 
     merged = merge_results(paths, out)
     rec = merged.record
-    click.echo(f"{rec['model']['name']} on {run_record.scored_on(rec)}: {rec['dataset']['tuples_scored']} tuples from "
-               f"{len(rec['jobs'])} jobs")
-    click.echo(_summary_table(rec))
-    click.echo(f"per-tuple results and run record: {merged.out}")
-    if no_leaderboard or (merged.limit is not None and leaderboard is None):
-        return
-    _add_row(rec, leaderboard)
+    _say_run(rec, merged.out, f"{rec['dataset']['tuples_scored']} tuples from {len(rec['jobs'])} jobs",
+             limited=merged.limit is not None, leaderboard=leaderboard, no_leaderboard=no_leaderboard)
 
 
 @main.group(cls=_Group)
