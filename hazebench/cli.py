@@ -21,7 +21,7 @@ import click
 from hazebench import __version__, run_record
 from hazebench.pairs import LAYOUTS as PAIR_LAYOUTS
 from hazebench.protocol import SOURCE_KINDS
-from hazebench.store import FORMATS
+from hazebench.store import DEFAULT_FRAMES_PER_SHARD, FORMATS
 
 # the sources of RGB-D frames (published pairs are scored with evaluate --layout, not generated)
 FRAME_SOURCES = tuple(k for k in SOURCE_KINDS if k != "pairs")
@@ -155,7 +155,7 @@ def _source_files(f):
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default="hdf5", show_default=True)
 @click.option("--limit", type=click.IntRange(min=1), help="Only the first N frames of each split.")
 @click.option("--skip-bad", is_flag=True, help="Skip and list bad frames instead of stopping at the first.")
-@click.option("--frames-per-shard", type=click.IntRange(min=1), default=32, show_default=True,
+@click.option("--frames-per-shard", type=click.IntRange(min=1), default=DEFAULT_FRAMES_PER_SHARD, show_default=True,
               help="Frames per HDF5 file and unit of work (part of the dataset's identity).")
 @click.option("--shard", metavar="K/N",
               help="Make only job K of N's shards (K = 1..N, e.g. $SLURM_ARRAY_TASK_ID/N); every job with the same "

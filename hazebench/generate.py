@@ -50,7 +50,7 @@ __all__ = [
     "GenerateSummary",
 ]
 
-DEFAULT_FRAMES_PER_SHARD = 32
+DEFAULT_FRAMES_PER_SHARD = store.DEFAULT_FRAMES_PER_SHARD
 
 
 class GenerateError(ValueError):

@@ -54,6 +54,10 @@ FINGERPRINT_COLUMNS = ("tuple_id", "split", "frame", "draw", "airlight_r", "airl
                        "hazy_sha256", "clear_sha256", "depth_sha256")
 
 
+# frames per shard file and unit of work unless told otherwise (part of a dataset's identity)
+DEFAULT_FRAMES_PER_SHARD = 32
+
+
 class StoreError(ValueError):
     """A stored file that cannot be read back: damaged, or not what its name says."""
 
