@@ -16,11 +16,11 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = {"hazebench": "hazebench", "baselines": "hazebench.baselines"}
 
 
-def _modules() -> dict[str, Path]:
+def _modules(root: Path = ROOT) -> dict[str, Path]:
     mods = {}
     for folder, package in PACKAGES.items():
-        for path in sorted((ROOT / folder).rglob("*.py")):
-            parts = [p for p in path.relative_to(ROOT / folder).with_suffix("").parts if p != "__init__"]
+        for path in sorted((root / folder).rglob("*.py")):
+            parts = [p for p in path.relative_to(root / folder).with_suffix("").parts if p != "__init__"]
             mods[".".join([package, *parts])] = path
     return mods
 
@@ -60,8 +60,9 @@ def _imports(tree: ast.AST, module: str, is_package: bool, mods: dict[str, Path]
     return found
 
 
-def import_graph() -> dict[str, set[str]]:
-    mods = _modules()
+def import_graph(root: Path = ROOT) -> dict[str, set[str]]:
+    """Every module of the checkout at ``root`` and the project modules it imports."""
+    mods = _modules(root)
     return {name: _imports(ast.parse(path.read_text()), name, path.name == "__init__.py", mods)
             for name, path in mods.items()}
 
