@@ -881,7 +881,7 @@ def _train_command(name: str, task_cls) -> click.Command:
     from hazebench.train import TrainConfig, task_from_options
 
     own = [_task_option(o) for o in getattr(task_cls, "options", ())]
-    params = _train_options(TrainConfig.for_task(task_cls)) + own
+    params = _train_options(TrainConfig.for_task(task_cls), getattr(task_cls, "size_multiple", 1)) + own
     if hasattr(task_cls, "paper_preset"):
         params.append(click.Option(["--paper", "paper_preset"], is_flag=True, help=getattr(task_cls, "paper_help", "")))
 
@@ -919,7 +919,7 @@ def _task_option(option) -> click.Option:
                         metavar=option.metavar, help=option.help)
 
 
-def _train_options(cfg) -> list[click.Option]:
+def _train_options(cfg, size_multiple: int = 1) -> list[click.Option]:
     """The training loop's options, with ``cfg``'s values (a TrainConfig) as defaults."""
     from hazebench.train import VAL_METRICS
 
@@ -938,7 +938,7 @@ def _train_options(cfg) -> list[click.Option]:
         click.Option(["--optimizer"], type=click.Choice(["adam", "sgd"]), default=cfg.optimizer, show_default=True),
         click.Option(["--momentum"], type=float, default=cfg.momentum, show_default=True, help="SGD's momentum."),
         click.Option(["--size"], type=(int, int), default=cfg.size, show_default=True, metavar="H W",
-                     help="Training size (multiples of 32 for the joint network)."),
+                     help="Training size" + (f" (multiples of {size_multiple})." if size_multiple > 1 else ".")),
         click.Option(["--no-augment"], is_flag=True, help="Turn the paper's augmentations off."),
         click.Option(["--online"], is_flag=True,
                      help="Fresh haze every epoch, made on the fly (on --device) from the split's frames with the "
