@@ -1,21 +1,14 @@
 """The paper's experiments as commands: ``hazebench experiment table3|table4|table5``.
 
-Each table is a list of entries, each a model to train (or not) and score. An experiment
-trains every entry on the dataset's ``train`` split with one schedule (the paper's by default;
-smaller ones for a quick look), scores it on the ``test`` split, writes every run's row to the
-experiment's leaderboard (``OUT/TABLE.csv`` and ``.parquet``, the entries' names as models) and
-the table in the paper's layout, our number with its 95 % interval beside the paper's
-(``OUT/TABLE.md``, the paper's from ``protocols/reported/lee2020.toml``: measured on NYU, so
-only lee2020 data makes them comparable).
-
-- ``table3``: Table III's ablation of the joint network: the baseline without decoder D (so
-  without depth and consistency losses), with decoder D but no consistency loss, and the whole
-  network.
-- ``table4``: Table IV's dehazing comparison among the models hazebench has: DCP (no
-  training), AOD-Net and the joint network, each trained here.
-- ``table5``: Table V's depth comparison: the RGB-only regressor (Ma and Karaman's ResNet-50
-  with up-projection, as the paper's; ResNet-18 with the small variant) and the joint network,
-  each trained here.
+Each table is a list of entries, each a model to train (or not) and score, declared beside the
+baselines (:mod:`hazebench.baselines.lee2020_tables`: which model fills each row, how it is
+trained, which published numbers the table sits beside); this runner names no model. An
+experiment trains every entry on the dataset's ``train`` split with one schedule (the paper's
+by default; smaller ones for a quick look), scores it on the ``test`` split, writes every run's
+row to the experiment's leaderboard (``OUT/TABLE.csv`` and ``.parquet``, the entries' names as
+models) and the table in the paper's layout, our number with its 95 % interval beside the
+published one (``OUT/TABLE.md``; those were measured on NYU, so only data of the same
+protocol makes them comparable).
 
 An interrupted experiment is run again with the same command: finished runs (a results folder
 with its ``run.json``) are kept, an interrupted training resumes.
@@ -23,79 +16,15 @@ with its ``run.json``) are kept, an interrupted training resumes.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from hazebench.baselines.lee2020_tables import EXPERIMENTS, Entry
+
 __all__ = ["EXPERIMENTS", "Entry", "run_experiment", "paper_table", "seed_summary"]
-
-
-@dataclasses.dataclass(frozen=True)
-class Entry:
-    """One row of a table: ``label`` (the paper's row, as in protocols/reported/lee2020.toml),
-    the registered model that scores it, and how to build its training task (None: no
-    training)."""
-
-    label: str
-    model: str
-    task: Callable[[dict[str, Any]], Any] | None
-
-
-def _joint(**kw):
-    def make(opts):
-        from hazebench.baselines.joint.losses import LossWeights
-        from hazebench.baselines.joint.model import JointTask
-
-        weights = LossWeights(consistency=0.0) if kw.get("no_consistency") else LossWeights()
-        return JointTask(opts.get("variant", "paper"), weights, opts.get("encoder_weights"),
-                         depth_decoder=kw.get("depth_decoder", True), depth_term=opts.get("depth_term", "metres"))
-    return make
-
-
-def _aodnet(opts):
-    from hazebench.baselines.aodnet import AODNetTask
-
-    return AODNetTask()
-
-
-# the RGB-only regressor's encoder per experiment variant: the paper's (Ma and Karaman's
-# ResNet-50), or ResNet-18 for the small variant (about 9x fewer step seconds on a CPU at 64 x 96)
-RGBDEPTH_ENCODERS = {"paper": "resnet50", "small": "resnet18"}
-
-
-def _rgbdepth(opts):
-    from hazebench.baselines.rgbdepth import RGBDepthTask
-
-    return RGBDepthTask(RGBDEPTH_ENCODERS[opts.get("variant", "paper")], "upproj", opts.get("rgbdepth_encoder_weights"))
-
-
-EXPERIMENTS: dict[str, dict[str, Any]] = {
-    "table3": {
-        "title": "Table III: ablation of the joint network",
-        # the airlight error beside the paper's three: the first suspect of an ablation that
-        # does not reproduce (a head that learned nothing caps the reconstruction's SSIM)
-        "metrics": ("ssim_dehazed", "ssim_transmission", "depth_rmse", "airlight_abs_error"),
-        "select": "val_ssim_dehazed",
-        "entries": (Entry("joint-baseline", "joint", _joint(depth_decoder=False)),
-                    Entry("joint-no-consistency", "joint", _joint(no_consistency=True)),
-                    Entry("joint", "joint", _joint())),
-    },
-    "table4": {
-        "title": "Table IV: dehazing",
-        "metrics": ("ssim_dehazed", "ssim_transmission"),
-        "select": "val_ssim_dehazed",
-        "entries": (Entry("dcp", "dcp", None), Entry("aodnet", "aodnet", _aodnet), Entry("joint", "joint", _joint())),
-    },
-    "table5": {
-        "title": "Table V: depth",
-        "metrics": ("depth_rmse", "depth_rel", "depth_delta1", "depth_delta2", "depth_delta3"),
-        "select": "val_depth_rmse",
-        "entries": (Entry("rgbdepth", "rgbdepth", _rgbdepth), Entry("joint", "joint", _joint())),
-    },
-}
 
 
 def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *, train_overrides: dict[str, Any],
@@ -107,7 +36,7 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     ``train_overrides``: :class:`hazebench.train.TrainConfig` fields for every training
     (epochs, size, ...; empty: each task's paper schedule). ``options``: ``variant`` (default
     "paper"; "small": the joint network's small sizes and the RGB-only regressor on ResNet-18,
-    :data:`RGBDEPTH_ENCODERS`), ``encoder_weights`` (DenseNet-201) and
+    :data:`hazebench.baselines.lee2020_tables.RGBDEPTH_ENCODERS`), ``encoder_weights`` (DenseNet-201) and
     ``rgbdepth_encoder_weights`` (ResNet-50) for ImageNet initialisation, and ``depth_term``
     of the joint network's loss (``"metres"``, the paper's, or ``"scene-max"``). ``seeds``: every
     trained entry is trained ``seeds`` times, with training seeds 0 to ``seeds - 1`` (the
@@ -318,7 +247,7 @@ def paper_table(name: str, board, *, depth_term: str = "metres", real=None) -> s
     from hazebench.leaderboard import reported_rows
 
     spec = EXPERIMENTS[name]
-    paper = {r["model"]: r for r in reported_rows("lee2020")}
+    paper = {r["model"]: r for r in reported_rows(spec["reported"])}
     measured = board[board["source"] == "measured"]
     protocols = sorted({f"{p} v{int(v)}" for p, v in zip(measured["protocol"], measured["protocol_version"])})
     n_seeds = max((len(measured[measured["model"] == e.label]) for e in spec["entries"] if e.task is not None),
@@ -328,11 +257,11 @@ def paper_table(name: str, board, *, depth_term: str = "metres", real=None) -> s
     how = (f"mean over {n_seeds} training seeds (seed sd; min to max) [mean of the seeds' 95 % bootstrap intervals "
            "over frames]" if seeded else "95 % bootstrap intervals over frames")
     lines = [f"# {spec['title']}", "",
-             f"Ours: {', '.join(protocols) or 'no runs'}, test split, {how}. The paper's: NYU-Depth V2 under lee2020 "
-             "(Lee et al. 2020), comparable only on lee2020 data.", "",
+             f"Ours: {', '.join(protocols) or 'no runs'}, test split, {how}. The paper's: as published under "
+             f"{spec['reported']}, comparable only on {spec['reported']} data.", "",
              f"Each trained entry's weights are those of the epoch with the best validation {spec['select'][4:]} "
              "(scored as evaluate scores, on the last 10 % of the train split's frames); its learning curves are in "
-             "curves/ENTRY.png. The joint network's depth loss: "
+             "curves/ENTRY.png. The depth loss (depth_term): "
              + ("in metres^2, the paper's." if depth_term == "metres" else
                 "each image's depth over its deepest measured pixel (scene-max), not the paper's.") + "", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -1,0 +1,94 @@
+"""The paper's tables as experiments (``hazebench experiment table3|table4|table5``): which of
+the baselines fills each row, how each is trained, and what each table reports.
+
+The experiment runner (:mod:`hazebench.experiments`) reads :data:`EXPERIMENTS` and names no
+model itself. Each table names the published numbers it is set beside (``reported``: a file of
+``protocols/reported/``) and, for every row, ``label`` (the row of that file), ``model`` (the
+registered model that scores it) and ``task`` (how to build its training task from the
+experiment's options; None: no training).
+
+- ``table3``: Table III's ablation of the joint network: the baseline without decoder D (so
+  without depth and consistency losses), with decoder D but no consistency loss, and the whole
+  network.
+- ``table4``: Table IV's dehazing comparison among the models hazebench has: DCP (no
+  training), AOD-Net and the joint network, each trained here.
+- ``table5``: Table V's depth comparison: the RGB-only regressor (Ma and Karaman's ResNet-50
+  with up-projection, as the paper's; ResNet-18 with the small variant) and the joint network,
+  each trained here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["EXPERIMENTS", "Entry", "RGBDEPTH_ENCODERS"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    """One row of a table: ``label`` (the paper's row, as in protocols/reported/lee2020.toml),
+    the registered model that scores it, and how to build its training task (None: no
+    training)."""
+
+    label: str
+    model: str
+    task: Callable[[dict[str, Any]], Any] | None
+
+
+def _joint(**kw):
+    def make(opts):
+        from hazebench.baselines.joint.losses import LossWeights
+        from hazebench.baselines.joint.model import JointTask
+
+        weights = LossWeights(consistency=0.0) if kw.get("no_consistency") else LossWeights()
+        return JointTask(opts.get("variant", "paper"), weights, opts.get("encoder_weights"),
+                         depth_decoder=kw.get("depth_decoder", True), depth_term=opts.get("depth_term", "metres"))
+    return make
+
+
+def _aodnet(opts):
+    from hazebench.baselines.aodnet import AODNetTask
+
+    return AODNetTask()
+
+
+# the RGB-only regressor's encoder per experiment variant: the paper's (Ma and Karaman's
+# ResNet-50), or ResNet-18 for the small variant (about 9x fewer step seconds on a CPU at 64 x 96)
+RGBDEPTH_ENCODERS = {"paper": "resnet50", "small": "resnet18"}
+
+
+def _rgbdepth(opts):
+    from hazebench.baselines.rgbdepth import RGBDepthTask
+
+    return RGBDepthTask(RGBDEPTH_ENCODERS[opts.get("variant", "paper")], "upproj", opts.get("rgbdepth_encoder_weights"))
+
+
+EXPERIMENTS: dict[str, dict[str, Any]] = {
+    "table3": {
+        "title": "Table III: ablation of the joint network",
+        "reported": "lee2020",
+        # the airlight error beside the paper's three: the first suspect of an ablation that
+        # does not reproduce (a head that learned nothing caps the reconstruction's SSIM)
+        "metrics": ("ssim_dehazed", "ssim_transmission", "depth_rmse", "airlight_abs_error"),
+        "select": "val_ssim_dehazed",
+        "entries": (Entry("joint-baseline", "joint", _joint(depth_decoder=False)),
+                    Entry("joint-no-consistency", "joint", _joint(no_consistency=True)),
+                    Entry("joint", "joint", _joint())),
+    },
+    "table4": {
+        "title": "Table IV: dehazing",
+        "reported": "lee2020",
+        "metrics": ("ssim_dehazed", "ssim_transmission"),
+        "select": "val_ssim_dehazed",
+        "entries": (Entry("dcp", "dcp", None), Entry("aodnet", "aodnet", _aodnet), Entry("joint", "joint", _joint())),
+    },
+    "table5": {
+        "title": "Table V: depth",
+        "reported": "lee2020",
+        "metrics": ("depth_rmse", "depth_rel", "depth_delta1", "depth_delta2", "depth_delta3"),
+        "select": "val_depth_rmse",
+        "entries": (Entry("rgbdepth", "rgbdepth", _rgbdepth), Entry("joint", "joint", _joint())),
+    },
+}
