@@ -24,6 +24,7 @@ import h5py
 import numpy as np
 
 from hazebench import _io, haze, store
+from hazebench import manifest as manifest_columns
 from hazebench.protocol import RESIZE_METHODS, Protocol, ProtocolError, recorded_protocol
 from hazebench.sources.base import Frame
 from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
@@ -229,7 +230,7 @@ def _check_manifest(path: Path, manifest, protocol: Protocol, fingerprint: str) 
 
 
 # the manifest's columns that name files of the dataset (transmission_file only in PNG datasets)
-FILE_COLUMNS = ("file", "clear_file", "depth_file", "transmission_file")
+FILE_COLUMNS = manifest_columns.file_columns()
 
 
 def _own_file(root: Path, rel: Any, where: str) -> None:

@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from hazebench import __version__, _io, haze, physics, store
+from hazebench import manifest as manifest_columns
 from hazebench.jobs import Job, claim_json, job_of, parse_job
 from hazebench.protocol import Protocol, ProtocolError, recorded_protocol
 from hazebench.sources.base import Frame, Source, SourceError
@@ -577,20 +578,9 @@ def _finish(out: Path, protocol: Protocol, source_description: dict, plan: dict,
         rec = records[(split, k)]
         info_by_frame = {fi["frame"]: fi for fi in rec["frame_info"]}
         for t in rec["tuples"]:
-            fi = info_by_frame[t["frame"]]
-            air = t["airlight"]
-            rows.append({
-                "tuple_id": t["tuple_id"], "split": split, "frame": t["frame"], "frame_name": fi["name"],
-                "draw": t["draw"], "airlight": air[0] if air[0] == air[1] == air[2] else math.fsum(air) / 3,
-                "airlight_r": air[0], "airlight_g": air[1], "airlight_b": air[2], "beta": t["beta"],
-                "depth_max": fi["depth_max"], "height": fi["height"], "width": fi["width"],
-                "file": t["file"], "clear_file": fi["clear_file"], "depth_file": fi["depth_file"],
-                "transmission_file": t["transmission_file"], "row": t["row"], "frame_row": t["frame_row"],
-                "hazy_sha256": t["hazy_sha256"], "clear_sha256": fi["clear_sha256"], "depth_sha256": fi["depth_sha256"],
-                "stored_depth_sha256": fi["stored_depth_sha256"], "transmission_sha256": t["transmission_sha256"],
-                # the options' draws, only where the protocol uses them (the paper's manifest is unchanged)
-                **{k: t[k] for k in haze.EXTRA_COLUMNS if k in t},
-            })
+            # the options' draws follow, only where the protocol uses them (the paper's manifest is unchanged)
+            rows.append({**manifest_columns.tuple_row(split, t, info_by_frame[t["frame"]]),
+                         **{k: t[k] for k in haze.EXTRA_COLUMNS if k in t}})
         frames_info += rec["frame_info"]
         skipped += [dict(s, split=split) for s in rec["skipped"]]
         files.update(rec["files"])

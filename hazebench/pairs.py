@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from hazebench import _io, store
+from hazebench.manifest import pairs_row
 from hazebench.names import check_name, slug
 from hazebench.protocol import Protocol, load_protocol
 
@@ -229,12 +230,12 @@ class PairSet:
             hazy, clear = _read_pair(p, self.layout)
             draw = draws.get(p.scene, 0)
             draws[p.scene] = draw + 1
-            rows.append({"tuple_id": p.tuple_id, "split": "test", "frame": scenes[p.scene], "frame_name": p.scene,
-                         "draw": draw, "airlight_r": float("nan"), "airlight_g": float("nan"),
-                         "airlight_b": float("nan"), "beta": float("nan"), "hazy_sha256": _io.sha256_array(hazy),
-                         "clear_sha256": _io.sha256_array(clear), "depth_sha256": "",
-                         "file": str(p.hazy.relative_to(self.path)), "clear_file": str(p.clear.relative_to(self.path)),
-                         "height": hazy.shape[0], "width": hazy.shape[1]})
+            rows.append(pairs_row({
+                "tuple_id": p.tuple_id, "split": "test", "frame": scenes[p.scene], "frame_name": p.scene,
+                "draw": draw, "airlight_r": float("nan"), "airlight_g": float("nan"), "airlight_b": float("nan"),
+                "beta": float("nan"), "hazy_sha256": _io.sha256_array(hazy), "clear_sha256": _io.sha256_array(clear),
+                "depth_sha256": "", "file": str(p.hazy.relative_to(self.path)),
+                "clear_file": str(p.clear.relative_to(self.path)), "height": hazy.shape[0], "width": hazy.shape[1]}))
         return pd.DataFrame(rows, columns=None if rows else ["tuple_id", "split", "frame", "draw", "hazy_sha256"])
 
     def split(self, name: str = "test", *, size=None):

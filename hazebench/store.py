@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hazebench import _io
+from hazebench import _io, manifest
 
 if TYPE_CHECKING:
     import h5py
@@ -50,8 +50,7 @@ DEPTH_PNG_SCALE = 1000  # 16-bit PNG depth is in millimetres
 PNG_DEPTH_LIMIT = 65535 / DEPTH_PNG_SCALE  # metres: the deepest a 16-bit millimetre PNG holds
 TRANSMISSION_PNG_SCALE = 65535  # 16-bit PNG transmission: t x 65535, rounded
 # the columns that say what a dataset holds, whatever it is stored in (dataset_fingerprint)
-FINGERPRINT_COLUMNS = ("tuple_id", "split", "frame", "draw", "airlight_r", "airlight_g", "airlight_b", "beta",
-                       "hazy_sha256", "clear_sha256", "depth_sha256")
+FINGERPRINT_COLUMNS = manifest.fingerprint_columns()  # hazebench.manifest declares which
 
 
 # frames per shard file and unit of work unless told otherwise (part of a dataset's identity)

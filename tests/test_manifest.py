@@ -1,0 +1,51 @@
+"""The manifest's columns are declared once (hazebench.manifest, issue 25, part 1): the writer,
+the fingerprint, the reader's file checks and the published-pairs reader all take them from
+there, so adding a column is one entry."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from hazebench import manifest, open_dataset, store
+from hazebench.dataset import FILE_COLUMNS
+from tests.support import small_rooms_dataset
+
+
+def test_adding_a_column_is_one_entry_and_every_reader_has_it(tmp_path, monkeypatch):
+    """A column made from each tuple's frame record reaches manifest.parquet, the opened
+    dataset, a split's rows and the rows of a dataset joined from two jobs, and leaves the
+    fingerprint alone (it is not declared part of it)."""
+    from click.testing import CliRunner
+
+    from hazebench.cli import main
+
+    for folder in ("plain", "one"):
+        (tmp_path / folder).mkdir()
+    plain = open_dataset(small_rooms_dataset(tmp_path / "plain", train=2, test=1, size=(32, 32)))
+    pixels = manifest.Column("pixels", lambda split, t, fi: fi["height"] * fi["width"], "stored pixels")
+    monkeypatch.setattr(manifest, "COLUMNS", (*manifest.COLUMNS, pixels))
+    data = small_rooms_dataset(tmp_path / "one", train=2, test=1, size=(32, 32))
+    ds = open_dataset(data)
+    assert list(ds.manifest.columns) == [c.name for c in manifest.COLUMNS]
+    assert (ds.manifest["pixels"] == ds.manifest["height"] * ds.manifest["width"]).all()
+    assert (pd.read_parquet(data / "manifest.parquet")["pixels"] == 32 * 32).all()
+    assert (ds.split("train").rows["pixels"] == 32 * 32).all()
+    assert ds.fingerprint == plain.fingerprint
+    protocol = tmp_path / "one" / "small.toml"
+    jobs = tmp_path / "jobs"
+    for k in (1, 2):
+        r = CliRunner().invoke(main, ["generate", "--protocol", str(protocol), "--out", str(jobs), "--workers", "1",
+                                      "--frames-per-shard", "1", "--shard", f"{k}/2"])
+        assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(main, ["merge", str(jobs)])
+    assert r.exit_code == 0, r.output
+    joined = open_dataset(jobs)
+    assert (joined.manifest["pixels"] == 32 * 32).all() and joined.fingerprint == ds.fingerprint
+
+
+def test_the_lists_read_from_the_columns_are_what_the_format_documents():
+    """docs/dataset-format.md's fingerprint and file columns, read from the declaration."""
+    assert store.FINGERPRINT_COLUMNS == ("tuple_id", "split", "frame", "draw", "airlight_r", "airlight_g",
+                                         "airlight_b", "beta", "hazy_sha256", "clear_sha256", "depth_sha256")
+    assert FILE_COLUMNS == ("file", "clear_file", "depth_file", "transmission_file")
+    assert len({c.name for c in manifest.COLUMNS}) == len(manifest.COLUMNS)
