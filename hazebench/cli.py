@@ -497,7 +497,7 @@ def merge(folders, out, workers, leaderboard, no_leaderboard) -> None:
             raise click.UsageError(f"{odd} holds no parts of an evaluation, unlike {paths[has_parts.index(True)]}")
         _merge_results(paths, out, leaderboard, no_leaderboard)
         return
-    from hazebench.generate import merge as merge_dataset
+    from hazebench.merge import merge as merge_dataset
     from hazebench.progress import Progress
 
     bar = Progress("merge", "shards")

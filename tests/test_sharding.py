@@ -18,10 +18,11 @@ from click.testing import CliRunner
 from hazebench import open_dataset
 from hazebench.cli import main
 from hazebench.dataset import DatasetError
-from hazebench.generate import GenerateError, merge
+from hazebench.generate import GenerateError
 from hazebench.harness import evaluate
 from hazebench.jobs import Job, JobError, job_of, parse_job
 from hazebench.leaderboard import read_leaderboard
+from hazebench.merge import merge
 from hazebench.models import ModelError
 from hazebench.protocol import load_protocol
 from hazebench.results import load_results, merge_results
