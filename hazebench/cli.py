@@ -299,6 +299,12 @@ def _summary_table(record) -> str:
     return "\n".join(lines)
 
 
+# a model's own keyword arguments (evaluate, dehaze): examples in the commands' docstrings
+_MODEL_PARAMS = click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
+                             help="One of the model's own parameters, e.g. --set omega=0.8 (repeatable; an unknown "
+                                  "name lists the model's).")
+
+
 @main.command()
 @click.option("--model", "model_spec", required=True, metavar="SPEC",
               help="A registered name (hazebench models list), package.module:attr or path/to/file.py:attr.")
@@ -311,7 +317,7 @@ def _summary_table(record) -> str:
                                                  "[default: the folder's name].")
 @click.option("--split", default="test", show_default=True)
 @click.option("--weights", type=click.Path(path_type=str),
-              help="Weights file for the model (hf-depth: a folder saved with save_pretrained).")
+              help="Weights file for the model (or the folder a model loads, e.g. one saved with save_pretrained).")
 @click.option("--limit", type=click.IntRange(min=1),
               help="Only the first N tuples (no leaderboard row unless --leaderboard).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=str),
@@ -321,9 +327,7 @@ def _summary_table(record) -> str:
 @click.option("--no-leaderboard", is_flag=True, help="Do not touch any leaderboard.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True,
               help="Images per predict_batch call, for models that define it.")
-@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
-              help="One of the model's own parameters, e.g. --set omega=0.8 --set patch=7 for dcp (repeatable; "
-                   "an unknown name lists the model's).")
+@_MODEL_PARAMS
 @click.option("--flavour", metavar="NAME",
               help="Score SSIM and PSNR in another tool's image-metric convention instead of the protocol's "
                    "ssim_flavour (dehazeformer, y-bt601, matlab, uint8, ...; docs/metrics.md; an unknown name lists "
@@ -806,9 +810,7 @@ def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weigh
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str), help="Folder for the results.")
 @click.option("--max-side", type=click.IntRange(min=32), default=1024, show_default=True,
               help="Larger photos are scaled down for the model and the results scaled back up.")
-@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE",
-              help="One of the model's own parameters, e.g. --set omega=0.8 --set patch=7 for dcp (repeatable; "
-                   "an unknown name lists the model's).")
+@_MODEL_PARAMS
 def dehaze(photos, model_spec, weights, out, max_side, sets) -> None:
     """Run a model on your own hazy photographs (any size).
 

@@ -25,7 +25,7 @@ def stages(spec: str) -> list[str]:
     """The two stages' specs of ``DEHAZER+DEPTH``."""
     parts = [s.strip() for s in spec.split("+")]
     if len(parts) != 2 or not all(parts):
-        raise ModelError(f"a pipeline is DEHAZER+DEPTH (two models, e.g. dcp+rgbdepth), got {spec!r}")
+        raise ModelError(f"a pipeline is DEHAZER+DEPTH (two registered models joined by '+'), got {spec!r}")
     return parts
 
 
