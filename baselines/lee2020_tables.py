@@ -68,7 +68,8 @@ def _rgbdepth(opts):
 EXPERIMENTS: dict[str, dict[str, Any]] = {
     "table3": {
         "title": "Table III: ablation of the joint network",
-        "reported": "lee2020",
+        "reported": "lee2020",  # protocols/reported/lee2020.toml
+        "reported_on": "NYU-Depth V2, Lee et al. 2020",
         # the airlight error beside the paper's three: the first suspect of an ablation that
         # does not reproduce (a head that learned nothing caps the reconstruction's SSIM)
         "metrics": ("ssim_dehazed", "ssim_transmission", "depth_rmse", "airlight_abs_error"),
@@ -79,14 +80,16 @@ EXPERIMENTS: dict[str, dict[str, Any]] = {
     },
     "table4": {
         "title": "Table IV: dehazing",
-        "reported": "lee2020",
+        "reported": "lee2020",  # protocols/reported/lee2020.toml
+        "reported_on": "NYU-Depth V2, Lee et al. 2020",
         "metrics": ("ssim_dehazed", "ssim_transmission"),
         "select": "val_ssim_dehazed",
         "entries": (Entry("dcp", "dcp", None), Entry("aodnet", "aodnet", _aodnet), Entry("joint", "joint", _joint())),
     },
     "table5": {
         "title": "Table V: depth",
-        "reported": "lee2020",
+        "reported": "lee2020",  # protocols/reported/lee2020.toml
+        "reported_on": "NYU-Depth V2, Lee et al. 2020",
         "metrics": ("depth_rmse", "depth_rel", "depth_delta1", "depth_delta2", "depth_delta3"),
         "select": "val_depth_rmse",
         "entries": (Entry("rgbdepth", "rgbdepth", _rgbdepth), Entry("joint", "joint", _joint())),

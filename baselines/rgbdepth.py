@@ -174,7 +174,6 @@ class RGBDepthTask:
         TaskOption("encoder_weights", None, "torchvision resnet50 / resnet18 weights (.pth) for ImageNet "
                    "initialisation.", path=True),
     )
-    size_multiple = 32  # the ResNet encoder's stride
     term_labels = {"depth_l1": "L1"}
 
     def __init__(self, encoder: str = "resnet50", decoder: str = "upproj", encoder_weights: str | None = None):

@@ -849,10 +849,13 @@ class _TrainGroup(_Group):
 
         rows = [(n, c.get_short_help_str(formatter.width - 14)) for n, c in sorted(self.commands.items())]
         for name, why in trainable_models().items():
-            if why:
-                rows.append((name, "(cannot load here: " + why.split("failed to load: ")[-1] + ")"))
-            else:
-                rows.append((name, self.get_command(ctx, name).get_short_help_str(formatter.width - 14)))
+            if not why:
+                try:  # one plug-in whose task cannot be made must not hide the others
+                    rows.append((name, self.get_command(ctx, name).get_short_help_str(formatter.width - 14)))
+                    continue
+                except Exception as exc:  # noqa: BLE001 - said in its row
+                    why = f"{type(exc).__name__}: {exc}"
+            rows.append((name, "(cannot load here: " + why.split("failed to load: ")[-1] + ")"))
         with formatter.section("Commands"):
             formatter.write_dl(sorted(rows))
 
@@ -902,8 +905,9 @@ def _train_command(name: str, task_cls) -> click.Command:
             raise click.UsageError(f"--size must be multiples of {multiple}, got {' '.join(map(str, values['size']))}")
         _run_training(task_from_options(task_cls, task_values), **values)
 
-    doc = " ".join((task_cls.__doc__ or f"Train {name}.").split("\n\n")[0].split())
-    return click.Command(name, params=params, callback=run, help=doc, short_help=doc.rstrip("."))
+    paragraphs = [" ".join(p.split()) for p in (task_cls.__doc__ or f"Train {name}.").split("\n\n")]
+    return click.Command(name, params=params, callback=run, help="\n\n".join(paragraphs),
+                         short_help=paragraphs[0].rstrip("."))
 
 
 def _task_option(option) -> click.Option:

@@ -20,9 +20,6 @@ __all__ = ["DemoResult", "demo_models", "evaluate_side_by_side", "run_demo"]
 
 DATA_FOLDER = "rooms"
 SPLIT = "test"
-# The networks whose forward pass at the protocol's 512 x 512 takes seconds on a CPU core score
-# only the split's first tuples in the demo, so that it stays a minute's look (their rows say
-# n); `hazebench evaluate` scores them on the whole split.
 @dataclasses.dataclass(frozen=True)
 class DemoResult:
     """What :func:`run_demo` wrote.

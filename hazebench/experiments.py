@@ -258,7 +258,8 @@ def paper_table(name: str, board, *, depth_term: str = "metres", real=None) -> s
            "over frames]" if seeded else "95 % bootstrap intervals over frames")
     lines = [f"# {spec['title']}", "",
              f"Ours: {', '.join(protocols) or 'no runs'}, test split, {how}. The paper's: as published under "
-             f"{spec['reported']}, comparable only on {spec['reported']} data.", "",
+             f"{spec['reported']} ({spec['reported_on']}), comparable only on {spec['reported']} data.",
+             "",
              f"Each trained entry's weights are those of the epoch with the best validation {spec['select'][4:]} "
              "(scored as evaluate scores, on the last 10 % of the train split's frames); its learning curves are in "
              "curves/ENTRY.png. The depth loss (depth_term): "

@@ -28,14 +28,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from hazebench.contract import Prediction
+from hazebench.contract import Prediction, PredictionError, check_prediction
 from hazebench.dataset import INTERPOLATION, resize_depth, resize_unit
 from hazebench.metrics import depth_metrics, median_scale_factor
 from hazebench.metrics.depth import DEPTH_CROPS, crop_mask, scale_shift_align, valid_depth
 from hazebench.metrics.records import FLAVOURED, METRIC_RECORDS, Pair
 from hazebench.protocol import ScoringSpec
 
-__all__ = ["score_tuple", "depth_as_scored", "resize", "unit_at",
+# the prediction check lives with the contract (hazebench.contract); here, where it always was too
+__all__ = ["PredictionError", "check_prediction", "score_tuple", "depth_as_scored", "resize", "unit_at",
            "DepthOptions", "DEPTH_ALIGNMENTS", "score_flavours", "image_pairs"]
 
 DEPTH_ALIGNMENTS = ("auto", "none", "median", "scale-shift")

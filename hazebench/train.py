@@ -354,7 +354,7 @@ def train(
 
     state: dict[str, Any] = resumed_state if resume and last.exists() else {}
     for epoch in range(start_epoch, cfg.epochs):
-        if stopped_early(history, cfg):  # also where a resumed run had already stopped
+        if _stop_now(history, cfg, world, device):  # also where a resumed run had already stopped
             break
         t0 = time.perf_counter()
         gen = torch.Generator().manual_seed(cfg.seed * 1_000_003 + epoch)
@@ -435,7 +435,9 @@ def other_configuration(state: dict[str, Any], task, cfg: TrainConfig) -> list[s
     # fields added since default to what runs made before them did
     old = {**TrainConfig().as_dict(), **state.get("train_config", {})}
     new = cfg.as_dict()
-    differ = ["task"] if state.get("task") != task.describe() else []
+    recorded = state.get("task")
+    same = getattr(task, "same_task", None)  # a task's own reading of records of older versions of itself
+    differ = [] if (same(recorded) if same is not None else recorded == task.describe()) else ["task"]
     return differ + [k for k in new if k not in _MAY_CHANGE and old.get(k) != new[k]]
 
 
@@ -459,6 +461,19 @@ def task_from_options(task_cls, values: dict[str, Any]):
     """Task class ``task_cls`` built from the values of its declared ``options``."""
     make = getattr(task_cls, "from_options", None)
     return make(**values) if make is not None else task_cls(**values)
+
+
+def _stop_now(history: list[dict[str, Any]], cfg: TrainConfig, world: int, device) -> bool:
+    """:func:`stopped_early`, decided by rank 0 (the only one that validates) for every process
+    under torchrun: ranks that stopped apart would wait on each other's all-reduce for ever."""
+    stop = stopped_early(history, cfg)
+    if world > 1 and cfg.patience is not None:
+        import torch.distributed as dist
+
+        flag = torch.tensor([int(stop)], device=device)
+        dist.broadcast(flag, 0)
+        stop = bool(flag.item())
+    return stop
 
 
 def export_weights(src: str | os.PathLike, dest: str | os.PathLike, *, note: str = "") -> dict[str, Any]:

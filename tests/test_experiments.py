@@ -144,3 +144,25 @@ def test_an_experiment_refuses_a_run_of_its_folder_made_with_other_settings(trai
     with pytest.raises(ValueError, match=r"aodnet holds a training made with other settings than table5 asks for "
                                          r"\(select differ\): give this experiment another --out"):
         _check_same_training("table5", run, AODNetTask(), other)
+
+
+def test_every_table_renders_beside_the_numbers_it_is_set_against():
+    """Each declared table (baselines/lee2020_tables.py) names what it reports and the data its
+    published numbers were measured on, one row per entry, from a board of one run each."""
+    import pandas as pd
+
+    from hazebench.experiments import paper_table
+    from hazebench.leaderboard import COLUMNS
+
+    for name, spec in EXPERIMENTS.items():
+        rows = []
+        for entry in spec["entries"]:
+            row = {c: None for c in COLUMNS}
+            row.update(source="measured", model=entry.label, model_params="", protocol="rooms-mini", protocol_version=1)
+            for m in spec["metrics"]:
+                row.update({m: 0.5, f"{m}_ci_low": 0.4, f"{m}_ci_high": 0.6})
+            rows.append(row)
+        table = paper_table(name, pd.DataFrame(rows))
+        assert table.startswith(f"# {spec['title']}") and spec["reported_on"] in table, name
+        for entry in spec["entries"]:
+            assert f"| {entry.label} | 0.5000 [0.4000, 0.6000]" in table, (name, entry.label)

@@ -368,6 +368,21 @@ def test_distributed_training_with_two_cpu_processes(train_data, tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     state = load_checkpoint(tmp_path / "ddp" / "last.pt")  # 5 tuples in batches of 4: a last batch of 1 < 2 ranks
     assert state["epoch"] == 1 and all(np.isfinite(r["total"]) for r in state["history"])
+    # the stopping rule: only rank 0 validates, so it decides for both (ranks that stopped apart
+    # would wait on each other's all-reduce for ever)
+    stop = tmp_path / "stop.py"
+    stop.write_text(
+        "import math, os, torch.distributed as dist\n"
+        "from hazebench.train import TrainConfig, _stop_now\n"
+        "dist.init_process_group('gloo')\n"
+        "rank = int(os.environ['RANK'])\n"
+        "history = [{'val_total': v if rank == 0 else math.nan} for v in (0.5, 0.7)]\n"
+        "assert _stop_now(history, TrainConfig(patience=1), 2, 'cpu') is True, rank\n"
+        "assert _stop_now(history, TrainConfig(patience=2), 2, 'cpu') is False, rank\n"
+    )
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533", str(stop)]
+    result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120, cwd=Path(__file__).parents[1])
+    assert result.returncode == 0, result.stderr[-3000:]
 
 
 

@@ -74,9 +74,12 @@ def test_the_depth_term_in_metres_and_over_the_scene_max_by_hand():
         joint_loss(out, batch, depth_term="km")
     assert "depth_term" not in JointTask("small").describe()  # the paper's: recorded as before the option
     assert JointTask("small", depth_term="scene-max").describe()["depth_term"] == "scene-max"
-    # without decoder D there is no depth term: the same training (and run) under either
-    assert (JointTask("small", depth_decoder=False, depth_term="scene-max").describe()
-            == JointTask("small", depth_decoder=False).describe())
+    # without decoder D there is no depth term: the same training (and run) under either, and a
+    # record made before it was left out (it said "scene-max") is still this task's
+    baseline = JointTask("small", depth_decoder=False)
+    assert JointTask("small", depth_decoder=False, depth_term="scene-max").describe() == baseline.describe()
+    assert baseline.same_task({**baseline.describe(), "depth_term": "scene-max"})
+    assert not JointTask("small").same_task({**JointTask("small").describe(), "depth_term": "scene-max"})
 
 
 def test_the_rehazing_term_with_the_ground_truth_does_not_train_the_j_decoder():
@@ -151,6 +154,8 @@ def test_the_paper_preset_refuses_what_would_change_it(train_data, tmp_path):
     res = _train_paper(train_data, tmp_path, "--epochs", "5", "--variant", "small", "--val-fraction", "0.1")
     assert res.exit_code == 2
     assert "--paper fixes --variant, --val-fraction, --epochs to the paper's values" in res.output, res.output
+    stops = _train_paper(train_data, tmp_path, "--patience", "3")  # the paper trains every one of its epochs
+    assert stops.exit_code == 2 and "--paper fixes --patience to the paper's values" in stops.output, stops.output
     same = _train_paper(train_data, tmp_path, "--epochs", "100")  # the paper's own value is not a change
     assert "--paper fixes" not in same.output and "--encoder-weights densenet201" in same.output
 

@@ -76,6 +76,7 @@ class JointTask:
         from hazebench.train import TrainConfig
 
         fixed = {**{o.name: o.default for o in cls.options if o.name != "encoder_weights"}, **_PAPER_LOOP,
+                 "patience": None,
                  **{k: v for k, v in TrainConfig().as_dict().items()
                     if k in ("batch_size", "lr", "weight_decay", "lr_step", "lr_gamma", "optimizer", "seed")},
                  "size": tuple(TrainConfig().size)}
@@ -134,6 +135,13 @@ class JointTask:
     def loss(self, model, batch):
         return joint_loss(model(batch["hazy"]), batch, self.weights, rehaze_from=self.rehaze_from,
                           depth_term=self.depth_term)
+
+    def same_task(self, recorded: dict[str, Any]) -> bool:
+        """Whether a checkpoint's task record is this task's: records made before the depth term
+        was left out without decoder D (where there is none) still say which it would have been."""
+        if isinstance(recorded, dict) and not recorded.get("config", {}).get("depth_decoder", True):
+            recorded = {k: v for k, v in recorded.items() if k != "depth_term"}
+        return recorded == self.describe()
 
     def describe(self) -> dict[str, Any]:
         d = {"name": self.name, "variant": self.variant, "config": self.cfg.as_dict(),
