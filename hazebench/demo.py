@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import json
 import os
 import threading
 from collections.abc import Callable, Sequence
@@ -57,16 +56,15 @@ def demo_models() -> dict[str, int | None]:
 
 def _check_same_limit(data: Path, limit: int | None) -> None:
     from hazebench.generate import GenerateError
-    from hazebench.store import PLAN_FILE
+    from hazebench.store import recorded_plan
 
-    for made in (data / "dataset.json", data / PLAN_FILE):  # a finished or an interrupted demo
-        if made.exists():
-            record = json.loads(made.read_text())
-            plan = record.get("plan", {}) if made.name == "dataset.json" else record
-            if plan.get("limit") != limit:
-                raise GenerateError(f"{data} holds the demo's data made with another --limit: use another --out, "
-                                    f"or delete {data}")
-            return
+    done, interrupted = recorded_plan(data)  # a finished or an interrupted demo
+    if done is None and interrupted is None:
+        return
+    plan = done.get("plan", {}) if done is not None else interrupted
+    if plan.get("limit") != limit:
+        raise GenerateError(f"{data} holds the demo's data made with another --limit: use another --out, or delete "
+                            f"{data}")
 
 
 def evaluate_side_by_side(names: Sequence[str], data: str | os.PathLike, out_dir: str | os.PathLike, *,

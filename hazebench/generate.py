@@ -400,8 +400,11 @@ def generate(
 
     out = Path(out)
     plan_path = out / PLAN_FILE
-    if (out / "dataset.json").exists():
-        done = json.loads((out / "dataset.json").read_text())
+    try:
+        done, old = store.recorded_plan(out)
+    except ValueError as exc:
+        raise GenerateError(str(exc)) from None
+    if done is not None:
         if resume and _plan_identity(done.get("plan", {})) == _plan_identity(plan):
             return GenerateSummary(out, sum(s["tuples"] for s in done["splits"].values()),
                                    sum(s["frames"] for s in done["splits"].values()),
@@ -416,10 +419,9 @@ def generate(
                             f"then `hazebench merge {out}`")
     if job is not None:
         _join_jobs(out, job, plan, protocol)
-    elif plan_path.exists():
+    elif old is not None:
         if not resume:
             raise GenerateError(f"{out} holds an interrupted generation: pass --resume to continue it")
-        old = json.loads(plan_path.read_text())
         if _plan_identity(old) != _plan_identity(plan):
             raise GenerateError(
                 f"{out} holds an interrupted generation made with other arguments "

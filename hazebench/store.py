@@ -57,6 +57,33 @@ FINGERPRINT_COLUMNS = manifest.fingerprint_columns()  # hazebench.manifest decla
 DEFAULT_FRAMES_PER_SHARD = 32
 
 
+INFO_FILE = "dataset.json"  # a complete dataset's record, written last: its presence means complete
+
+
+def recorded_plan(folder) -> tuple[dict | None, dict | None]:
+    """What a dataset folder says it was made with: ``(dataset.json's record, None)`` for a
+    complete dataset, ``(None, plan)`` for an interrupted generation, ``(None, None)`` for
+    neither. The plan of a complete one is its record's ``"plan"``.
+
+    Raises
+    ------
+    ValueError
+        A record or plan that is not JSON (the folder is damaged).
+    """
+    from pathlib import Path
+
+    folder = Path(folder)
+    for name in (INFO_FILE, PLAN_FILE):
+        path = folder / name
+        if path.exists():
+            try:
+                record = json.loads(path.read_text())
+            except ValueError as exc:
+                raise ValueError(f"{path} cannot be read ({exc}): the folder is damaged") from None
+            return (record, None) if name == INFO_FILE else (None, record)
+    return None, None
+
+
 class StoreError(ValueError):
     """A stored file that cannot be read back: damaged, or not what its name says."""
 
