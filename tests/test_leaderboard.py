@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import re
 from pathlib import Path
 
@@ -75,11 +76,39 @@ def test_paper_rows_are_marked_reported():
     rows = reported_rows("lee2020")
     joint = next(r for r in rows if r["model"] == "joint")
     assert joint["source"] == "reported" and "Table" in joint["reference"]
-    assert joint["ssim_dehazed"] == 0.9547 and joint["ssim_transmission"] == 0.9801 and joint["depth_rmse"] == 0.622
     dcp = next(r for r in rows if r["model"] == "dcp")
-    assert dcp["ssim_dehazed"] == 0.8642 and math.isnan(dcp["depth_rmse"])
+    assert math.isnan(dcp["depth_rmse"])  # Table IV has no depth column
     assert reported_rows("rooms") == []
     assert set(KEY) <= set(rows[0])
+
+
+def test_every_reported_number_is_printed_in_the_table_its_row_cites():
+    """Against the paper itself (its full text in ../shared/seeds), not a copy of the TOML: each
+    number of protocols/reported/lee2020.toml appears, as printed, among the cells of a table its
+    row's reference names (the text gives each table's cells just before its caption)."""
+    from hazebench.metrics.records import METRICS
+    from tests.support import SHARED_DATA
+
+    paper = SHARED_DATA.parent / "seeds" / "000_927fadba1372f355.txt"
+    if not paper.is_file():
+        if os.environ.get("HAZEBENCH_REQUIRE_DATA"):
+            raise AssertionError(f"the paper's text is missing: {paper}")
+        pytest.skip(f"the paper's text is not here ({paper})")
+    lines = paper.read_text().splitlines()
+    captions = [(i, m.group(1)) for i, line in enumerate(lines) if (m := re.match(r"TABLE ([IVX]+):", line))]
+    cells = {name: " ".join(lines[(captions[k - 1][0] + 1 if k else 0):i]) for k, (i, name) in enumerate(captions)}
+    names = {"III": ["III"], "IV": ["IV"], "V": ["V"], "III-V": ["III", "IV", "V"]}
+    checked = 0
+    for row in reported_rows("lee2020"):
+        tables = names[re.search(r"Tables? ([IV-]+)", row["reference"]).group(1)]
+        for metric in METRICS:
+            value = row[metric]
+            if isinstance(value, float) and not math.isnan(value):
+                printed = {repr(value), f"{value:.3f}", f"{value:.4f}"}
+                assert any(re.search(rf"(?<![\d.]){re.escape(p)}(?!\d)", cells[t]) for t in tables for p in printed), (
+                    row["model"], metric, value, tables)
+                checked += 1
+    assert checked >= 20
 
 
 def test_repository_leaderboards_hold_reported_and_measured_rows():
