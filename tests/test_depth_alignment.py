@@ -136,7 +136,9 @@ def test_crop_errors():
         crop_mask((480, 640), "nyu")
     with pytest.raises(ValueError, match="two positive integers"):
         crop_mask((480,), "eigen")
-    assert DEPTH_CROPS == ("none", "eigen", "garg")
+    for crop in DEPTH_CROPS:  # every crop the options offer makes a mask, and only "none" keeps all
+        mask = crop_mask((480, 640), crop)
+        assert mask.shape == (480, 640) and mask.any() and (mask.all() == (crop == "none"))
 
 
 # -- options -----------------------------------------------------------------------------------------
@@ -155,7 +157,8 @@ def test_depth_options():
                        ({"cap": "10"}, "positive")):
         with pytest.raises(ValueError, match=match):
             DepthOptions(**bad)
-    assert DEPTH_ALIGNMENTS == ("auto", "none", "median", "scale-shift")
+    for align in DEPTH_ALIGNMENTS:  # every alignment offered is accepted and recorded as given
+        assert DepthOptions(align).as_dict()["align"] == align
     # the CLI's choices are these (it lists them itself so that --help imports nothing heavy)
     params = {p.name: p for p in main.commands["evaluate"].params}
     assert tuple(params["depth_align"].type.choices) == DEPTH_ALIGNMENTS
