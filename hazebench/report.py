@@ -254,12 +254,13 @@ CURVES = (("val_ssim_dehazed", "dehazed SSIM"), ("val_ssim_transmission", "trans
 
 
 def learning_curves(logs: dict[str, str | Path], out: str | Path, *, title: str,
-                    select: str | None = None) -> list[Path]:
+                    select: str | None = None, budget: int | None = None) -> list[Path]:
     """One panel per validation curve the training logs hold (``log.csv`` of
     :func:`hazebench.train.train`: dehazed and transmission SSIM, airlight error, depth RMSE,
     the loss) against epoch, one line per log (``logs``: label -> path, e.g. one per training
-    seed), the epoch ``select`` chose (best.pt) marked on each line; writes ``out`` (.png) and
-    the same as .svg. So a reader sees whether the budget ran past the plateau."""
+    seed), the epoch ``select`` chose (best.pt) marked on each line, and ``budget``, an epoch
+    budget to read the curves against, as a dashed line; writes ``out`` (.png) and the same as
+    .svg. So a reader sees whether the budget ran past the plateau."""
     import pandas as pd
 
     plt = _pyplot()
@@ -278,6 +279,8 @@ def learning_curves(logs: dict[str, str | Path], out: str | Path, *, title: str,
 
                 e = best_epoch(t, select)
                 ax.plot([e], [t.loc[t.epoch == e, column].iloc[0]], marker="*", ms=11, color=line.get_color())
+        if budget is not None:
+            ax.axvline(budget, color="0.4", ls="--", lw=0.8, label=f"epoch {budget}")
         ax.set_xlabel("epoch")
         ax.set_title(name, fontsize=9)
         ax.grid(alpha=0.3)

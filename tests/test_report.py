@@ -158,3 +158,24 @@ def test_demo_again_with_another_limit_says_so(tmp_path):
     assert stages[-1][1:] == (2 * len(names), 2 * len(names))  # one frame, two haze draws, every model
     result = CliRunner().invoke(main, ["demo", "--out", out, "--limit", "2"])
     assert result.exit_code == 2 and "made with another --limit: use another --out, or delete" in result.output
+
+
+def test_learning_curves_mark_the_kept_epoch_and_a_budget(tmp_path):
+    """One panel per validation curve the logs hold, a line per log; a log without any is refused."""
+    pytest.importorskip("matplotlib")
+    pytest.importorskip("torch")  # best_epoch lives with the training loop
+    import pandas as pd
+
+    from hazebench.report import learning_curves
+
+    logs = {}
+    for k, values in enumerate(([0.80, 0.85, 0.84], [0.70, 0.90, 0.88])):
+        logs[f"seed {k}"] = tmp_path / f"log{k}.csv"
+        pd.DataFrame({"epoch": [1, 2, 3], "val_total": [1.0, 0.9, 0.95], "val_ssim_dehazed": values}).to_csv(
+            logs[f"seed {k}"], index=False)
+    written = learning_curves(logs, tmp_path / "c.png", title="t", select="val_ssim_dehazed", budget=2)
+    assert [p.suffix for p in written] == [".png", ".svg"] and all(p.stat().st_size > 0 for p in written)
+    assert written[1].read_text().count("epoch 2") >= 1  # the budget's line is labelled
+    pd.DataFrame({"epoch": [1], "total": [1.0]}).to_csv(tmp_path / "none.csv", index=False)
+    with pytest.raises(ValueError, match="hold no validation curve"):
+        learning_curves({"x": tmp_path / "none.csv"}, tmp_path / "n.png", title="t")
