@@ -265,7 +265,7 @@ def _plan(protocol: Protocol, source: Source, splits: Sequence[str], fmt: str, l
     return plan
 
 
-def _shards(plan: dict[str, Any]) -> list[tuple[str, int, tuple[int, ...]]]:
+def plan_shards(plan: dict[str, Any]) -> list[tuple[str, int, tuple[int, ...]]]:
     per = plan["frames_per_shard"]
     out = []
     for split, frames in plan["frames"].items():
@@ -290,7 +290,7 @@ def _check_one_size(source: Source, plan: dict) -> None:
         )
 
 
-def _plan_identity(plan: dict) -> dict:
+def plan_identity(plan: dict) -> dict:
     """What must match for a resume: everything but where the source lies on disk and
     ``skip_bad`` (complete shards never hold a skipped frame unless skip_bad was on, and then
     the run could only have gone on with it on)."""
@@ -300,8 +300,8 @@ def _plan_identity(plan: dict) -> dict:
     return ident
 
 
-def _describe_plan_difference(old: dict, new: dict) -> str:
-    old, new = _plan_identity(old), _plan_identity(new)
+def describe_plan_difference(old: dict, new: dict) -> str:
+    old, new = plan_identity(old), plan_identity(new)
     keys = [k for k in set(old) | set(new) if old.get(k) != new.get(k)]
     return ", ".join(sorted(keys))
 
@@ -392,7 +392,7 @@ def generate(
     except ValueError as exc:  # e.g. a frame index beyond the source
         raise GenerateError(str(exc)) from None
     _check_one_size(source, plan)
-    n_shards = len(_shards(plan))
+    n_shards = len(plan_shards(plan))
     if job is not None and job.n > n_shards:
         raise GenerateError(f"--shard {job}: this generation has {n_shards} shard(s) of up to {frames_per_shard} "
                             f"frames, so {job.n} jobs would leave some with nothing to do: use N <= {n_shards} (or "
@@ -405,7 +405,7 @@ def generate(
     except ValueError as exc:
         raise GenerateError(str(exc)) from None
     if done is not None:
-        if resume and _plan_identity(done.get("plan", {})) == _plan_identity(plan):
+        if resume and plan_identity(done.get("plan", {})) == plan_identity(plan):
             return GenerateSummary(out, sum(s["tuples"] for s in done["splits"].values()),
                                    sum(s["frames"] for s in done["splits"].values()),
                                    done.get("skipped", []), 0.0, 0, already_complete=True)
@@ -414,7 +414,7 @@ def generate(
             + (" made with other arguments" if resume else "; choose another --out")
         )
     if job is None and (out / JOBS_FILE).exists():
-        n = _read_json(out / JOBS_FILE).get("jobs")
+        n = read_json_record(out / JOBS_FILE).get("jobs")
         raise GenerateError(f"{out} is being made by {n} jobs (--shard K/{n}): run the missing ones with --shard, "
                             f"then `hazebench merge {out}`")
     if job is not None:
@@ -422,10 +422,10 @@ def generate(
     elif old is not None:
         if not resume:
             raise GenerateError(f"{out} holds an interrupted generation: pass --resume to continue it")
-        if _plan_identity(old) != _plan_identity(plan):
+        if plan_identity(old) != plan_identity(plan):
             raise GenerateError(
                 f"{out} holds an interrupted generation made with other arguments "
-                f"(differs in: {_describe_plan_difference(old, plan)}); resume it with the same ones"
+                f"(differs in: {describe_plan_difference(old, plan)}); resume it with the same ones"
             )
         if old.get("skip_bad") and not skip_bad:
             raise GenerateError(f"{out} was being made with --skip-bad: resume it with --skip-bad")
@@ -436,7 +436,7 @@ def generate(
         _io.atomic_write_json(plan_path, plan)
         _io.remove_stale_temporaries(out)
 
-    shards = _shards(plan)
+    shards = plan_shards(plan)
     mine = shards if job is None else [shards[i] for i in job.block(len(shards))]
     if job is not None and not resume:
         started = [shard_stem(s, k) for s, k, _ in mine if (out / f"{shard_stem(s, k)}.json").exists()]
@@ -479,7 +479,7 @@ def generate(
 
     if job is not None:
         return _job_summary(out, job, mine, records, made=bool(pending), t0=t0)
-    return _finish(out, protocol, plan["source"], plan, shards, records, t0)
+    return finish_dataset(out, protocol, plan["source"], plan, shards, records, t0)
 
 
 def _check_kept_frames(out: Path, source: Source, records: dict) -> None:
@@ -507,7 +507,7 @@ def _intact_record(out: Path, rec_path: Path) -> dict | None:
     removed (with any of its files) so that the shard is made again."""
     try:
         rec = json.loads(rec_path.read_text())
-        intact = _files_problem(out, rec) is None
+        intact = files_problem(out, rec) is None
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         rec, intact = None, False
     if intact:
@@ -516,7 +516,7 @@ def _intact_record(out: Path, rec_path: Path) -> dict | None:
     return None
 
 
-def _files_problem(folder: Path, rec: dict) -> str | None:
+def files_problem(folder: Path, rec: dict) -> str | None:
     """What is wrong with a shard record's files in ``folder`` (each hashed), or None."""
     for rel, entry in rec["files"].items():
         if not (folder / rel).is_file():
@@ -567,7 +567,7 @@ def _run_parallel(pending: list[_ShardTask], workers: int, records: dict, advanc
     executor.shutdown(wait=True)
 
 
-def _finish(out: Path, protocol: Protocol, source_description: dict, plan: dict, shards, records,
+def finish_dataset(out: Path, protocol: Protocol, source_description: dict, plan: dict, shards, records,
             t0) -> GenerateSummary:
     """Write ``manifest.parquet`` and ``dataset.json`` from the shards' records: the end of a
     one-machine run and of :func:`merge`, the same bytes from the same records."""
@@ -623,7 +623,7 @@ def _finish(out: Path, protocol: Protocol, source_description: dict, plan: dict,
 # -- jobs K of N: generate --shard and merge ---------------------------------------------------
 
 
-def _read_json(path: Path) -> dict:
+def read_json_record(path: Path) -> dict:
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
@@ -658,9 +658,9 @@ def _join_jobs(out: Path, job: Job, plan: dict, protocol: Protocol) -> None:
         raise GenerateError(f"{out} is being made by {n} jobs (--shard K/{n}), but this job is {job}: give every "
                             "job the same N")
     old = claim_json(plan_path, plan)
-    if _plan_identity(old) != _plan_identity(plan):
+    if plan_identity(old) != plan_identity(plan):
         raise GenerateError(f"{out} is being made with other arguments (differs in: "
-                            f"{_describe_plan_difference(old, plan)}): start every job with the same ones")
+                            f"{describe_plan_difference(old, plan)}): start every job with the same ones")
     if bool(old.get("skip_bad")) != bool(plan["skip_bad"]):
         raise GenerateError(f"{out} is being made {'with' if old.get('skip_bad') else 'without'} --skip-bad: start "
                             "every job the same way")

@@ -3,7 +3,7 @@
 In place (the jobs' shared folder) or from each job's own folder into ``--out``: every shard
 of the plan is checked (its record, its files' checksums and sizes, its haze against the
 protocol's draws), brought over when it lies elsewhere, and the manifest and ``dataset.json``
-are written by the generator's own code (:func:`hazebench.generate._finish`), so a merged
+are written by the generator's own code (:func:`hazebench.generate.finish_dataset`), so a merged
 dataset is byte-identical to one made on one machine. A merge that finds a problem names it
 and leaves what was there.
 """
@@ -24,12 +24,12 @@ from hazebench import _io, haze
 from hazebench.generate import (
     GenerateError,
     GenerateSummary,
-    _describe_plan_difference,
-    _files_problem,
-    _finish,
-    _plan_identity,
-    _read_json,
-    _shards,
+    describe_plan_difference,
+    files_problem,
+    finish_dataset,
+    plan_identity,
+    plan_shards,
+    read_json_record,
 )
 from hazebench.jobs import claim_json, job_of
 from hazebench.protocol import Protocol, ProtocolError, recorded_protocol
@@ -51,12 +51,12 @@ def _jobs_files(folder: Path) -> tuple[dict, dict]:
         if (folder / "run.json").exists():
             raise GenerateError(f"{folder} is a complete results folder (run.json): there is nothing to merge")
         raise GenerateError(f"{folder} holds no generation of jobs (`hazebench generate --shard K/N`; no {JOBS_FILE})")
-    jobs_rec = _read_json(folder / JOBS_FILE)
+    jobs_rec = read_json_record(folder / JOBS_FILE)
     if not (folder / PLAN_FILE).exists():
         raise GenerateError(f"{folder} has no plan ({PLAN_FILE}): no job got far enough to make anything there")
     if not (isinstance(jobs_rec.get("jobs"), int) and isinstance(jobs_rec.get("protocol"), dict)):
         raise GenerateError(f"{folder / JOBS_FILE} is damaged (it needs 'jobs' and 'protocol')")
-    return jobs_rec, _read_json(folder / PLAN_FILE)
+    return jobs_rec, read_json_record(folder / PLAN_FILE)
 
 
 def _record_problem(rec: Any, split: str, k: int, frames) -> str | None:
@@ -95,7 +95,7 @@ def _unit_here(folder: Path, split: str, k: int, frames) -> tuple[dict | None, s
     rec, problem = _shard_record(folder, split, k, frames)
     if rec is None:
         return None, problem
-    problem = _files_problem(folder, rec)
+    problem = files_problem(folder, rec)
     return (None, problem) if problem else (rec, None)
 
 
@@ -224,9 +224,9 @@ def _merge(
     controls = [_jobs_files(p) for p in checked]
     jobs_rec, plan = controls[0]
     for folder, (j, p) in zip(checked[1:], controls[1:]):
-        if _plan_identity(p) != _plan_identity(plan) or bool(p.get("skip_bad")) != bool(plan.get("skip_bad")):
+        if plan_identity(p) != plan_identity(plan) or bool(p.get("skip_bad")) != bool(plan.get("skip_bad")):
             raise GenerateError(f"{folder} was made with other arguments than {checked[0]} (differs in: "
-                                f"{_describe_plan_difference(p, plan) or 'skip_bad'}): it is not part of the same "
+                                f"{describe_plan_difference(p, plan) or 'skip_bad'}): it is not part of the same "
                                 "dataset")
         if j["jobs"] != jobs_rec["jobs"]:
             raise GenerateError(f"{folder} was made by {j['jobs']} jobs, {checked[0]} by {jobs_rec['jobs']}: merge "
@@ -245,10 +245,10 @@ def _merge(
                 raise GenerateError(f"{target} is not empty; choose a new or empty folder for the dataset")
             target.mkdir(parents=True, exist_ok=True)
         theirs, old = claim_json(target / JOBS_FILE, jobs_rec), claim_json(target / PLAN_FILE, plan)
-        if theirs.get("jobs") != n_jobs or _plan_identity(old) != _plan_identity(plan):
+        if theirs.get("jobs") != n_jobs or plan_identity(old) != plan_identity(plan):
             raise GenerateError(f"{target} holds the merge of other jobs' parts: choose another --out")
 
-    units = _shards(plan)
+    units = plan_shards(plan)
     records: dict[tuple[str, int], dict] = {}
     problems: dict[int, str] = {}
 
@@ -286,7 +286,7 @@ def _merge(
                             f"{', '.join(stray[:8])}{' ...' if len(stray) > 8 else ''}; move them away, then merge "
                             "again")
     try:
-        summary = _finish(target, protocol, plan["source"], plan, units, records, t0)
+        summary = finish_dataset(target, protocol, plan["source"], plan, units, records, t0)
     except OSError as exc:
         if exc.filename is None:
             raise OSError(exc.errno, exc.strerror, str(target / "manifest.parquet and dataset.json")) from None
@@ -364,10 +364,10 @@ def _missing_message(target: Path, units, problems: dict[int, str], n_jobs: int)
 def _merged_before(target: Path, sources: list[Path], t0: float) -> GenerateSummary:
     """``target`` holds a complete dataset: parts given beside it must be of the same plan;
     the jobs file a merge interrupted at its very end left is removed."""
-    done = _read_json(target / "dataset.json")
+    done = read_json_record(target / "dataset.json")
     for src in sources:
         _, plan = _jobs_files(src)
-        if _plan_identity(plan) != _plan_identity(done.get("plan", {})):
+        if plan_identity(plan) != plan_identity(done.get("plan", {})):
             raise GenerateError(f"{target} already holds a complete dataset made with other arguments than {src}")
     (target / JOBS_FILE).unlink(missing_ok=True)
     splits = done.get("splits", {}).values()
