@@ -270,10 +270,11 @@ def learning_curves(logs: dict[str, str | Path], out: str | Path, *, title: str,
         raise ValueError(f"the training logs {', '.join(map(str, logs.values()))} hold no validation curve")
     fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels), 2.9), squeeze=False)
     for ax, (column, name) in zip(axes[0], panels):
-        for label, t in tables.items():
-            if column not in t:
+        for k, (label, t) in enumerate(tables.items()):
+            if column not in t or not t[column].notna().any():
                 continue
-            line, = ax.plot(t["epoch"], t[column], marker="o", ms=3, label=label)
+            # one colour per log in every panel, also where another log has no such curve
+            line, = ax.plot(t["epoch"], t[column], marker="o", ms=3, label=label, color=f"C{k}")
             if select and select in t and t[select].notna().any():
                 from hazebench.train import best_epoch
 
