@@ -189,20 +189,7 @@ def generate(protocol_name, source_kind, nyu, folder, depth_scale, depth_suffix,
             skip_bad=skip_bad, frames_per_shard=frames_per_shard, on_progress=bar.update, shard=job,
         )
     bar.close()
-    if summary.job:
-        click.echo(f"job {summary.job}: {'had made' if summary.already_complete else 'made'} {summary.tuples} tuples "
-                   f"from {summary.frames} frames in {out}; when every job is done: hazebench merge {out}")
-        return
-    if summary.already_complete:
-        click.echo(f"{out} is already complete: "
-                   f"{summary.tuples} tuples of protocol {protocol.name} v{protocol.version}")
-        return
-    rate = summary.tuples / summary.seconds if summary.seconds > 0 else float("inf")
-    skipped = f", {len(summary.skipped)} bad frames skipped (listed in dataset.json)" if summary.skipped else ""
-    click.echo(
-        f"made {summary.tuples} tuples from {summary.frames} frames of protocol {protocol.name} v{protocol.version} "
-        f"in {summary.seconds:.1f} s ({rate:.1f} tuples/s, {summary.bytes_written / 1e6:.1f} MB){skipped} -> {out}"
-    )
+    click.echo(summary.describe(protocol))
 
 
 @main.command()
@@ -375,29 +362,28 @@ def evaluate(model_spec, data, layout, set_name, split, weights, limit, out, lea
                               layout=layout, set_name=set_name, depth=depth)
     bar.close()
     if job:
-        part = result.record["job"]
-        total = result.record["dataset"]["tuples_scored"]
-        if part["first"] == part["stop"]:  # more jobs than tuples: said, not reported as work done
-            click.echo(f"job {job}: nothing to score ({job.n} jobs share {total} tuples and this one's share is "
-                       f"empty); its empty part is in {result.out}, so that merge sees every job")
-            return
-        click.echo(f"job {job}: scored tuples {part['first']} to {part['stop'] - 1} of {total} into {result.out}; "
-                   f"when every job is done: hazebench merge {result.out}")
+        click.echo(result.job_summary(job))
         return
     rec = result.record
-    if rec["dataset"].get("unmatched"):  # listed, never silently dropped
-        um = rec["dataset"]["unmatched"]
-        click.echo(f"hazebench: {len(um)} image(s) of {data} belong to no pair and were not scored (all in "
-                   f"{result.out}/run.json):", err=True)
-        for line in um[:10]:
-            click.echo(f"  {line}", err=True)
-        if len(um) > 10:
-            click.echo(f"  ... and {len(um) - 10} more", err=True)
+    _say_unmatched(rec, data, result.out)
     scaling = rec["model"]["depth_scaling"]
     _say_run(rec, result.out, f"{rec['dataset']['tuples_scored']} {'pairs' if layout else 'tuples'}, "
              f"{1e3 * rec['seconds_per_image']:.1f} ms per image" + (f", depth scaling: {scaling}" if scaling else "")
              + (f" ({depth.describe()})" if scaling and depth.describe() else ""),
              limited=limit is not None, leaderboard=leaderboard, no_leaderboard=no_leaderboard)
+
+
+def _say_unmatched(rec, data, out) -> None:
+    """A published set's images that belong to no pair: listed (ten, then how many more), never
+    silently dropped."""
+    if rec["dataset"].get("unmatched"):
+        um = rec["dataset"]["unmatched"]
+        click.echo(f"hazebench: {len(um)} image(s) of {data} belong to no pair and were not scored (all in "
+                   f"{out}/run.json):", err=True)
+        for line in um[:10]:
+            click.echo(f"  {line}", err=True)
+        if len(um) > 10:
+            click.echo(f"  ... and {len(um) - 10} more", err=True)
 
 
 def _say_run(rec, out, what: str, *, limited: bool, leaderboard: str | None, no_leaderboard: bool) -> None:

@@ -72,6 +72,20 @@ class GenerateSummary:
     already_complete: bool
     job: str | None = None  # "K/N" for one job's part (generate(shard=...)): its counts, not the dataset's
 
+    def describe(self, protocol: Protocol) -> str:
+        """What the run did, in one line: a job's part, a dataset found complete, or one made."""
+        if self.job:
+            return (f"job {self.job}: {'had made' if self.already_complete else 'made'} {self.tuples} tuples from "
+                    f"{self.frames} frames in {self.out}; when every job is done: hazebench merge {self.out}")
+        if self.already_complete:
+            return (f"{self.out} is already complete: {self.tuples} tuples of protocol {protocol.name} "
+                    f"v{protocol.version}")
+        rate = self.tuples / self.seconds if self.seconds > 0 else float("inf")
+        skipped = f", {len(self.skipped)} bad frames skipped (listed in dataset.json)" if self.skipped else ""
+        return (f"made {self.tuples} tuples from {self.frames} frames of protocol {protocol.name} v{protocol.version} "
+                f"in {self.seconds:.1f} s ({rate:.1f} tuples/s, {self.bytes_written / 1e6:.1f} MB){skipped} -> "
+                f"{self.out}")
+
 
 # -- one shard, in whichever process runs it ----------------------------------------------------
 

@@ -75,6 +75,16 @@ class EvaluationResult:
     # evaluate(flavours=...): one row per tuple and flavour (tuple_id, frame, flavour, the flavoured metrics)
     flavours: Any = None
 
+    def job_summary(self, job) -> str:
+        """What job ``job`` (a :class:`hazebench.jobs.Job`) scored, in one line; an empty share
+        (more jobs than tuples) is said as such, not reported as work done."""
+        part, total = self.record["job"], self.record["dataset"]["tuples_scored"]
+        if part["first"] == part["stop"]:
+            return (f"job {job}: nothing to score ({job.n} jobs share {total} tuples and this one's share is empty); "
+                    f"its empty part is in {self.out}, so that merge sees every job")
+        return (f"job {job}: scored tuples {part['first']} to {part['stop'] - 1} of {total} into {self.out}; when "
+                f"every job is done: hazebench merge {self.out}")
+
 
 def evaluate(
     model_spec: str,

@@ -43,9 +43,18 @@ def test_adding_a_column_is_one_entry_and_every_reader_has_it(tmp_path, monkeypa
     assert (joined.manifest["pixels"] == 32 * 32).all() and joined.fingerprint == ds.fingerprint
 
 
-def test_the_lists_read_from_the_columns_are_what_the_format_documents():
-    """docs/dataset-format.md's fingerprint and file columns, read from the declaration."""
-    assert store.FINGERPRINT_COLUMNS == ("tuple_id", "split", "frame", "draw", "airlight_r", "airlight_g",
-                                         "airlight_b", "beta", "hazy_sha256", "clear_sha256", "depth_sha256")
-    assert FILE_COLUMNS == ("file", "clear_file", "depth_file", "transmission_file")
-    assert len({c.name for c in manifest.COLUMNS}) == len(manifest.COLUMNS)
+def test_the_fingerprint_covers_exactly_the_columns_declared_for_it(tmp_path):
+    """Edit a manifest column: the fingerprint moves exactly when the column is declared part of
+    it; the reader's file columns are the declared ones that name files."""
+    (tmp_path / "d").mkdir()
+    m = open_dataset(small_rooms_dataset(tmp_path / "d", train=1, test=1, size=(32, 32))).manifest
+    base = store.dataset_fingerprint(m)
+    for column in manifest.COLUMNS:
+        edited = m.copy()
+        value = edited[column.name].iloc[0]
+        numeric = pd.api.types.is_numeric_dtype(edited[column.name]) and not pd.api.types.is_bool_dtype(
+            edited[column.name])
+        edited.loc[0, column.name] = value + 1 if numeric else f"{value}x"
+        assert (store.dataset_fingerprint(edited) != base) == column.fingerprint, column.name
+    assert set(FILE_COLUMNS) == {c.name for c in manifest.COLUMNS if c.names_file}
+    assert all(str(m[c].iloc[0]).endswith((".h5", ".png")) for c in FILE_COLUMNS if m[c].notna().all())
