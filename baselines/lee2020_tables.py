@@ -15,6 +15,11 @@ experiment's options; None: no training).
 - ``table5``: Table V's depth comparison: the RGB-only regressor (Ma and Karaman's ResNet-50
   with up-projection, as the paper's; ResNet-18 with the small variant) and the joint network,
   each trained here.
+
+The module is registered in the entry-point group ``hazebench.experiments``; the runner reads
+its :data:`EXPERIMENTS`, the experiment's own options (:data:`OPTIONS`, shown by ``hazebench
+experiment`` beside the training loop's) and how the real frames are hazed and scored
+(:data:`REAL_FRAMES`).
 """
 
 from __future__ import annotations
@@ -23,7 +28,9 @@ import dataclasses
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["EXPERIMENTS", "Entry", "RGBDEPTH_ENCODERS"]
+from hazebench.contract import TaskOption
+
+__all__ = ["EXPERIMENTS", "Entry", "OPTIONS", "PAPER_OPTIONS", "REAL_FRAMES", "RGBDEPTH_ENCODERS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +71,27 @@ def _rgbdepth(opts):
 
     return RGBDepthTask(RGBDEPTH_ENCODERS[opts.get("variant", "paper")], "upproj", opts.get("rgbdepth_encoder_weights"))
 
+
+# the tables' options, as every entry's task reads them (``opts``): shown by ``hazebench experiment``
+OPTIONS = (
+    TaskOption("variant", "paper", "The networks' sizes: the joint network's, and the RGB-only regressor's encoder "
+               "(paper: ResNet-50; small: ResNet-18).", choices=("paper", "small")),
+    TaskOption("encoder_weights", None, "torchvision densenet201 weights for the joint network's encoder.", path=True),
+    TaskOption("rgbdepth_encoder_weights", None, "torchvision resnet50 weights for the RGB-only regressor (table5).",
+               path=True),
+    # hazebench.baselines.joint.losses.DEPTH_TERMS, spelt out: importing the losses imports torch
+    TaskOption("depth_term", "metres", "The joint network's depth loss: metres^2 (the paper's) or each image's depth "
+               "over its deepest pixel (commensurate with the image terms).", choices=("metres", "scene-max")),
+)
+
+# what ``hazebench experiment --paper`` fixes among OPTIONS (besides the paper's schedule and size)
+PAPER_OPTIONS = {"variant": "paper"}
+
+# the real NYU frames every trained row is also scored on: the built-in protocol ``base`` (every
+# frame of a folder as test data, under this paper's haze), renamed ``name``, with ``draws`` haze
+# draws per frame and the experiment's data's input and scoring sizes; ``haze`` says whose haze
+# that is, in the table's text
+REAL_FRAMES = {"base": "folder", "name": "real-nyu", "draws": 8, "haze": "lee2020"}
 
 EXPERIMENTS: dict[str, dict[str, Any]] = {
     "table3": {

@@ -143,7 +143,7 @@ def _source_files(f):
 
 @main.command()
 @click.option("--protocol", "protocol_name", metavar="NAME|PATH",
-              help="Protocol name or .toml path [default: rooms, or lee2020 with --nyu, folder with --folder].")
+              help="Protocol name or .toml path [default: the source's own (hazebench protocols list)].")
 @click.option("--source", "source_kind", type=click.Choice(FRAME_SOURCES),
               help="Where frames come from [default: the protocol's].")
 @_source_files
@@ -515,36 +515,38 @@ def leaderboard() -> None:
 
 
 @leaderboard.command("show")
-@click.argument("protocol", required=False, default="lee2020")
+@click.argument("protocol", required=False)
 @click.option("--file", "path", type=click.Path(dir_okay=False, path_type=str),
               help="A leaderboard CSV [default: leaderboards/PROTOCOL.csv].")
 @click.option("--sort", metavar="METRIC", help="Sort by this metric (best first).")
 @click.option("--markdown", is_flag=True, help="As a Markdown table.")
 @click.option("--with-paper", is_flag=True,
-              help="Append the paper's reported lee2020 rows (NYU), to read other protocols' rows against.")
+              help="Append the paper's reported rows (its protocol's, on NYU), to read other protocols' rows against.")
 def leaderboard_show(protocol, path, sort, markdown, with_paper) -> None:
-    """The leaderboard of PROTOCOL (default lee2020): reported rows beside measured ones."""
+    """The leaderboard of PROTOCOL (default: the paper's protocol, the one with published
+    numbers): reported rows beside measured ones."""
     import pandas as pd
 
-    from hazebench.leaderboard import default_path, format_table, read_leaderboard, reported_rows
+    from hazebench.leaderboard import default_path, format_table, paper_protocol, read_leaderboard, reported_rows
 
-    board = Path(path) if path else default_path(protocol)
+    board = Path(path) if path else default_path(protocol or paper_protocol())
     df = read_leaderboard(board)
     if with_paper and not (df["source"] == "reported").any():
-        df = pd.concat([df, pd.DataFrame(reported_rows("lee2020"))], ignore_index=True)
+        df = pd.concat([df, pd.DataFrame(reported_rows(paper_protocol()))], ignore_index=True)
     click.echo(format_table(df, sort=sort, markdown=markdown))
 
 
 @leaderboard.command("init")
-@click.argument("protocol", default="lee2020")
+@click.argument("protocol", required=False)
 @click.option("--file", "path", type=click.Path(dir_okay=False, path_type=str),
               help="A leaderboard CSV [default: leaderboards/PROTOCOL.csv].")
 def leaderboard_init(protocol, path) -> None:
-    """Create PROTOCOL's leaderboard with the paper's reported rows (or add missing ones)."""
-    from hazebench.leaderboard import default_path, init_leaderboard, read_leaderboard, reported_rows
+    """Create PROTOCOL's leaderboard (default: the paper's protocol) with the paper's reported
+    rows (or add missing ones)."""
+    from hazebench.leaderboard import default_path, init_leaderboard, paper_protocol, read_leaderboard, reported_rows
     from hazebench.protocol import load_protocol
 
-    p = load_protocol(protocol)
+    p = load_protocol(protocol or paper_protocol())
     board = init_leaderboard(Path(path) if path else default_path(p.name), p.name, p.version)
     n = len(reported_rows(p.name, p.version))
     click.echo(f"{board}: {len(read_leaderboard(board))} rows ({n} reported by the paper for this protocol)")
@@ -671,7 +673,7 @@ class _StageProgress:
 @click.option("--source", "source_kind", type=click.Choice(FRAME_SOURCES),
               help="Where the frames come from [default: rooms, or nyu with --nyu, folder with --folder].")
 @click.option("--protocol", "protocol_name", metavar="NAME|PATH",
-              help="Whose haze and scoring [default: rooms, or lee2020 with --nyu, folder with --folder].")
+              help="Whose haze and scoring [default: the source's own (hazebench protocols list)].")
 @_source_files
 @click.option("--limit", type=click.IntRange(min=1), default=40, show_default=True, help="Frames to measure.")
 @click.option("--start", type=click.IntRange(min=0), metavar="INDEX",
@@ -722,45 +724,47 @@ def realism(source_kind, protocol_name, nyu, folder, depth_scale, depth_suffix, 
 
 # -- the paper's experiments ----------------------------------------------------------------
 
-# the joint network's depth loss (hazebench.baselines.joint.losses.DEPTH_TERMS, spelt out here:
-# importing the losses would import torch for every command), for experiment and train joint
 _PATIENCE_HELP = ("The stopping rule: end a training once this many epochs in a row have not bettered the validation "
                   "value --select keeps [default: every epoch].")
-_DEPTH_TERM = click.option(
-    "--depth-term", type=click.Choice(["metres", "scene-max"]), default="metres", show_default=True,
-    help="The joint network's depth loss: metres^2 (the paper's) or each image's depth over its deepest pixel "
-         "(commensurate with the image terms).")
 
 
-@main.command()
-@click.argument("name", type=click.Choice(["table3", "table4", "table5"]))
+class _ExperimentCommand(click.Command):
+    """``hazebench experiment``: the experiments and their own options are those the modules of
+    the ``hazebench.experiments`` group declare (:func:`hazebench.experiments.experiments`),
+    read when the command is parsed or its help shown, so the CLI names no table and no model."""
+
+    def get_params(self, ctx: click.Context) -> list[click.Parameter]:
+        from hazebench.experiments import experiment_options, experiments
+
+        own = getattr(self, "_own", None)
+        if own is None:
+            own = self._own = list(self.params)
+        own[0].type = click.Choice(list(experiments()))
+        self.params = own + [_task_option(o) for o in experiment_options()]
+        return super().get_params(ctx)
+
+
+@main.command(cls=_ExperimentCommand)
+@click.argument("name")
 @click.option("--data", required=True, type=click.Path(file_okay=False, path_type=str), help="A generated dataset.")
 @click.option("--out", required=True, type=click.Path(file_okay=False, path_type=str),
               help="Folder: runs/, results/, NAME.csv (and .parquet), NAME.md.")
-@click.option("--variant", type=click.Choice(["paper", "small"]), default="paper", show_default=True,
-              help="The networks' sizes: the joint network's, and the RGB-only regressor's encoder "
-                   "(paper: ResNet-50; small: ResNet-18).")
 @click.option("--epochs", type=click.IntRange(min=1), help="Every training's epochs [default: each paper's].")
 @click.option("--size", type=(int, int), metavar="H W", help="Training size [default: each paper's].")
 @click.option("--batch-size", type=click.IntRange(min=1))
 @click.option("--lr", type=float)
 @click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples.")
 @click.option("--patience", type=click.IntRange(min=1), help=_PATIENCE_HELP + " --epochs is then the cap.")
-@click.option("--encoder-weights", type=click.Path(dir_okay=False, path_type=str),
-              help="torchvision densenet201 weights for the joint network's encoder.")
-@click.option("--rgbdepth-encoder-weights", type=click.Path(dir_okay=False, path_type=str),
-              help="torchvision resnet50 weights for the RGB-only regressor (table5).")
-@_DEPTH_TERM
 @click.option("--paper", "paper_preset", is_flag=True,
-              help="The paper's network and schedule: --variant paper at 512 x 512, Adam 1e-4, batch 4, 100 epochs "
-                   "(the training loop's defaults; with CUDA, mixed precision); any schedule option given still "
-                   "applies, e.g. --epochs 1 for a check.")
+              help="The paper's networks and schedule: each task's paper preset at 512 x 512 (the training loop's "
+                   "defaults; with CUDA, mixed precision); any schedule option given still applies, e.g. --epochs 1 "
+                   "for a check.")
 @click.option("--no-real-frames", is_flag=True, help="Do not score the models on the real NYU frames as well.")
 @click.option("--seeds", type=click.IntRange(1, 100), default=1, show_default=True,
               help="Train every entry under training seeds 0..N-1; the table reports the mean, the seeds' spread and "
                    "whether adjacent rows differ in every seed.")
-def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weights, depth_term, paper_preset,
-               no_real_frames, seeds, **schedule) -> None:
+def experiment(name, data, out, paper_preset, no_real_frames, seeds, epochs, size, batch_size, lr, limit, patience,
+               **options) -> None:
     """One of the paper's tables, trained, scored and tabulated beside the paper's numbers.
 
     \b
@@ -769,21 +773,22 @@ def experiment(name, data, out, variant, encoder_weights, rgbdepth_encoder_weigh
     table3: the ablation (no decoder D / no consistency loss / all); table4: dehazing (dcp,
     aodnet, joint); table5: depth (rgbdepth, joint). Run the same command again to continue.
     """
-    from hazebench.experiments import run_experiment
+    from hazebench.experiments import experiment_paper_options, run_experiment
 
-    overrides = {k: (tuple(v) if k == "size" else v) for k, v in schedule.items() if v is not None}
+    schedule = {"epochs": epochs, "size": tuple(size) if size else None, "batch_size": batch_size, "lr": lr,
+                "limit": limit, "patience": patience}
+    overrides = {k: v for k, v in schedule.items() if v is not None}
     if paper_preset:
-        ctx = click.get_current_context()
-        if ctx.get_parameter_source("variant") == click.core.ParameterSource.COMMANDLINE and variant != "paper":
-            raise click.UsageError("--paper trains the paper's network: leave out --variant small")
-        variant = "paper"
+        ctx, preset = click.get_current_context(), experiment_paper_options()
+        for k, v in preset.items():
+            if ctx.get_parameter_source(k) == click.core.ParameterSource.COMMANDLINE and options[k] != v:
+                flag = "--" + k.replace("_", "-")
+                raise click.UsageError(f"--paper trains the paper's networks: leave out {flag} {options[k]}")
+        options.update(preset)
         overrides.setdefault("size", (512, 512))
     with _interruptible("run the same command again to continue"):
         run_experiment(name, data, out, train_overrides=overrides, seeds=seeds,
-                       real_frames=None if no_real_frames else "",
-                       options={"variant": variant, "encoder_weights": encoder_weights, "depth_term": depth_term,
-                                "rgbdepth_encoder_weights": rgbdepth_encoder_weights},
-                       on_message=click.echo)
+                       real_frames=None if no_real_frames else "", options=options, on_message=click.echo)
 
 
 # -- dehaze ---------------------------------------------------------------------------------

@@ -17,8 +17,9 @@ from pathlib import Path
 
 __all__ = ["DemoResult", "demo_models", "evaluate_side_by_side", "run_demo"]
 
-DATA_FOLDER = "rooms"
 SPLIT = "test"
+
+
 @dataclasses.dataclass(frozen=True)
 class DemoResult:
     """What :func:`run_demo` wrote.
@@ -134,10 +135,10 @@ def run_demo(out: str | os.PathLike, *, limit: int | None = None,
 
     out_dir = Path(out)
     proto = load_protocol(SOURCES[DEFAULT_SOURCE].default_protocol)
-    data = out_dir / DATA_FOLDER
+    data = out_dir / proto.name  # the data folder is named for its protocol
     _check_same_limit(data, limit)
     generate(proto, open_source(proto), data, splits=[SPLIT], limit=limit,
-             resume=True, workers=min(2, os.cpu_count() or 1), on_progress=stage(f"generate rooms/{SPLIT}"))
+             resume=True, workers=min(2, os.cpu_count() or 1), on_progress=stage(f"generate {proto.name}/{SPLIT}"))
     limits = demo_models()
     names = list(limits)
     board = out_dir / "leaderboard.csv"

@@ -1,8 +1,10 @@
 """The paper's experiments as commands: ``hazebench experiment table3|table4|table5``.
 
 Each table is a list of entries, each a model to train (or not) and score, declared beside the
-baselines (:mod:`hazebench.baselines.lee2020_tables`: which model fills each row, how it is
-trained, which published numbers the table sits beside); this runner names no model. An
+baselines by a module of the entry-point group ``hazebench.experiments`` (hazebench's own:
+:mod:`hazebench.baselines.lee2020_tables`, which model fills each row, how it is trained, which
+published numbers the table sits beside, the tables' options and how the real frames are
+hazed); this runner names no model and no protocol, and a third party adds tables the same way. An
 experiment trains every entry on the dataset's ``train`` split with one schedule (the paper's
 by default; smaller ones for a quick look), scores it on the ``test`` split, writes every run's
 row to the experiment's leaderboard (``OUT/TABLE.csv`` and ``.parquet``, the entries' names as
@@ -16,21 +18,74 @@ with its ``run.json``) are kept, an interrupted training resumes.
 
 from __future__ import annotations
 
+import functools
+import importlib.metadata
 import math
 import os
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
-from hazebench.baselines.lee2020_tables import EXPERIMENTS, Entry
+__all__ = ["ENTRY_POINT_GROUP", "experiments", "experiment_options", "experiment_paper_options", "real_frames_spec",
+           "real_frames_protocol", "run_experiment", "paper_table", "seed_summary"]
 
-__all__ = ["EXPERIMENTS", "Entry", "run_experiment", "paper_table", "seed_summary"]
+ENTRY_POINT_GROUP = "hazebench.experiments"
+
+
+@functools.cache
+def _modules() -> tuple[ModuleType, ...]:
+    return tuple(ep.load() for ep in sorted(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP),
+                                            key=lambda ep: ep.name))
+
+
+def experiments() -> dict[str, dict[str, Any]]:
+    """Every registered experiment by name: the ``EXPERIMENTS`` of each module of the
+    ``hazebench.experiments`` group.
+
+    Raises
+    ------
+    ValueError
+        Two modules declaring one experiment name.
+    """
+    found: dict[str, dict[str, Any]] = {}
+    for module in _modules():
+        for name, spec in module.EXPERIMENTS.items():
+            if name in found:
+                raise ValueError(f"experiment {name!r} is declared twice ({module.__name__} and another module)")
+            found[name] = {**spec, "module": module}
+    return found
+
+
+def experiment_options() -> tuple:
+    """The experiments' own options (``hazebench.contract.TaskOption``), every module's
+    ``OPTIONS`` once by name, as ``hazebench experiment`` shows them."""
+    seen: dict[str, Any] = {}
+    for module in _modules():
+        for option in getattr(module, "OPTIONS", ()):
+            seen.setdefault(option.name, option)
+    return tuple(seen.values())
+
+
+def experiment_paper_options() -> dict[str, Any]:
+    """What ``--paper`` fixes among the experiments' options: every module's ``PAPER_OPTIONS``."""
+    fixed: dict[str, Any] = {}
+    for module in _modules():
+        fixed.update(getattr(module, "PAPER_OPTIONS", {}))
+    return fixed
+
+
+def real_frames_spec(name: str) -> dict[str, Any] | None:
+    """How experiment ``name``'s trained rows are scored on the real frames (its module's
+    ``REAL_FRAMES``: ``base``, the built-in protocol to start from, ``name``, ``draws`` and
+    ``haze``, whose haze the base protocol's is); None: the module declares none."""
+    return getattr(experiments()[name]["module"], "REAL_FRAMES", None)
 
 
 def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *, train_overrides: dict[str, Any],
                    options: dict[str, Any] | None = None, seeds: int = 1, real_frames: str | os.PathLike | None = "",
                    on_message: Callable[[str], None] = print) -> Path:
-    """Train, score and tabulate experiment ``name`` (:data:`EXPERIMENTS`) on the dataset at
+    """Train, score and tabulate experiment ``name`` (:func:`experiments`) on the dataset at
     ``data`` into the folder ``out``; returns the leaderboard CSV.
 
     ``train_overrides``: :class:`hazebench.train.TrainConfig` fields for every training
@@ -48,7 +103,7 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
 
     ``real_frames``: a folder of the real NYU frames with dense depth (``""``: the shared data's
     ``nyu/labeled_dense``, where it exists; None: none). Every trained model is also scored on
-    them (:func:`_real_dataset`: lee2020's haze, :data:`REAL_DRAWS` draws per frame, the
+    them (:func:`_real_dataset`: the haze and draws the experiment's module declares, the
     experiment's data's input and scoring sizes), into ``OUT/TABLE-real.csv`` and a second
     table, "real NYU frames (sim-to-real)", in ``TABLE.md``.
     """
@@ -56,13 +111,14 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
     from hazebench.leaderboard import read_leaderboard
     from hazebench.train import TrainConfig, train
 
-    if name not in EXPERIMENTS:
-        raise ValueError(f"unknown experiment {name!r}; valid: {', '.join(EXPERIMENTS)}")
+    known = experiments()
+    if name not in known:
+        raise ValueError(f"unknown experiment {name!r}; valid: {', '.join(known)}")
     if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 100:
         raise ValueError(f"seeds must be a whole number from 1 to 100, got {seeds!r}")
     if "seed" in train_overrides and seeds > 1:
         raise ValueError("give either a training seed or a number of seeds, not both")
-    spec, options, out = EXPERIMENTS[name], dict(options or {}), Path(out)
+    spec, options, out = known[name], dict(options or {}), Path(out)
     board = out / f"{name}.csv"
     for entry in spec["entries"]:
         for seed in range(seeds if entry.task is not None else 1):
@@ -93,7 +149,7 @@ def run_experiment(name: str, data: str | os.PathLike, out: str | os.PathLike, *
             else:
                 on_message(f"{name}: scoring {tag}")
             _score_into(board, entry, seed if seeds > 1 else None, data, weights, results)
-    real = _real_dataset(out, data, real_frames, on_message)
+    real = _real_dataset(out, data, real_frames, real_frames_spec(name), on_message)
     if real is not None:  # the same trained models on the real NYU frames (sim-to-real)
         real_board = out / f"{name}-real.csv"
         for entry in spec["entries"]:
@@ -146,7 +202,7 @@ def _where(label: str, seed: int, seeds: int) -> str:
     return label if seeds == 1 else f"{label}/seed-{seed}"
 
 
-def _score_into(board: Path, entry: Entry, seed: int | None, data, weights: str | None, results: Path) -> None:
+def _score_into(board: Path, entry, seed: int | None, data, weights: str | None, results: Path) -> None:
     """Score ``entry`` (its ``weights``) on ``data`` into ``results``, or read the scores a
     finished run left there, and put its row on ``board``, named for the entry and, for one of
     several training seeds, marked ``training_seed=S``."""
@@ -165,22 +221,21 @@ def _score_into(board: Path, entry: Entry, seed: int | None, data, weights: str 
     update_leaderboard(board, row)
 
 
-REAL_DRAWS = 8  # haze draws per real frame (4 frames: 32 tuples)
-
-
-def _real_dataset(out: Path, data, folder, on_message) -> Path | None:
+def _real_dataset(out: Path, data, folder, spec: dict[str, Any] | None, on_message) -> Path | None:
     """The real NYU frames with dense depth (``nyu_*`` with ``_depth_filled`` in 0.1 mm, as
-    ``../shared/data/nyu/labeled_dense`` holds them) hazed with lee2020's distribution, made once
-    into ``OUT/real/data`` by ``generate``; the protocol is ``folder``'s with the experiment
-    data's input and scoring sizes, so the models see the real frames as they saw their
-    training frames. None where there is no such folder (or ``folder`` is None)."""
+    ``../shared/data/nyu/labeled_dense`` holds them) hazed as ``spec`` says
+    (:func:`real_frames_spec`), made once into ``OUT/real/data`` by ``generate``: the protocol
+    is the built-in ``spec["base"]``'s, renamed, with ``spec["draws"]`` draws per frame and the
+    experiment data's input and scoring sizes, so the models see the real frames as they saw
+    their training frames. None where there is no such folder (or ``folder`` or ``spec`` is
+    None)."""
     from hazebench import _io, realism
     from hazebench.dataset import open_dataset
     from hazebench.generate import generate
     from hazebench.protocol import builtin_protocols, load_protocol
     from hazebench.sources.folder import FolderSource
 
-    if folder is None:
+    if folder is None or spec is None:
         return None
     root = Path(folder) if folder else realism.default_reference_root() / "nyu" / "labeled_dense"
     if not root.is_dir() or not any(root.glob("nyu_*_rgb.png")):
@@ -191,22 +246,38 @@ def _real_dataset(out: Path, data, folder, on_message) -> Path | None:
         return target
     sc = open_dataset(data, check_pixels=False).protocol.scoring
 
-    def size(v):
-        return '"native"' if v is None else f"[{v[0]}, {v[1]}]"
-
-    text = builtin_protocols()["folder"].read_text()
-    text = (text.replace('name = "folder"', 'name = "real-nyu"')
-            .replace("draws_per_frame = 4", f"draws_per_frame = {REAL_DRAWS}")
-            .replace("input_size = [512, 512]", f"input_size = {size(sc.input_size)}")
-            .replace("image_score_size = [512, 512]", f"image_score_size = {size(sc.image_score_size)}")
-            .replace('depth_score_size = "native"', f"depth_score_size = {size(sc.depth_score_size)}"))
-    path = out / "real" / "real-nyu.toml"
+    text = real_frames_protocol(builtin_protocols()[spec["base"]].read_text(), spec, sc)
+    path = out / "real" / f"{spec['name']}.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
     _io.atomic_write_bytes(path, text.encode())
     protocol = load_protocol(path)
-    on_message(f"hazing the real NYU frames of {root} ({REAL_DRAWS} draws each) -> {target}")
+    on_message(f"hazing the real NYU frames of {root} ({spec['draws']} draws each) -> {target}")
     generate(protocol, FolderSource(root, depth_scale=10000, depth_suffix="_depth_filled", pattern="nyu_*"), target)
     return target
+
+
+def real_frames_protocol(base: str, spec: dict[str, Any], scoring) -> str:
+    """The real frames' protocol file: the text ``base`` of a protocol with ``spec["name"]``,
+    ``spec["draws"]`` draws per frame and ``scoring``'s input and score sizes (a
+    :class:`hazebench.protocol.Scoring`), every other byte (comments included) as it was.
+
+    Raises
+    ------
+    ValueError
+        A base protocol that does not set one of those keys.
+    """
+    import re
+
+    def size(v):
+        return '"native"' if v is None else f"[{v[0]}, {v[1]}]"
+
+    for key, value in (("name", f'"{spec["name"]}"'), ("draws_per_frame", spec["draws"]),
+                       ("input_size", size(scoring.input_size)), ("image_score_size", size(scoring.image_score_size)),
+                       ("depth_score_size", size(scoring.depth_score_size))):
+        base, n = re.subn(rf"^{key} = [^#\n]*?(?=\s*(#|$))", f"{key} = {value}", base, count=1, flags=re.M)
+        if n != 1:
+            raise ValueError(f"protocol {spec['base']!r} sets no {key}: it cannot be the real frames' base")
+    return base
 
 
 def _seed_of(params) -> int | None:
@@ -246,7 +317,7 @@ def paper_table(name: str, board, *, depth_term: str = "metres", real=None) -> s
     one sign in every seed (paired by seed)."""
     from hazebench.leaderboard import reported_rows
 
-    spec = EXPERIMENTS[name]
+    spec, hazed = experiments()[name], real_frames_spec(name) or {}
     paper = {r["model"]: r for r in reported_rows(spec["reported"])}
     measured = board[board["source"] == "measured"]
     protocols = sorted({f"{p} v{int(v)}" for p, v in zip(measured["protocol"], measured["protocol_version"])})
@@ -280,8 +351,9 @@ def paper_table(name: str, board, *, depth_term: str = "metres", real=None) -> s
     if real is not None and len(real):
         lines += ["", "## Real NYU frames (sim-to-real)", "",
                   "The same trained models on the real NYU frames with dense depth (../shared/data), hazed with "
-                  f"lee2020's distribution ({REAL_DRAWS} draws per frame), at the experiment's input and scoring "
-                  f"sizes; {how}.", "", "| " + " | ".join(["", *[f"{m} (real)" for m in spec["metrics"]]]) + " |",
+                  f"{hazed.get('haze')}'s distribution ({hazed.get('draws')} draws per frame), at the experiment's "
+                  f"input and scoring sizes; {how}.", "",
+                  "| " + " | ".join(["", *[f"{m} (real)" for m in spec["metrics"]]]) + " |",
                   "|" + "---|" * (1 + len(spec["metrics"]))]
         real_measured = real[real["source"] == "measured"]
         for entry in spec["entries"]:

@@ -430,7 +430,7 @@ def nyu_summary(files: NYUFiles) -> list[str]:
     """Lines for the user: ready (the official 1449 frames), or what a smaller file is good for."""
     if files.official:
         return [f"{files.labeled} ({files.frames} frames, the official labeled set) and {files.splits} are ready:",
-                f"  hazebench generate --protocol lee2020 --nyu {files.labeled} --out nyu-haze"]
+                f"  hazebench generate --protocol {NYUSource.default_protocol} --nyu {files.labeled} --out nyu-haze"]
     from hazebench.protocol import builtin_protocols, load_protocol
 
     needs = {}  # built-in NYU protocol -> frames it needs (its highest index + 1)

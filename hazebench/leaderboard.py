@@ -61,7 +61,28 @@ def board_for(record: dict[str, Any]) -> Path:
     return default_path(f"pairs-{data['set']}" if run_record.scored_pairs(record) else record["protocol"]["name"])
 
 
-def reported_rows(protocol: str = "lee2020", version: int | None = None) -> list[dict[str, Any]]:
+def reported_protocols() -> list[str]:
+    """The protocols with published numbers (a file ``protocols/reported/PROTOCOL.toml``), in
+    name order."""
+    return sorted(p.stem for p in (PROTOCOL_DIR / "reported").glob("*.toml"))
+
+
+def paper_protocol() -> str:
+    """The protocol of the paper whose numbers hazebench ships: the one protocol with a
+    reported file (``leaderboard show`` and ``init`` by default).
+
+    Raises
+    ------
+    ValueError
+        None, or several: then a protocol must be named.
+    """
+    found = reported_protocols()
+    if len(found) != 1:
+        raise ValueError(f"{len(found)} protocols have published numbers ({', '.join(found) or 'none'}): name one")
+    return found[0]
+
+
+def reported_rows(protocol: str, version: int | None = None) -> list[dict[str, Any]]:
     """Published numbers for ``protocol`` as leaderboard rows: the rows of the data file
     ``protocols/reported/PROTOCOL.toml`` beside the protocols (the paper's tables for lee2020),
     for the protocol version they were measured under (``version=None``: whichever that is);

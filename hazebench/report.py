@@ -152,7 +152,7 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
     for (t, rec), label in zip(results, _run_labels(results, result_dirs)):
         w = rec["model"]["weights"]
         if w["path"] is not None and w["sha256"] is not None:
-            if weights_sha256(w["path"]) != w["sha256"]:  # a file, or a folder (hf-depth)
+            if weights_sha256(w["path"]) != w["sha256"]:  # a file, or a folder (a pretrained model's)
                 raise ValueError(f"{w['path']} is missing or changed since it was evaluated (results "
                                  f"{label}): the panels would not be the model that was scored")
         model = load_model(rec["model"]["spec"], weights=w["path"], params=rec["model"].get("params"))

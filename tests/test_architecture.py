@@ -122,3 +122,63 @@ def test_the_import_graph_has_no_circle():
     """The haze sits below the protocol (physics constants in physics), the prediction
     contract below the registry and the scorer, pipelines in their own module."""
     assert circles(import_graph()) == []
+
+
+# -- the core names no model and no built-in protocol ------------------------------------------
+
+# Registered names that are also the core's own words, left out of the check: the source kinds
+# (a protocol named for its source, e.g. "rooms", reads as the source's kind, which the core and
+# hazebench/sources own), "hazy" (the identity baseline is named for the input it returns) and
+# "cap" (the depth cap of --depth-cap, a scoring option, is a word of the harness).
+CORE_WORDS = {"hazy", "cap"}
+
+
+def _text_tokens(source: str):
+    """(line, text) of every string, name and comment of ``source`` outside docstrings."""
+    import io
+    import tokenize
+
+    tree = ast.parse(source)
+    docs = {node.body[0].value.lineno for node in ast.walk(tree)
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body
+            and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)
+            and isinstance(node.body[0].value.value, str)}
+    kinds = {tokenize.STRING, tokenize.NAME, tokenize.COMMENT, getattr(tokenize, "FSTRING_MIDDLE", tokenize.STRING)}
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type in kinds and tok.start[0] not in docs:
+            yield tok.start[0], tok.string
+
+
+def named_models_and_protocols(source: str, names) -> list[tuple[int, str]]:
+    """(line, name) for every ``names`` word in ``source``'s code, strings and comments (not
+    its docstrings); a word is delimited by anything but letters, digits and '-', so
+    ``lee2020_tables`` names lee2020 and ``joint-baseline`` does not name joint."""
+    import re
+
+    pattern = re.compile(r"(?<![A-Za-z0-9-])(" + "|".join(sorted(map(re.escape, names), key=len, reverse=True))
+                         + r")(?![A-Za-z0-9-])")
+    return [(line, m.group(1)) for line, text in _text_tokens(source) for m in pattern.finditer(text)]
+
+
+def test_the_name_finder_finds_names_in_code_strings_and_comments_but_not_docstrings():
+    source = ('"""The joint network."""\n'
+              'from hazebench.baselines.lee2020_tables import X  # for joint\n'
+              'def f():\n    """dcp"""\n    return "aodnet", f"{x} dcp", "joint-baseline", "rgbdepthx"\n')
+    assert named_models_and_protocols(source, ["joint", "dcp", "aodnet", "lee2020", "rgbdepth"]) == [
+        (2, "lee2020"), (2, "joint"), (5, "aodnet"), (5, "dcp")]
+
+
+def test_the_core_names_no_model_and_no_built_in_protocol():
+    """Adding, renaming or removing a model or a built-in protocol needs no edit to
+    hazebench/*.py (nor to the metrics): models declare their facts in baselines/, protocols in
+    protocols/, the paper's tables in an experiments module."""
+    from hazebench.models import registered_models
+    from hazebench.protocol import SOURCE_KINDS, builtin_protocols
+
+    names = ({*registered_models(), *builtin_protocols()} | {n.replace("-", "_") for n in registered_models()}) \
+        - set(SOURCE_KINDS) - CORE_WORDS
+    assert {"joint", "rgbdepth", "aodnet", "dcp", "hf-depth", "lee2020", "rooms-mini"} <= names
+    files = sorted((ROOT / "hazebench").glob("*.py")) + sorted((ROOT / "hazebench" / "metrics").glob("*.py"))
+    found = [f"{path.relative_to(ROOT)}:{line}: {name}" for path in files
+             for line, name in named_models_and_protocols(path.read_text(), names)]
+    assert not found, "model or protocol names in the core:\n" + "\n".join(found)

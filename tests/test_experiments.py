@@ -10,7 +10,9 @@ pytest.importorskip("torch")
 from click.testing import CliRunner  # noqa: E402
 
 from hazebench.cli import main  # noqa: E402
-from hazebench.experiments import EXPERIMENTS  # noqa: E402
+from hazebench.experiments import experiments  # noqa: E402
+
+EXPERIMENTS = experiments()
 from hazebench.leaderboard import read_leaderboard  # noqa: E402
 
 
