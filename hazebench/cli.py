@@ -19,6 +19,7 @@ from pathlib import Path
 import click
 
 from hazebench import __version__, run_record
+from hazebench.depth_options import ALIGN_HELP, CROP_HELP, DEPTH_ALIGNMENTS, DEPTH_CROPS, DepthOptions
 from hazebench.pairs import LAYOUTS as PAIR_LAYOUTS
 from hazebench.protocol import SOURCE_KINDS
 from hazebench.store import DEFAULT_FRAMES_PER_SHARD, FORMATS
@@ -322,14 +323,9 @@ _MODEL_PARAMS = click.option("--set", "sets", multiple=True, metavar="NAME=VALUE
 @click.option("--shard", metavar="K/N",
               help="Score only job K of N's tuples (K = 1..N) into a part in --out, no leaderboard row; when every "
                    "job is done, `hazebench merge OUT`.")
-@click.option("--depth-align", type=click.Choice(["auto", "none", "median", "scale-shift"]), default="auto",
-              show_default=True,
-              help="Depth alignment before scoring: auto = metric depth as it is, depth up to scale median-scaled, "
-                   "relative disparity by least-squares scale and shift in disparity; or one of them for every "
-                   "prediction.")
-@click.option("--depth-crop", type=click.Choice(["none", "eigen", "garg"]), default="none", show_default=True,
-              help="Score depth inside an evaluation crop: eigen = NYU [45:471, 41:601] at 480 x 640, garg = "
-                   "KITTI's fractions.")
+@click.option("--depth-align", type=click.Choice(DEPTH_ALIGNMENTS), default="auto", show_default=True,
+              help=ALIGN_HELP)
+@click.option("--depth-crop", type=click.Choice(DEPTH_CROPS), default="none", show_default=True, help=CROP_HELP)
 @click.option("--depth-cap", type=click.FloatRange(min=0, min_open=True), metavar="METRES",
               help="Cap the scored depth at METRES after alignment (a disparity clamped at 1/METRES) [default: "
                    "the protocol's largest valid depth].")
@@ -350,7 +346,6 @@ def evaluate(model_spec, data, layout, set_name, split, weights, limit, out, lea
     from hazebench.jobs import parse_job
     from hazebench.models import parse_model_params
     from hazebench.progress import Progress
-    from hazebench.scoring import DepthOptions
 
     job = parse_job(shard)
     params = parse_model_params(model_spec, sets)

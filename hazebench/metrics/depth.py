@@ -37,6 +37,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from hazebench import _checks
+from hazebench.depth_options import DEPTH_CROPS, EIGEN_NYU, GARG
 
 __all__ = [
     "DepthMetrics",
@@ -307,16 +308,6 @@ def median_scale(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0) 
 
 # -- relative disparity, evaluation crops ----------------------------------------------------------
 
-DEPTH_CROPS = ("none", "eigen", "garg")
-
-# Eigen et al.'s NYU crop as BTS, AdaBins and ZoeDepth write it, at the 480 x 640 frame:
-# eval_mask[45:471, 41:601] = 1 (isl-org/ZoeDepth zoedepth/utils/misc.py, compute_metrics)
-_EIGEN_NYU = ((45, 471, 480), (41, 601, 640))
-# Garg et al.'s KITTI crop, fractions of the frame: eval_mask[int(0.40810811 h):int(0.99189189 h),
-# int(0.03594771 w):int(0.96405229 w)] (the same file; monodepth2's evaluate_depth.py, BTS, AdaBins)
-_GARG = ((0.40810811, 0.99189189), (0.03594771, 0.96405229))
-
-
 def crop_mask(shape: tuple[int, int], crop: str) -> np.ndarray:
     """The pixels of an H x W depth map that a named evaluation crop keeps, as a boolean mask.
 
@@ -357,10 +348,10 @@ def crop_mask(shape: tuple[int, int], crop: str) -> np.ndarray:
     if crop == "none":
         mask[:] = True
     elif crop == "eigen":
-        (r0, r1, rh), (c0, c1, cw) = _EIGEN_NYU
+        (r0, r1, rh), (c0, c1, cw) = EIGEN_NYU
         mask[r0 * h // rh : r1 * h // rh, c0 * w // cw : c1 * w // cw] = True
     else:
-        (f0, f1), (g0, g1) = _GARG
+        (f0, f1), (g0, g1) = GARG
         mask[int(f0 * h) : int(f1 * h), int(g0 * w) : int(g1 * w)] = True
     return mask
 
