@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-__all__ = ["bootstrap_ci", "paired_bootstrap_ci", "BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED"]
+__all__ = ["bootstrap_ci", "paired_bootstrap_ci", "pooled_mean", "BOOTSTRAP_RESAMPLES", "BOOTSTRAP_SEED"]
 
 BOOTSTRAP_RESAMPLES = 1000
 BOOTSTRAP_SEED = 0
@@ -47,6 +47,17 @@ def _bootstrap(sides, n_groups: int, root: bool, resamples: int, seed: int, leve
     stats = sum(sign * stat(wv[idx].sum(axis=1), w[idx].sum(axis=1)) for wv, w, sign in sides)
     alpha = (1 - level) / 2
     return value, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))
+
+
+def pooled_mean(values: np.ndarray, weights: np.ndarray | None = None, *, root: bool = False) -> float:
+    """The value :func:`bootstrap_ci` reports, without its interval: the mean of ``values``, or
+    with ``weights`` ``sum(w v) / sum(w)`` (``sqrt(sum(w v^2) / sum(w))`` with ``root``); NaN
+    for no values."""
+    if np.asarray(values).size == 0:
+        return math.nan
+    wv, w, _ = _cluster_sums(values, None, weights, root)
+    out = wv.sum() / w.sum()
+    return float(np.sqrt(out) if root else out)
 
 
 def bootstrap_ci(values: np.ndarray, *, groups: np.ndarray | None = None, weights: np.ndarray | None = None,

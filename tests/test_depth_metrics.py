@@ -257,3 +257,26 @@ def test_median_scale_uses_numpys_median(n, dtype):
 
     a = np.random.default_rng(n).lognormal(0.0, 1.0, n).astype(dtype)
     assert _median(a) == float(np.median(a.astype(np.float64)))
+
+
+@pytest.mark.parametrize("how", ["image-mean", "pixel-pooled"])
+def test_aggregation_is_the_harness_rule_for_a_split(how):
+    """aggregate_depth_metrics and the harness's split value (results.aggregate over a
+    tuples table) are one rule: the same numbers for both protocol settings."""
+    import pandas as pd
+
+    from hazebench.metrics.records import METRIC_RECORDS
+    from hazebench.results import aggregate
+
+    (pa, ga), (pb, gb) = _two_images()
+    per = [depth_metrics(pa, ga), depth_metrics(pb, gb), depth_metrics(pb[::2], gb[::2])]
+    table = pd.DataFrame({m.name: np.nan for m in METRIC_RECORDS}, index=range(len(per)))
+    for i, m in enumerate(per):
+        for name, value in m.as_dict().items():
+            table.loc[i, "depth_n_valid" if name == "n_valid" else f"depth_{name}"] = value
+    table["frame"] = [0, 1, 2]
+    split = aggregate(table, depth_aggregation=how)
+    combined = aggregate_depth_metrics(per, how=how)
+    for name, value in combined.as_dict().items():
+        if name != "n_valid":
+            assert split[f"depth_{name}"]["mean"] == pytest.approx(value, rel=1e-12), name

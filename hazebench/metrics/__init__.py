@@ -6,12 +6,12 @@ Pure numpy/OpenCV; never imports torch.
 from hazebench.metrics.depth import (
     AGGREGATIONS,
     DepthMetrics,
-    aggregate_depth_metrics,
     depth_metrics,
     median_scale,
     median_scale_factor,
 )
 from hazebench.metrics.image import FLAVOURS, SSIMFlavour, psnr, ssim, ssim_map
+from hazebench.metrics.records import aggregate_depth_metrics
 
 __all__ = [
     "AGGREGATIONS",

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable
 
 import numpy as np
 
@@ -42,7 +41,6 @@ from hazebench.depth_options import DEPTH_CROPS, EIGEN_NYU, GARG
 __all__ = [
     "DepthMetrics",
     "depth_metrics",
-    "aggregate_depth_metrics",
     "AGGREGATIONS",
     "median_scale",
     "median_scale_factor",
@@ -163,7 +161,7 @@ def depth_metrics(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0)
     -----
     The paper (Table V) compares with Ma and Karaman's sparse-to-dense evaluation,
     which averages these per-image values over the test set: see
-    :func:`aggregate_depth_metrics`.
+    :func:`hazebench.metrics.records.aggregate_depth_metrics`.
     """
     pred, gt, min_depth, max_depth = _check_maps(pred, gt, min_depth, max_depth)
     s = _sums(pred.reshape(-1), gt.reshape(-1), min_depth, max_depth)
@@ -214,56 +212,6 @@ def _from_sums(s: dict[str, float]) -> DepthMetrics:
         delta3=s["d3"] / n,
         n_valid=int(n),
     )
-
-
-def aggregate_depth_metrics(per_image: Iterable[DepthMetrics], *, how: str = "image-mean") -> DepthMetrics:
-    """Combine per-image depth metrics over a test set.
-
-    Parameters
-    ----------
-    per_image : iterable of DepthMetrics
-        One entry per image, as returned by :func:`depth_metrics`.
-    how : {"image-mean", "pixel-pooled"}
-        ``"image-mean"`` (default): every metric is the mean of the per-image values,
-        each image weighing the same (sparse-to-dense, BTS, AdaBins). ``"pixel-pooled"``:
-        every metric as if all valid pixels of all images formed one image, so large
-        valid areas weigh more (DenseDepth); the root metrics pool their squares, so
-        pooled RMSE is ``sqrt(sum(n_i rmse_i^2) / sum(n_i))``, not a mean of RMSEs.
-
-    Returns
-    -------
-    DepthMetrics
-        With ``n_valid`` the total number of pixels scored.
-
-    Raises
-    ------
-    ValueError
-        No image, or an unknown ``how``.
-    """
-    items = list(per_image)
-    if how not in AGGREGATIONS:
-        raise ValueError(f"unknown aggregation {how!r}; valid: {', '.join(map(repr, AGGREGATIONS))}")
-    if not items:
-        raise ValueError("no per-image depth metrics to aggregate")
-    total = sum(m.n_valid for m in items)
-    if how == "image-mean":
-        fields = [f.name for f in dataclasses.fields(DepthMetrics) if f.name != "n_valid"]
-        means = {f: math.fsum(getattr(m, f) for m in items) / len(items) for f in fields}
-        return DepthMetrics(**means, n_valid=total)
-    # Pooling: the per-image values are means over n_i pixels (roots of means for the
-    # two RMSEs), so their pixel sums are recovered exactly by weighting with n_i.
-    sums = {
-        "n": total,
-        "sq": math.fsum(m.rmse**2 * m.n_valid for m in items),
-        "rel": math.fsum(m.rel * m.n_valid for m in items),
-        "sq_rel": math.fsum(m.sq_rel * m.n_valid for m in items),
-        "log10": math.fsum(m.log10 * m.n_valid for m in items),
-        "sq_log": math.fsum(m.rmse_log**2 * m.n_valid for m in items),
-        "d1": math.fsum(m.delta1 * m.n_valid for m in items),
-        "d2": math.fsum(m.delta2 * m.n_valid for m in items),
-        "d3": math.fsum(m.delta3 * m.n_valid for m in items),
-    }
-    return _from_sums(sums)
 
 
 def median_scale_factor(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0) -> float:

@@ -18,11 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from hazebench.metrics.depth import DepthMetrics
+from hazebench.bootstrap import pooled_mean
+from hazebench.metrics.depth import AGGREGATIONS, DepthMetrics
 from hazebench.metrics.image import FLAVOURS, psnr, ssim
 
 __all__ = ["Metric", "Pair", "METRIC_RECORDS", "METRICS", "FLAVOURED", "OUTPUTS", "POOLINGS", "PSNR_CAP_DB",
-           "metric_record", "headline"]
+           "metric_record", "headline", "aggregate_depth_metrics"]
 
 OUTPUTS = ("dehazed", "transmission", "airlight", "depth")
 DIRECTIONS = ("higher", "lower")
@@ -199,3 +200,46 @@ def headline(output: str) -> Metric:
         if m.output == output:
             return m
     raise ValueError(f"unknown output {output!r}; valid: {', '.join(OUTPUTS)}")
+
+
+def aggregate_depth_metrics(per_image, *, how: str = "image-mean") -> DepthMetrics:
+    """Combine per-image depth metrics (:func:`hazebench.metrics.depth_metrics`) over a test
+    set by the rule the harness scores a split with: each metric's declared ``pooling``
+    (:data:`METRIC_RECORDS`) under the protocol setting ``how``, and the bootstrap's own point
+    statistic (:func:`hazebench.bootstrap.pooled_mean`).
+
+    Parameters
+    ----------
+    per_image : iterable of DepthMetrics
+    how : {"image-mean", "pixel-pooled"}
+        ``"image-mean"`` (default): every metric is the mean of the per-image values, each image
+        weighing the same (sparse-to-dense, BTS, AdaBins). ``"pixel-pooled"``: every metric as
+        if all valid pixels of all images formed one image, so large valid areas weigh more
+        (DenseDepth); the root metrics pool their squares, so pooled RMSE is
+        ``sqrt(sum(n_i rmse_i^2) / sum(n_i))``, not a mean of RMSEs.
+
+    Returns
+    -------
+    DepthMetrics
+        With ``n_valid`` the total number of pixels scored.
+
+    Raises
+    ------
+    ValueError
+        No image, or an unknown ``how``.
+    """
+    items = list(per_image)
+    if how not in AGGREGATIONS:
+        raise ValueError(f"unknown aggregation {how!r}; valid: {', '.join(map(repr, AGGREGATIONS))}")
+    if not items:
+        raise ValueError("no per-image depth metrics to aggregate")
+    n = np.array([m.n_valid for m in items], dtype=np.float64)
+    values = {}
+    for f in dataclasses.fields(DepthMetrics):
+        if f.name == "n_valid":
+            continue
+        record = metric_record(f"depth_{f.name}")
+        v = np.array([getattr(m, f.name) for m in items], dtype=np.float64)
+        pooled = record.pools_pixels(how)
+        values[f.name] = pooled_mean(v, n if pooled else None, root=pooled and record.pools_squares)
+    return DepthMetrics(**values, n_valid=int(n.sum()))
