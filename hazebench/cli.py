@@ -208,7 +208,7 @@ def verify(data) -> None:
         n = ds.verify(on_progress=bar.update)
     finally:
         bar.close()
-    click.echo(f"{data}: intact ({len(ds.info['files'])} data files and {n} tuples checked; fingerprint "
+    click.echo(f"{data}: intact ({len(ds.record.files)} data files and {n} tuples checked; fingerprint "
                f"{ds.fingerprint[:12]})")
 
 

@@ -13,7 +13,6 @@ in float64, then float32).
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,7 +26,7 @@ from hazebench import _io, haze, store
 from hazebench import manifest as manifest_columns
 from hazebench.protocol import RESIZE_METHODS, Protocol, ProtocolError, recorded_protocol
 from hazebench.sources.base import Frame
-from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
+from hazebench.store import PLAN_FILE
 
 __all__ = ["open_dataset", "HazyDataset", "SplitView", "Sample", "DatasetError", "INTERPOLATION", "resize_depth",
            "resize_unit"]
@@ -85,7 +84,7 @@ class HazyDataset:
 
         self.path = path
         self.check_pixels = check_pixels
-        info_path = path / "dataset.json"
+        info_path = path / store.INFO_FILE
         if not path.is_dir():
             raise DatasetError(f"dataset folder not found: {path}")
         if not info_path.exists():
@@ -97,25 +96,17 @@ class HazyDataset:
                 hint = " it holds an interrupted generation: finish it with `hazebench generate ... --resume`"
             raise DatasetError(f"{path} is not a complete hazebench dataset (no dataset.json);{hint}")
         try:
-            self.info: dict[str, Any] = json.loads(info_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{info_path} is not valid JSON: {exc}") from None
-        version = self.info.get("hazebench_dataset")
-        if version != DATASET_FORMAT_VERSION:
-            raise DatasetError(
-                f"{path}: dataset format version {version!r}; this hazebench reads version {DATASET_FORMAT_VERSION} "
-                "only: regenerate the dataset with `hazebench generate` (the same protocol and source give the same "
-                "tuples and the same fingerprint)"
-            )
-        _check_info_layout(info_path, self.info)
-        m = self.info["manifest"]
-        _own_file(path, m["path"], "dataset.json's manifest")
-        for rel in self.info["files"]:
+            self.record: store.DatasetRecord = store.DatasetRecord.read(path)
+        except store.RecordError as exc:
+            raise DatasetError(str(exc)) from None
+        rec = self.record
+        _own_file(path, rec.manifest["path"], "dataset.json's manifest")
+        for rel in rec.files:
             _own_file(path, rel, "dataset.json's list of data files")
-        manifest_path = path / m["path"]
-        if not manifest_path.exists() or _io.sha256_file(manifest_path) != m["sha256"]:
+        manifest_path = path / rec.manifest["path"]
+        if not manifest_path.exists() or _io.sha256_file(manifest_path) != rec.manifest["sha256"]:
             raise DatasetError(f"{manifest_path} is missing or does not match the checksum in dataset.json")
-        for rel, entry in self.info["files"].items():
+        for rel, entry in rec.files.items():
             try:
                 size = (path / rel).stat().st_size
             except FileNotFoundError:
@@ -123,18 +114,23 @@ class HazyDataset:
             if size != entry["bytes"]:
                 raise DatasetError(f"{path}: data file {rel} has {size} bytes, dataset.json records {entry['bytes']}")
         self.manifest = pd.read_parquet(manifest_path)
-        _check_file_columns(path, self.manifest, self.info["files"])
-        self.format = self.info["format"]
+        _check_file_columns(path, self.manifest, rec.files)
+        self.format = rec.format
         try:
-            self.protocol: Protocol = recorded_protocol(self.info["protocol"], str(info_path))
+            self.protocol: Protocol = recorded_protocol(rec.protocol, str(info_path))
         except ProtocolError as exc:
             raise DatasetError(str(exc)) from None
-        self.fingerprint = self.info["fingerprint"]
+        self.fingerprint = rec.fingerprint
         _check_manifest(self.path, self.manifest, self.protocol, self.fingerprint)
 
     @property
+    def info(self) -> dict[str, Any]:
+        """``dataset.json`` as JSON (:meth:`hazebench.store.DatasetRecord.as_json`)."""
+        return self.record.as_json()
+
+    @property
     def splits(self) -> list[str]:
-        return list(self.info["splits"])
+        return list(self.record.splits)
 
     def __getitem__(self, split: str) -> SplitView:
         return self.split(split)
@@ -146,7 +142,7 @@ class HazyDataset:
         for the protocol's model input size; images are resized with the protocol's
         ``image_resize`` method and maps with ``map_resize``.
         """
-        if name not in self.info["splits"]:
+        if name not in self.record.splits:
             raise DatasetError(f"{self.path} has no split {name!r}; it has {', '.join(self.splits)}")
         if size == "input":
             size = self.protocol.scoring.input_size
@@ -164,7 +160,7 @@ class HazyDataset:
         tuples read; raises :class:`DatasetError` naming the first damage found.
         ``on_progress(done, total)`` counts files, then tuples. ``files=False`` leaves out the
         files' checksums (``merge`` has just hashed every file)."""
-        files = list(self.info["files"].items()) if files else []
+        files = list(self.record.files.items()) if files else []
         total = len(files) + len(self.manifest)
         for k, (rel, entry) in enumerate(files):
             if _io.sha256_file(self.path / rel) != entry["sha256"]:
@@ -184,13 +180,10 @@ class HazyDataset:
         return done - len(files)
 
     def __repr__(self) -> str:
-        counts = ", ".join(f"{k} {v['tuples']}" for k, v in self.info["splits"].items())
+        counts = ", ".join(f"{k} {v['tuples']}" for k, v in self.record.splits.items())
         p = self.protocol
         return f"<HazyDataset {self.path} protocol {p.name} v{p.version}, {self.format}: {counts} tuples>"
 
-
-# what dataset.json must hold, and of what kind (a hand-edited or damaged file is named, not a KeyError)
-_INFO_LAYOUT = {"format": str, "fingerprint": str, "protocol": dict, "splits": dict, "manifest": dict, "files": dict}
 
 
 def _check_manifest(path: Path, manifest, protocol: Protocol, fingerprint: str) -> None:
@@ -261,23 +254,6 @@ def _check_file_columns(root: Path, manifest, files: dict) -> None:
                 _own_file(root, rel, f"tuple {tuple_id}'s {column}")
                 raise DatasetError(f"{root}: tuple {tuple_id}'s {column} names {rel!r}, which is not one of "
                                    "dataset.json's data files: a dataset reads only its own, checked files")
-
-
-def _check_info_layout(info_path: Path, info: Any) -> None:
-    if not isinstance(info, dict):
-        raise DatasetError(f"{info_path} does not hold a JSON object")
-    for key, kind in _INFO_LAYOUT.items():
-        if not isinstance(info.get(key), kind):
-            what = "has no" if key not in info else f"has a {type(info[key]).__name__} for"
-            raise DatasetError(f"{info_path} {what} {key!r} (a {kind.__name__} is needed): the file is damaged or "
-                               "was edited; regenerate the dataset")
-    m = info["manifest"]
-    if not (isinstance(m.get("path"), str) and isinstance(m.get("sha256"), str)):
-        raise DatasetError(f"{info_path}: 'manifest' needs a path and a sha256: the file is damaged or was edited")
-    bad = [rel for rel, e in info["files"].items() if not (isinstance(e, dict) and isinstance(e.get("bytes"), int))]
-    if bad:
-        raise DatasetError(f"{info_path}: the entry of data file {bad[0]} has no size: the file is damaged or was "
-                           "edited")
 
 
 def resize_unit(arr: np.ndarray, size: tuple[int, int], interpolation: int) -> np.ndarray:

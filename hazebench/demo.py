@@ -62,7 +62,7 @@ def _check_same_limit(data: Path, limit: int | None) -> None:
     done, interrupted = recorded_plan(data)  # a finished or an interrupted demo
     if done is None and interrupted is None:
         return
-    plan = done.get("plan", {}) if done is not None else interrupted
+    plan = done.plan if done is not None else interrupted
     if plan.get("limit") != limit:
         raise GenerateError(f"{data} holds the demo's data made with another --limit: use another --out, or delete "
                             f"{data}")

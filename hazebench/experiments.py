@@ -234,6 +234,7 @@ def _real_dataset(out: Path, data, folder, spec: dict[str, Any] | None, on_messa
     from hazebench.generate import generate
     from hazebench.protocol import builtin_protocols, load_protocol
     from hazebench.sources.folder import FolderSource
+    from hazebench.store import INFO_FILE
 
     if folder is None or spec is None:
         return None
@@ -242,7 +243,7 @@ def _real_dataset(out: Path, data, folder, spec: dict[str, Any] | None, on_messa
         on_message(f"(no real NYU frames at {root}: the real-frames table is left out)")
         return None
     target = out / "real" / "data"
-    if (target / "dataset.json").exists():
+    if (target / INFO_FILE).exists():
         return target
     sc = open_dataset(data, check_pixels=False).protocol.scoring
 

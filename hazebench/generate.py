@@ -72,6 +72,11 @@ class GenerateSummary:
     already_complete: bool
     job: str | None = None  # "K/N" for one job's part (generate(shard=...)): its counts, not the dataset's
 
+    @classmethod
+    def found_complete(cls, out: Path, record: store.DatasetRecord, seconds: float) -> GenerateSummary:
+        """The summary of a run that found the dataset in ``out`` already complete (``record``)."""
+        return cls(out, record.tuples, record.frames, record.skipped, seconds, 0, already_complete=True)
+
     def describe(self, protocol: Protocol) -> str:
         """What the run did, in one line: a job's part, a dataset found complete, or one made."""
         if self.job:
@@ -419,10 +424,8 @@ def generate(
     except ValueError as exc:
         raise GenerateError(str(exc)) from None
     if done is not None:
-        if resume and plan_identity(done.get("plan", {})) == plan_identity(plan):
-            return GenerateSummary(out, sum(s["tuples"] for s in done["splits"].values()),
-                                   sum(s["frames"] for s in done["splits"].values()),
-                                   done.get("skipped", []), 0.0, 0, already_complete=True)
+        if resume and plan_identity(done.plan) == plan_identity(plan):
+            return GenerateSummary.found_complete(out, done, 0.0)
         raise GenerateError(
             f"{out} already holds a complete dataset"
             + (" made with other arguments" if resume else "; choose another --out")
@@ -614,24 +617,16 @@ def finish_dataset(out: Path, protocol: Protocol, source_description: dict, plan
         json.dumps([[fi["frame"], fi["clear_sha256"], fi["depth_sha256"]] for fi in frames_info]).encode()
     ).hexdigest()
     fingerprint = store.dataset_fingerprint(manifest)
-    info = {
-        "hazebench_dataset": DATASET_FORMAT_VERSION,
-        "format": plan["format"],
-        "fingerprint": fingerprint,
-        "protocol": protocol.as_dict(),
-        "source": dict(source_description, fingerprint=source_fp),
-        "splits": split_stats,
-        "skipped": skipped,
-        "hazebench_version": __version__,
-        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "plan": plan,
-        "manifest": {"path": "manifest.parquet", **file_entry(manifest_path)},
-        "files": dict(sorted(files.items())),
-    }
-    _io.atomic_write_json(out / "dataset.json", info)  # last: its presence means complete
+    record = store.DatasetRecord(
+        format=plan["format"], fingerprint=fingerprint, protocol=protocol.as_dict(),
+        source=dict(source_description, fingerprint=source_fp), splits=split_stats, skipped=skipped,
+        hazebench_version=__version__, created=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        plan=plan, manifest={"path": "manifest.parquet", **file_entry(manifest_path)},
+        files=dict(sorted(files.items())))
+    record.write(out)  # last: its presence means complete
     (out / PLAN_FILE).unlink()
-    total_bytes = sum(f["bytes"] for f in files.values()) + info["manifest"]["bytes"]
-    return GenerateSummary(out, len(rows), len(frames_info), skipped, time.perf_counter() - t0, total_bytes, False)
+    return GenerateSummary(out, len(rows), len(frames_info), skipped, time.perf_counter() - t0, record.data_bytes,
+                           False)
 
 
 # -- jobs K of N: generate --shard and merge ---------------------------------------------------

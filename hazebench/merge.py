@@ -33,7 +33,7 @@ from hazebench.generate import (
 )
 from hazebench.jobs import claim_json, job_of
 from hazebench.protocol import Protocol, ProtocolError, recorded_protocol
-from hazebench.store import JOBS_FILE, PLAN_FILE, file_entry, shard_stem
+from hazebench.store import INFO_FILE, JOBS_FILE, PLAN_FILE, DatasetRecord, RecordError, file_entry, shard_stem
 
 __all__ = ["merge"]
 
@@ -46,7 +46,7 @@ def _jobs_files(folder: Path) -> tuple[dict, dict]:
         if (folder / PLAN_FILE).exists():
             raise GenerateError(f"{folder} holds an interrupted generation made without --shard: finish it with "
                                 "`hazebench generate ... --resume` (no merge needed)")
-        if (folder / "dataset.json").exists():
+        if (folder / INFO_FILE).exists():
             raise GenerateError(f"{folder} is a complete dataset, not the part of one")
         if (folder / "run.json").exists():
             raise GenerateError(f"{folder} is a complete results folder (run.json): there is nothing to merge")
@@ -158,7 +158,7 @@ def merge(
     try:
         return _merge(paths, out, workers=workers, on_progress=on_progress)
     except FileNotFoundError as exc:
-        if (target / "dataset.json").exists():  # another merge of the same folder finished first
+        if (target / INFO_FILE).exists():  # another merge of the same folder finished first
             sources = [p for p in paths if p.resolve() != target.resolve()]
             return _merged_before(target, sources, t0)
         raise GenerateError(f"{target}: {exc.filename or 'a file'} went away during the merge: is another merge or "
@@ -218,7 +218,7 @@ def _merge(
     target = parts[0] if out is None else Path(out)
     in_parts = any(p.resolve() == target.resolve() for p in parts)
     sources = [p for p in parts if p.resolve() != target.resolve()]
-    if (target / "dataset.json").exists():
+    if (target / INFO_FILE).exists():
         return _merged_before(target, sources, t0)
     checked = ([target] if in_parts else []) + sources
     controls = [_jobs_files(p) for p in checked]
@@ -296,7 +296,7 @@ def _merge(
 
         HazyDataset(target).verify(files=False)
     except DatasetError as exc:
-        (target / "dataset.json").unlink(missing_ok=True)  # not complete: the plan and jobs file stay
+        (target / INFO_FILE).unlink(missing_ok=True)  # not complete: the plan and jobs file stay
         _io.atomic_write_json(target / PLAN_FILE, plan)
         raise GenerateError(f"{target}: nothing was merged: {exc}: a shard's record was edited after its job "
                             "wrote it; remove that shard's SPLIT/shard-NNNN.json, run its job again with --resume, "
@@ -339,7 +339,7 @@ def _drawn_problem(protocol: Protocol, rec: dict) -> str | None:
 def _stray_files(target: Path, records: dict) -> list[str]:
     """Files in ``target`` that are neither a shard's (its data files and record) nor the
     generation's own control files: a copied extra shard, a stray file."""
-    expected = {JOBS_FILE, PLAN_FILE, "manifest.parquet", "dataset.json"}
+    expected = {JOBS_FILE, PLAN_FILE, "manifest.parquet", INFO_FILE}
     for (split, k), rec in records.items():
         expected.add(f"{shard_stem(split, k)}.json")
         expected.update(rec["files"])
@@ -364,12 +364,13 @@ def _missing_message(target: Path, units, problems: dict[int, str], n_jobs: int)
 def _merged_before(target: Path, sources: list[Path], t0: float) -> GenerateSummary:
     """``target`` holds a complete dataset: parts given beside it must be of the same plan;
     the jobs file a merge interrupted at its very end left is removed."""
-    done = read_json_record(target / "dataset.json")
+    try:
+        done = DatasetRecord.read(target)
+    except RecordError as exc:
+        raise GenerateError(str(exc)) from None
     for src in sources:
         _, plan = _jobs_files(src)
-        if plan_identity(plan) != plan_identity(done.get("plan", {})):
+        if plan_identity(plan) != plan_identity(done.plan):
             raise GenerateError(f"{target} already holds a complete dataset made with other arguments than {src}")
     (target / JOBS_FILE).unlink(missing_ok=True)
-    splits = done.get("splits", {}).values()
-    return GenerateSummary(target, sum(s["tuples"] for s in splits), sum(s["frames"] for s in splits),
-                           done.get("skipped", []), time.perf_counter() - t0, 0, already_complete=True)
+    return GenerateSummary.found_complete(target, done, time.perf_counter() - t0)

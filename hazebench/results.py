@@ -36,6 +36,7 @@ from hazebench.jobs import Job
 from hazebench.metrics.records import FLAVOURED, METRIC_RECORDS, OUTPUTS, Metric, headline
 from hazebench.models import ModelError
 from hazebench.protocol import Protocol, ProtocolError, recorded_protocol
+from hazebench.store import INFO_FILE
 
 __all__ = ["aggregate", "compare", "load_results", "write_results", "check_out_folder", "git_commit",
            "machine_description", "weights_entry", "weights_sha256", "scored_fingerprint", "write_part",
@@ -257,7 +258,7 @@ def check_out_folder(out: Path, dataset: Path, *, model: dict[str, Any], protoco
         raise ModelError(f"--out {out} is a file, not a folder")
     from hazebench.store import PLAN_FILE
 
-    if (out / "dataset.json").exists() or (out / PLAN_FILE).exists():
+    if (out / INFO_FILE).exists() or (out / PLAN_FILE).exists():
         raise ModelError(f"--out {out} holds a dataset: results go in a folder of their own")
     parts = sorted(p for p in out.iterdir() if _PART.fullmatch(p.name))
     others = sorted(p.name for p in out.iterdir()
@@ -511,7 +512,7 @@ def _check_part_scores(tuples, ref: dict[str, Any], parts: dict, n: int) -> None
             raise ModelError(f"{parts[k][0]}: {column} of tuple {tuples['tuple_id'].iloc[i]} is NaN among numbers: "
                              "the part is damaged; run its job again")
     data = Path(ref["dataset"].get("path", ""))
-    if run_record.scored_pairs(ref) or not (data / "dataset.json").is_file():
+    if run_record.scored_pairs(ref) or not (data / INFO_FILE).is_file():
         return  # published pairs, or a dataset not mounted here: the fingerprint still keys the run
     from hazebench.dataset import DatasetError, open_dataset
 

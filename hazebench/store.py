@@ -23,6 +23,7 @@ PNG's other images nor the stored checksums; it is refused with a message to reg
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from pathlib import Path
@@ -39,7 +40,8 @@ if TYPE_CHECKING:
 # FORMATS, and `hazebench --help` should not pay for them.
 
 __all__ = ["DATASET_FORMAT_VERSION", "FORMATS", "PLAN_FILE", "JOBS_FILE", "GZIP_LEVEL", "DEPTH_PNG_SCALE",
-           "TRANSMISSION_PNG_SCALE", "FINGERPRINT_COLUMNS", "dataset_fingerprint", "StoreError"]
+           "TRANSMISSION_PNG_SCALE", "FINGERPRINT_COLUMNS", "dataset_fingerprint", "StoreError", "DatasetRecord",
+           "RecordError", "INFO_FILE"]
 
 DATASET_FORMAT_VERSION = 3  # 3: the protocol's own text in dataset.json
 FORMATS = ("hdf5", "png")
@@ -60,27 +62,153 @@ DEFAULT_FRAMES_PER_SHARD = 32
 INFO_FILE = "dataset.json"  # a complete dataset's record, written last: its presence means complete
 
 
-def recorded_plan(folder) -> tuple[dict | None, dict | None]:
-    """What a dataset folder says it was made with: ``(dataset.json's record, None)`` for a
+class RecordError(ValueError):
+    """A ``dataset.json`` that is not a record of this format: damaged, edited, or of another
+    format version (the message says which, and what to do)."""
+
+
+# dataset.json's keys (beside its format version) and the JSON kind of each; a record is written
+# with its keys in this order
+_RECORD_KINDS = {"format": str, "fingerprint": str, "protocol": dict, "source": dict, "splits": dict,
+                 "skipped": list, "hazebench_version": str, "created": str, "plan": dict, "manifest": dict,
+                 "files": dict}
+# the keys every reader needs (a record without the others still opens: they are what it says
+# of how it was made)
+_RECORD_NEEDS = ("format", "fingerprint", "protocol", "splits", "manifest", "files")
+
+
+@dataclasses.dataclass(frozen=True)
+class DatasetRecord:
+    """``dataset.json``, a complete dataset's record, in one place: written last by
+    :func:`hazebench.generate.finish_dataset` (one-machine runs and ``merge`` alike), read by
+    :class:`hazebench.dataset.HazyDataset`, ``merge``, the demo and ``generate --resume``.
+
+    Attributes
+    ----------
+    format : "hdf5" or "png"
+    fingerprint : str
+        :func:`dataset_fingerprint` of the manifest.
+    protocol : dict
+        The protocol as made (``Protocol.as_dict()``, with its own text).
+    source : dict
+        What the frames came from, with the fingerprint of the source's frames.
+    splits : dict
+        Split name -> ``{"frames", "tuples", "skipped"}`` counts.
+    skipped : list
+        The bad frames left out, each with why and its split.
+    hazebench_version, created : str
+        Who made it, and when (UTC, ISO 8601).
+    plan : dict
+        The generation's plan (its identity: what ``--resume`` and ``merge`` compare).
+    manifest : dict
+        ``{"path", "sha256", "bytes"}`` of ``manifest.parquet``.
+    files : dict
+        Data file (relative path) -> ``{"sha256", "bytes"}``.
+    """
+
+    format: str
+    fingerprint: str
+    protocol: dict[str, Any]
+    source: dict[str, Any]
+    splits: dict[str, dict[str, int]]
+    skipped: list[dict[str, Any]]
+    hazebench_version: str
+    created: str
+    plan: dict[str, Any]
+    manifest: dict[str, Any]
+    files: dict[str, dict[str, Any]]
+
+    def as_json(self) -> dict[str, Any]:
+        """The record as ``dataset.json`` holds it: the format version first."""
+        return {"hazebench_dataset": DATASET_FORMAT_VERSION, **{k: getattr(self, k) for k in _RECORD_KINDS}}
+
+    def write(self, folder) -> Path:
+        """Write ``folder/dataset.json`` atomically (last of a dataset: it makes it complete)."""
+        path = Path(folder) / INFO_FILE
+        _io.atomic_write_json(path, self.as_json())
+        return path
+
+    @classmethod
+    def read(cls, folder) -> DatasetRecord:
+        """The record of the dataset in ``folder``.
+
+        Raises
+        ------
+        FileNotFoundError
+            No ``dataset.json``: not a complete dataset.
+        RecordError
+            Not JSON, another format version (with the message to regenerate), or a key missing
+            or of the wrong kind.
+        """
+        path = Path(folder) / INFO_FILE
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise
+        except (OSError, ValueError) as exc:
+            raise RecordError(f"{path} is not valid JSON: {exc}") from None
+        if not isinstance(data, dict):
+            raise RecordError(f"{path} does not hold a JSON object")
+        version = data.get("hazebench_dataset")
+        if version != DATASET_FORMAT_VERSION:
+            raise RecordError(
+                f"{Path(folder)}: dataset format version {version!r}; this hazebench reads version "
+                f"{DATASET_FORMAT_VERSION} only: regenerate the dataset with `hazebench generate` (the same protocol "
+                "and source give the same tuples and the same fingerprint)")
+        for key in _RECORD_NEEDS:
+            kind = _RECORD_KINDS[key]
+            if not isinstance(data.get(key), kind):
+                what = "has no" if key not in data else f"has a {type(data[key]).__name__} for"
+                raise RecordError(f"{path} {what} {key!r} (a {kind.__name__} is needed): the file is damaged or was "
+                                  "edited; regenerate the dataset")
+        m = data["manifest"]
+        if not (isinstance(m.get("path"), str) and isinstance(m.get("sha256"), str)):
+            raise RecordError(f"{path}: 'manifest' needs a path and a sha256: the file is damaged or was edited")
+        bad = [rel for rel, e in data["files"].items() if not (isinstance(e, dict) and isinstance(e.get("bytes"), int))]
+        if bad:
+            raise RecordError(f"{path}: the entry of data file {bad[0]} has no size: the file is damaged or was "
+                              "edited")
+        empty = {dict: {}, list: [], str: ""}
+        return cls(**{k: data.get(k, empty[kind]) if isinstance(data.get(k), kind) else empty[kind]
+                      for k, kind in _RECORD_KINDS.items()})
+
+    @property
+    def tuples(self) -> int:
+        """Tuples over every split."""
+        return sum(s["tuples"] for s in self.splits.values())
+
+    @property
+    def frames(self) -> int:
+        """Frames over every split."""
+        return sum(s["frames"] for s in self.splits.values())
+
+    @property
+    def data_bytes(self) -> int:
+        """Bytes of the data files and the manifest."""
+        return sum(f["bytes"] for f in self.files.values()) + int(self.manifest.get("bytes", 0))
+
+
+def recorded_plan(folder) -> tuple[DatasetRecord | None, dict | None]:
+    """What a dataset folder says it was made with: ``(its DatasetRecord, None)`` for a
     complete dataset, ``(None, plan)`` for an interrupted generation, ``(None, None)`` for
-    neither. The plan of a complete one is its record's ``"plan"``.
+    neither. The plan of a complete one is its record's ``plan``.
 
     Raises
     ------
     ValueError
-        A record or plan that is not JSON (the folder is damaged).
+        A record or plan that cannot be read (the folder is damaged; :class:`RecordError` for
+        a record of another format version).
     """
-    from pathlib import Path
-
     folder = Path(folder)
-    for name in (INFO_FILE, PLAN_FILE):
-        path = folder / name
-        if path.exists():
-            try:
-                record = json.loads(path.read_text())
-            except ValueError as exc:
-                raise ValueError(f"{path} cannot be read ({exc}): the folder is damaged") from None
-            return (record, None) if name == INFO_FILE else (None, record)
+    if (folder / INFO_FILE).exists():
+        return DatasetRecord.read(folder), None
+    path = folder / PLAN_FILE
+    if path.exists():
+        try:
+            plan = json.loads(path.read_text())
+        except ValueError as exc:
+            raise ValueError(f"{path} cannot be read ({exc}): the folder is damaged") from None
+        return None, plan
     return None, None
 
 

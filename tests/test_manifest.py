@@ -58,3 +58,33 @@ def test_the_fingerprint_covers_exactly_the_columns_declared_for_it(tmp_path):
         assert (store.dataset_fingerprint(edited) != base) == column.fingerprint, column.name
     assert set(FILE_COLUMNS) == {c.name for c in manifest.COLUMNS if c.names_file}
     assert all(str(m[c].iloc[0]).endswith((".h5", ".png")) for c in FILE_COLUMNS if m[c].notna().all())
+
+
+def test_the_dataset_record_is_one_typed_owner_read_by_every_reader(tmp_path):
+    """dataset.json is written and read through store.DatasetRecord: what generate wrote reads
+    back as the record the reader, merge and the demo see, its totals agree with the folder
+    itself, and a record edited out of shape is refused by name, not with a KeyError."""
+    import json
+
+    import pytest
+
+    data = small_rooms_dataset(tmp_path, train=1, test=2, size=(32, 32))
+    rec = store.DatasetRecord.read(data)
+    ds = open_dataset(data, check_pixels=False)
+    assert ds.record == rec and ds.fingerprint == rec.fingerprint and ds.splits == list(rec.splits)
+    assert rec.tuples == len(ds.manifest) and rec.frames == ds.manifest["frame"].nunique()
+    on_disk = sum((data / rel).stat().st_size for rel in rec.files) + (data / rec.manifest["path"]).stat().st_size
+    assert rec.data_bytes == on_disk
+    done, interrupted = store.recorded_plan(data)
+    assert done == rec and interrupted is None
+    assert json.loads((data / store.INFO_FILE).read_text()) == rec.as_json()
+
+    raw = json.loads((data / store.INFO_FILE).read_text())
+    del raw["files"]
+    (data / store.INFO_FILE).write_text(json.dumps(raw))
+    with pytest.raises(store.RecordError, match="has no 'files'"):
+        store.DatasetRecord.read(data)
+    raw["files"], raw["hazebench_dataset"] = rec.files, 2
+    (data / store.INFO_FILE).write_text(json.dumps(raw))
+    with pytest.raises(store.RecordError, match="dataset format version 2; this hazebench reads version"):
+        store.DatasetRecord.read(data)
