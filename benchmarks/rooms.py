@@ -26,7 +26,8 @@ from _timing import median_ms
 from hazebench import realism
 from hazebench.metrics.image import ssim
 from hazebench.protocol import load_protocol
-from hazebench.sources import open_source, rooms
+from hazebench.sources import open_source
+from hazebench.sources.rooms import RENDERER_VERSION, shading
 
 
 def main() -> None:
@@ -42,24 +43,24 @@ def main() -> None:
     cv2.setNumThreads(1)
 
     for i in range(3):
-        banded, whole = rooms._render(1, i, (h, w), rooms._BAND), rooms._render(1, i, (h, w), h)
+        banded, whole = shading._render(1, i, (h, w), shading._BAND), shading._render(1, i, (h, w), h)
         assert all(np.array_equal(a, b) for a, b in zip(banded, whole)), "band size changed the pixels"
 
     def run(band_rows):
-        return lambda: [rooms._render(1, i, (h, w), band_rows) for i in range(args.frames)]
+        return lambda: [shading._render(1, i, (h, w), band_rows) for i in range(args.frames)]
 
     times = {"bands": [], "whole": []}
     for _ in range(args.repeat):  # interleaved
-        times["bands"].append(median_ms(run(rooms._BAND), 1) / args.frames)
+        times["bands"].append(median_ms(run(shading._BAND), 1) / args.frames)
         times["whole"].append(median_ms(run(h), 1) / args.frames)
     bands, whole = float(np.median(times["bands"])), float(np.median(times["whole"]))
     # how fast this machine is right now: shared machines drift by 2x and more
     x = np.random.default_rng(0).random((512, 512, 3), dtype=np.float32)
     y = np.random.default_rng(1).random((512, 512, 3), dtype=np.float32)
     ssim_ms = median_ms(lambda: ssim(x, y, data_range=1.0), 20)
-    print(f"rooms renderer v{rooms.RENDERER_VERSION}, {w} x {h}, "
+    print(f"rooms renderer v{RENDERER_VERSION}, {w} x {h}, "
           f"{args.frames} frames x {args.repeat} repeats, one thread")
-    print(f"  hazebench ({rooms._BAND}-row bands)  {bands:6.1f} ms/frame   (target: under 50)")
+    print(f"  hazebench ({shading._BAND}-row bands)  {bands:6.1f} ms/frame   (target: under 50)")
     print(f"  whole-frame arrays        {whole:6.1f} ms/frame")
     print(f"  ratio                     {whole / bands:6.2f}x")
     print(f"  (machine check, same run: one 512 x 512 x 3 SSIM on one thread takes {ssim_ms:.1f} ms; "

@@ -10,8 +10,8 @@ import h5py
 import numpy as np
 import pytest
 
-from hazebench.sources import FolderSource, NYUSource, RoomsSource, SourceError, read_nyu_splits, rooms
-from hazebench.sources.rooms import RENDERER_VERSION, camera_intrinsics, render_room, room_scene
+from hazebench.sources import FolderSource, NYUSource, RoomsSource, SourceError, read_nyu_splits
+from hazebench.sources.rooms import RENDERER_VERSION, camera_intrinsics, render_room, room_scene, shading
 from tests.support import NYU_DENSE, SHARED_DATA, load_nyu_frame, nyu_real_frames, require_shared, write_nyu_mat
 
 
@@ -257,13 +257,13 @@ def _room(seed: int, index: int) -> tuple[np.ndarray, np.ndarray]:
 
 @functools.cache
 def _one_band_room(seed: int, index: int) -> tuple[np.ndarray, np.ndarray]:
-    return rooms._render(seed, index, (480, 640), 480)
+    return shading._render(seed, index, (480, 640), 480)
 
 
 @pytest.mark.parametrize("band_rows", [1, 7, 48, 480])
 def test_rooms_pixels_do_not_depend_on_the_band_size(band_rows):
     ref_rgb, ref_depth = _one_band_room(3, 11)
-    rgb, depth = rooms._render(3, 11, (480, 640), band_rows)
+    rgb, depth = shading._render(3, 11, (480, 640), band_rows)
     np.testing.assert_array_equal(rgb, ref_rgb)
     np.testing.assert_array_equal(depth, ref_depth)
 
