@@ -16,7 +16,6 @@ import numpy as np
 from hazebench import _io, run_record
 from hazebench.bootstrap import bootstrap_ci
 from hazebench.contract import check_prediction
-from hazebench.dataset import open_dataset
 from hazebench.metrics.records import headline, metric_record
 from hazebench.models import load_model, params_text
 from hazebench.results import load_results, weights_sha256
@@ -124,18 +123,9 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
     results = [load_results(d) for d in result_dirs]
     _check_same_data(results, result_dirs)
     rec0 = results[0][1]
-    layout = rec0["dataset"].get("layout")
-    if layout is not None and kind != "dehazed":
+    if run_record.scored_pairs(rec0) and kind != "dehazed":
         raise ValueError(f"published pairs ({rec0['dataset']['set']}) have no {kind} ground truth: draw --kind dehazed")
-    if layout is not None:  # published pairs (evaluate --layout)
-        from hazebench.pairs import open_pairs
-
-        ds = open_pairs(rec0["dataset"]["path"], layout, name=rec0["dataset"]["set"])
-    else:
-        ds = open_dataset(rec0["dataset"]["path"])
-    if ds.fingerprint != rec0["dataset"]["fingerprint"]:
-        raise ValueError(f"{rec0['dataset']['path']} is no longer the dataset the results were scored on "
-                         "(its fingerprint changed): the panels would not match the scores")
+    ds = run_record.open_scored(rec0)
     split = rec0["dataset"]["split"]
     view = ds.split(split)
     index = {t: i for i, t in enumerate(view.rows.tuple_id)}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["flavour", "protocol_flavour", "in_own_flavour", "scored_pairs", "scored_on"]
+__all__ = ["flavour", "protocol_flavour", "in_own_flavour", "scored_pairs", "scored_on", "open_scored"]
 
 
 def protocol_flavour(rec: dict[str, Any]) -> str:
@@ -42,3 +42,30 @@ def scored_on(rec: dict[str, Any]) -> str:
     if scored_pairs(rec):
         return f"{d['set']} ({d['layout']} layout, protocol {p['name']} v{p['version']})"
     return f"{p['name']} v{p['version']} / {d['split']}"
+
+
+def open_scored(rec: dict[str, Any], *, check_pixels: bool = True):
+    """The data a run scored, opened where the record says it was: its published pairs
+    (:func:`hazebench.pairs.open_pairs`) or its generated dataset
+    (:func:`hazebench.dataset.open_dataset`).
+
+    Raises
+    ------
+    ValueError
+        The data's fingerprint is no longer the one the run scored (what is drawn or compared
+        from it would not match the scores); DatasetError and the pair set's errors as their
+        openers raise them.
+    """
+    d = rec["dataset"]
+    if scored_pairs(rec):
+        from hazebench.pairs import open_pairs
+
+        data = open_pairs(d["path"], d["layout"], name=d["set"])
+    else:
+        from hazebench.dataset import open_dataset
+
+        data = open_dataset(d["path"], check_pixels=check_pixels)
+    if data.fingerprint != d["fingerprint"]:
+        raise ValueError(f"{d['path']} is no longer the data the results were scored on (its fingerprint changed): "
+                         "what is drawn from it would not match the scores")
+    return data

@@ -122,6 +122,24 @@ def test_grid_and_plot_refuse_results_of_other_data_or_splits(runs, tmp_path):
     assert result.exit_code == 2 and "different data or splits" in result.output
 
 
+def test_grid_refuses_data_regenerated_since_the_scores(tmp_path):
+    """The grid reruns the models on the data the run record names: data made again otherwise
+    in that place (another fingerprint) would draw panels that do not match the scores."""
+    import shutil
+
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+    small_rooms_dataset(tmp_path / "a", train=1, test=2, size=(32, 32))
+    small_rooms_dataset(tmp_path / "b", train=1, test=2, size=(32, 32), draws=1)
+    data = tmp_path / "a" / "data"
+    res = evaluate("hazy", data, out=tmp_path / "r").out
+    comparison_grid([res], tmp_path / "ok.png", random=1)
+    shutil.rmtree(data)
+    shutil.copytree(tmp_path / "b" / "data", data)
+    with pytest.raises(ValueError, match=r"no longer the data the results were scored on"):
+        comparison_grid([res], tmp_path / "g.png", random=1)
+
+
 def test_no_rows_and_no_metric_are_said_plainly(runs, tmp_path):
     pytest.importorskip("matplotlib")
     from hazebench.report import haze_density_plot
