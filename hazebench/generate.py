@@ -128,11 +128,10 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
     (out / task.split).mkdir(parents=True, exist_ok=True)
     record: dict[str, Any] = {"split": task.split, "shard": task.shard, "frames": [], "skipped": [],
                               "tuples": [], "frame_info": [], "files": {}}
-    writer: store.HDF5Writer | None = None
-    h5_final = out / f"{stem}.h5"
-    h5_tmp = _io.temp_path_for(h5_final)
-    shape = None
-    written_png: list[Path] = []
+    attrs = {"protocol": task.protocol.name, "protocol_version": task.protocol.version, "split": task.split,
+             "shard": task.shard}
+    writer = store.shard_writer(task.fmt, out, task.split, task.shard, len(task.frames), draws, attrs)
+    done = False
     try:
         n_frames = n_tuples = 0
         for index in task.frames:
@@ -157,21 +156,10 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
                     progress(draws)
                 continue
             shape = frame.depth.shape
-            if task.fmt == "hdf5" and writer is None:
-                attrs = {"protocol": task.protocol.name, "protocol_version": task.protocol.version,
-                         "split": task.split, "shard": task.shard}
-                writer = store.HDF5Writer(h5_tmp, len(task.frames), len(task.frames) * draws, shape, attrs)
-            depth_max = float(frame.depth.max())
             info = {"frame": frame.index, "name": frame.name, "row": n_frames,
                     "clear_sha256": _io.sha256_array(frame.rgb), "depth_sha256": _io.sha256_array(frame.depth),
-                    "height": int(shape[0]), "width": int(shape[1]), "depth_max": depth_max}
-            if writer is not None:
-                writer.add_frame(n_frames, frame.index, frame.rgb, frame.depth)
-                info.update(clear_file=f"{stem}.h5", depth_file=f"{stem}.h5", stored_depth_sha256=info["depth_sha256"])
-            else:
-                files, info["stored_depth_sha256"] = _write_png_frame(out, task.split, frame)
-                info.update(clear_file=str(files[0].relative_to(out)), depth_file=str(files[1].relative_to(out)))
-                written_png += files
+                    "height": int(shape[0]), "width": int(shape[1]), "depth_max": float(frame.depth.max())}
+            info.update(writer.add_frame(n_frames, frame.index, frame.rgb, frame.depth, info["depth_sha256"]))
             for draw in range(draws):
                 drawn = haze.draw_haze(task.protocol, frame.index, draw)
                 air, beta = drawn.airlight, drawn.beta
@@ -182,13 +170,7 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
                 row = {"tuple_id": f"{frame.index:05d}_{draw}", "frame": frame.index, "draw": draw,
                        "airlight": [float(a) for a in air], "beta": beta, "row": n_tuples, "frame_row": n_frames,
                        "hazy_sha256": _io.sha256_array(hazy8), **haze.manifest_columns(task.protocol, drawn)}
-                if writer is not None:
-                    writer.add_tuple(n_tuples, n_frames, frame.index, draw, air, beta, hazy8)
-                    row.update(file=f"{stem}.h5", transmission_file=None, transmission_sha256=None)
-                else:
-                    files, row["transmission_sha256"] = _write_png_tuple(out, task.split, frame.index, draw, hazy8, t)
-                    row.update(file=str(files[0].relative_to(out)), transmission_file=str(files[1].relative_to(out)))
-                    written_png += files
+                row.update(writer.add_tuple(n_tuples, n_frames, frame.index, draw, air, beta, hazy8, t))
                 record["tuples"].append(row)
                 n_tuples += 1
             record["frames"].append(frame.index)
@@ -196,49 +178,15 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
             n_frames += 1
             if progress:
                 progress(draws)
-        if writer is not None:
-            writer.close(n_frames, n_tuples)
-            writer = None
-            os.replace(h5_tmp, h5_final)
-            record["files"][f"{stem}.h5"] = file_entry(h5_final)
-        for p in written_png:
-            record["files"][str(p.relative_to(out))] = file_entry(p)
+        record["files"].update(writer.finish(n_frames, n_tuples))
+        done = True
         record["format"] = task.fmt
         _io.atomic_write_json(out / f"{stem}.json", record)
         return record
     finally:
-        if writer is not None:
-            with contextlib.suppress(Exception):
-                writer.f.close()
-        with contextlib.suppress(FileNotFoundError):
-            h5_tmp.unlink()
+        if not done:
+            writer.abort()
         task.source.close()
-
-
-def _write_png_frame(out: Path, split: str, frame: Frame) -> tuple[list[Path], str]:
-    """The frame's clear image and depth as PNGs; their paths and the stored depth's checksum
-    (depth beyond 65.535 m was refused in _run_shard)."""
-    depth_mm = store.depth_to_png(frame.depth)
-    files = [_write_png(out, store.png_path(split, "clear", frame.index), frame.rgb),
-             _write_png(out, store.png_path(split, "depth", frame.index), depth_mm)]
-    return files, _io.sha256_array(depth_mm)
-
-
-def _write_png_tuple(out: Path, split: str, frame: int, draw: int, hazy8: np.ndarray,
-                     t: np.ndarray) -> tuple[list[Path], str]:
-    """A tuple's hazy image and transmission as PNGs; their paths and the stored
-    transmission's checksum."""
-    t16 = store.transmission_to_png(t)
-    files = [_write_png(out, store.png_path(split, "hazy", frame, draw), hazy8),
-             _write_png(out, store.png_path(split, "transmission", frame, draw), t16)]
-    return files, _io.sha256_array(t16)
-
-
-def _write_png(out: Path, rel: str, img: np.ndarray) -> Path:
-    path = out / rel
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _io.atomic_write_bytes(path, store.png_bytes(img), durable=False)  # checksummed in the record
-    return path
 
 
 # -- worker processes ----------------------------------------------------------------------------

@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 
 __all__ = ["DATASET_FORMAT_VERSION", "FORMATS", "PLAN_FILE", "JOBS_FILE", "GZIP_LEVEL", "DEPTH_PNG_SCALE",
            "TRANSMISSION_PNG_SCALE", "FINGERPRINT_COLUMNS", "dataset_fingerprint", "StoreError", "DatasetRecord",
-           "RecordError", "INFO_FILE"]
+           "RecordError", "INFO_FILE", "ShardWriter", "shard_writer"]
 
 DATASET_FORMAT_VERSION = 3  # 3: the protocol's own text in dataset.json
 FORMATS = ("hdf5", "png")
@@ -385,6 +385,114 @@ class HDF5Writer:
         self.f.create_dataset("airlight", data=self.t_air[:n_tuples], **kw)
         self.f.create_dataset("beta", data=self.t_beta[:n_tuples], **kw)
         self.f.close()
+
+
+class ShardWriter:
+    """One shard's arrays written in a dataset format: the generator hands it frames and tuples
+    in order and records what it returns (the files and stored checksums each manifest row
+    names); :meth:`finish` makes the files final and returns their entries, :meth:`abort`
+    leaves nothing behind. :func:`shard_writer` picks the format's writer."""
+
+    def add_frame(self, row: int, index: int, rgb: np.ndarray, depth: np.ndarray, depth_sha256: str) -> dict:
+        """Store frame ``index`` (row ``row`` of the shard); its frame-info columns."""
+        raise NotImplementedError
+
+    def add_tuple(self, i: int, row: int, index: int, draw: int, air, beta, hazy8: np.ndarray,
+                  t: np.ndarray) -> dict:
+        """Store tuple ``i`` (draw ``draw`` of the frame in row ``row``); its manifest columns."""
+        raise NotImplementedError
+
+    def finish(self, n_frames: int, n_tuples: int) -> dict[str, dict[str, Any]]:
+        """The shard's files made final: relative path -> :func:`file_entry`."""
+        raise NotImplementedError
+
+    def abort(self) -> None:
+        """Leave no partial file (after an error)."""
+
+
+def shard_writer(fmt: str, out: Path, split: str, shard: int, n_frames: int, draws: int,
+                 attrs: dict[str, Any]) -> ShardWriter:
+    """The writer of shard ``shard`` of ``split`` in format ``fmt`` into the dataset folder
+    ``out``, for at most ``n_frames`` frames of ``draws`` tuples each; ``attrs`` go on an HDF5
+    file (protocol, split, shard)."""
+    if fmt == "hdf5":
+        return _HDF5Shard(out, shard_stem(split, shard), n_frames, draws, attrs)
+    if fmt == "png":
+        return _PNGShard(out, split)
+    raise ValueError(f"unknown dataset format {fmt!r}; valid: {', '.join(FORMATS)}")
+
+
+class _HDF5Shard(ShardWriter):
+    """``SPLIT/shard-NNNN.h5``, written to a temporary name and renamed when finished; the
+    file is made at the first frame (its size fixes the arrays')."""
+
+    def __init__(self, out: Path, stem: str, n_frames: int, draws: int, attrs: dict[str, Any]):
+        self.out, self.rel = out, f"{stem}.h5"
+        self.final = out / self.rel
+        self.tmp = _io.temp_path_for(self.final)
+        self.n_frames, self.draws, self.attrs = n_frames, draws, attrs
+        self.writer: HDF5Writer | None = None
+
+    def add_frame(self, row, index, rgb, depth, depth_sha256):
+        if self.writer is None:
+            self.writer = HDF5Writer(self.tmp, self.n_frames, self.n_frames * self.draws, depth.shape, self.attrs)
+        self.writer.add_frame(row, index, rgb, depth)
+        return {"clear_file": self.rel, "depth_file": self.rel, "stored_depth_sha256": depth_sha256}
+
+    def add_tuple(self, i, row, index, draw, air, beta, hazy8, t):
+        self.writer.add_tuple(i, row, index, draw, air, beta, hazy8)
+        return {"file": self.rel, "transmission_file": None, "transmission_sha256": None}
+
+    def finish(self, n_frames, n_tuples):
+        if self.writer is None:  # every frame was bad: no file
+            return {}
+        self.writer.close(n_frames, n_tuples)
+        self.writer = None
+        import os
+
+        os.replace(self.tmp, self.final)
+        return {self.rel: file_entry(self.final)}
+
+    def abort(self):
+        import contextlib
+
+        if self.writer is not None:
+            with contextlib.suppress(Exception):
+                self.writer.f.close()
+            self.writer = None
+        with contextlib.suppress(FileNotFoundError):
+            self.tmp.unlink()
+
+
+class _PNGShard(ShardWriter):
+    """One PNG per image (:func:`png_path`), each written atomically (checksummed in the
+    shard's record, so not synced one by one)."""
+
+    def __init__(self, out: Path, split: str):
+        self.out, self.split = out, split
+        self.written: list[str] = []
+
+    def _png(self, rel: str, img: np.ndarray) -> str:
+        path = self.out / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _io.atomic_write_bytes(path, png_bytes(img), durable=False)
+        self.written.append(rel)
+        return rel
+
+    def add_frame(self, row, index, rgb, depth, depth_sha256):
+        depth_mm = depth_to_png(depth)  # depth beyond PNG_DEPTH_LIMIT is refused before
+        return {"clear_file": self._png(png_path(self.split, "clear", index), rgb),
+                "depth_file": self._png(png_path(self.split, "depth", index), depth_mm),
+                "stored_depth_sha256": _io.sha256_array(depth_mm)}
+
+    def add_tuple(self, i, row, index, draw, air, beta, hazy8, t):
+        t16 = transmission_to_png(t)
+        return {"file": self._png(png_path(self.split, "hazy", index, draw), hazy8),
+                "transmission_file": self._png(png_path(self.split, "transmission", index, draw), t16),
+                "transmission_sha256": _io.sha256_array(t16)}
+
+    def finish(self, n_frames, n_tuples):
+        return {rel: file_entry(self.out / rel) for rel in self.written}
 
 
 def read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
