@@ -133,9 +133,10 @@ def test_draws_fall_in_the_protocol_ranges(tmp_path):
     assert m.airlight.between(0.5, 1.0).all() and m.beta.between(0.4, 1.6).all()
     assert (m.airlight_r == m.airlight_g).all() and (m.airlight_g == m.airlight_b).all()  # grey
     assert m[["airlight", "beta"]].drop_duplicates().shape[0] == len(m)
-    for r in m.itertuples():
-        air, beta = draw_parameters(proto, r.frame, r.draw)
-        assert air[0] == r.airlight and beta == r.beta
+    for r in m.itertuples():  # the seed rule as docs/dataset-format.md states it, written out here
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([proto.seed, r.frame, r.draw])))
+        air = rng.uniform(*proto.haze.airlight)
+        assert air == r.airlight and rng.uniform(*proto.haze.beta) == r.beta
 
 
 def test_rgb_airlight_draws_one_value_per_channel(tmp_path):

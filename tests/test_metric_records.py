@@ -21,7 +21,7 @@ from hazebench.contract import check_prediction
 from hazebench.generate import generate
 from hazebench.harness import evaluate
 from hazebench.metrics import records
-from hazebench.metrics.records import METRIC_RECORDS, METRICS, OUTPUTS, Metric, headline, metric_record
+from hazebench.metrics.records import METRIC_RECORDS, METRICS, OUTPUTS, Metric, Pair, headline, metric_record
 from hazebench.models import Prediction, load_model
 from hazebench.protocol import load_protocol
 from hazebench.sources import FolderSource
@@ -78,17 +78,46 @@ def test_every_reported_metric_has_exactly_one_record(holed):
                                                    "depth_rmse"]
 
 
-def test_records_say_direction_cap_and_pooling():
-    lower = {m.name for m in METRIC_RECORDS if m.lower_is_better}
-    assert lower == {"airlight_abs_error", "depth_rmse", "depth_rel", "depth_sq_rel", "depth_log10",
-                     "depth_rmse_log"}
-    assert [m.name for m in METRIC_RECORDS if m.cap is not None] == ["psnr_dehazed"]
-    assert metric_record("psnr_dehazed").cap == 100.0
-    assert {m.name for m in METRIC_RECORDS if m.pools_squares} == {"depth_rmse", "depth_rmse_log"}
+def test_every_records_direction_is_what_its_metric_does():
+    """Each record's ``better`` is read off the metric itself: a perfect prediction scores
+    better, by the record's direction, than one degraded a little, which scores better than one
+    degraded a lot (images, maps and airlight by noise and offset; depth by a growing error,
+    all pixels well inside 1.25 of the truth for the small one and beyond 1.25^3 for the large)."""
+    from hazebench.metrics import depth_metrics
+
+    rng = np.random.default_rng(0)
+    img = rng.uniform(0.2, 0.8, (48, 64, 3))
+    grey = img.mean(axis=2)
+    gt = rng.uniform(1.0, 8.0, (48, 64))
+    air = np.array([0.7, 0.72, 0.75])
+    made = {  # output -> (perfect, slightly off, far off), each as the record's score takes it
+        "dehazed": [Pair(np.clip(img + e * rng.standard_normal(img.shape), 0, 1), img) for e in (0.0, 0.02, 0.2)],
+        "transmission": [Pair(np.clip(grey + e * rng.standard_normal(grey.shape), 0, 1), grey)
+                         for e in (0.0, 0.02, 0.2)],
+        "airlight": [Pair(air + e, air) for e in (0.0, 0.02, 0.2)],
+        "depth": [depth_metrics(gt * f, gt) for f in (1.0, 1.05, 2.5)],
+    }
+    for m in METRIC_RECORDS:
+        perfect, near, far = (m.score(x) for x in made[m.output])
+        order = [perfect, near, far] if m.lower_is_better else [-perfect, -near, -far]
+        if m.name.startswith("depth_delta"):  # a threshold count: the small error still scores perfect
+            assert order[0] == order[1] < order[2], (m.name, perfect, near, far)
+        else:
+            assert order[0] <= order[1] < order[2], (m.name, perfect, near, far)
+
+
+def test_a_cap_counts_values_above_it_at_the_cap_and_pooling_follows_the_protocol():
+    """PSNR of identical images is infinite: its record caps it (100 dB, as its docs say);
+    every record pools over pixels exactly when it is a depth metric under a pixel-pooled
+    protocol, a root metric pooling its squares."""
+    psnr = metric_record("psnr_dehazed")
+    img = np.full((8, 8, 3), 0.5)
+    assert psnr.score(Pair(img, img)) == math.inf
+    assert psnr.capped(np.array([math.inf, 20.0])).tolist() == [psnr.cap, 20.0]
+    assert all(m.cap is None or m.capped(np.array([math.inf]))[0] == m.cap for m in METRIC_RECORDS)
     assert all(m.pools_pixels("pixel-pooled") == (m.output == "depth") for m in METRIC_RECORDS)
     assert not any(m.pools_pixels("image-mean") for m in METRIC_RECORDS)
-    capped = metric_record("psnr_dehazed").capped(np.array([math.inf, 20.0]))
-    assert capped.tolist() == [100.0, 20.0]
+    assert all(m.pools_squares == m.name.startswith(("depth_rmse",)) for m in METRIC_RECORDS)
 
 
 def test_docs_define_every_metric():
