@@ -9,7 +9,7 @@ with a protocol's haze and scores the hazy input as the ``hazy`` baseline is sco
 :func:`reference_frames` reads the real indoor frames of the ``shared/data`` folder that every
 rendered source is judged against. :func:`realism_report` puts a candidate set beside the
 reference (same statistics, same haze draws), :func:`format_table` and :func:`format_frames`
-print it and :func:`write_histograms` draws it (``hazebench realism``,
+print it and :func:`hazebench.report.realism_histograms` draws it (``hazebench realism``,
 ``benchmarks/realism.py``, ``docs/realism.md``).
 
 Every statistic is computed at 512 x 512 (the protocols' input size), on the image brought
@@ -48,7 +48,7 @@ __all__ = [
     "reference_frames", "default_reference_root", "trim_black_border", "summarise", "haze_draws",
     "ROWS", "ROW_LABELS", "WIDEN", "SSIM_TOLERANCE", "FrameSet", "RealismReport", "SourceFrames",
     "measure_frames", "realism_report", "reference_bounds", "within_reference", "ssim_bounds",
-    "close_to_reference", "format_table", "format_frames", "write_histograms", "RealismRun", "run_realism",
+    "close_to_reference", "format_table", "format_frames", "RealismRun", "run_realism",
     "realism_frames",
 ]
 
@@ -653,77 +653,6 @@ def format_frames(report: RealismReport) -> str:
     return "\n".join(lines)
 
 
-def write_histograms(report: RealismReport, path: str | Path, *, bins: int = 12) -> Path:
-    """One panel per row of :data:`ROWS`: histograms of the candidate's and the reference's
-    per-frame values (as shares of each set's frames, so sets of different sizes compare), the
-    reference range shaded, the accepted interval dashed and each set's mean marked. Written as
-    PNG to ``path`` (atomically). Needs matplotlib (the ``plots`` extra).
-
-    Raises
-    ------
-    ImportError
-        matplotlib is not installed.
-    """
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
-    from hazebench import _io
-
-    rows = report.rows()
-    ncols = 4
-    nrows = -(-len(rows) // ncols)
-    # fixed margins: constrained layout would double the drawing time of these 12 panels
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4 * ncols, 2.9 * nrows))
-    fig.subplots_adjust(left=0.04, right=0.99, bottom=0.07, top=0.92, wspace=0.22, hspace=0.5)
-    axes = axes.ravel()
-    ref_colour, cand_colour = "tab:blue", "tab:orange"
-    for ax, row in zip(axes, rows):
-        ref, cand = _finite(report.reference.values(row["name"])), _finite(report.candidate.values(row["name"]))
-        every = np.concatenate([ref, cand] + ([np.asarray(row["bounds"])] if row["bounds"] else []))
-        if every.size:
-            lo, hi = float(every.min()), float(every.max())
-            if hi - lo < 1e-9:
-                lo, hi = lo - 0.5e-3, hi + 0.5e-3
-            edges = np.linspace(lo, hi, bins + 1)
-            if ref.size:
-                ax.axvspan(ref.min(), ref.max(), color=ref_colour, alpha=0.12, label="reference range")
-                ax.hist(ref, edges, weights=np.full(ref.size, 1 / ref.size), color=ref_colour, alpha=0.55,
-                        label=f"reference ({ref.size})")
-                ax.axvline(ref.mean(), color=ref_colour, lw=1.5)
-            if cand.size:
-                ax.hist(cand, edges, weights=np.full(cand.size, 1 / cand.size), color=cand_colour, alpha=0.55,
-                        label=f"candidate ({cand.size})")
-                ax.axvline(cand.mean(), color=cand_colour, lw=1.5)
-            if row["bounds"]:
-                for b in row["bounds"]:
-                    ax.axvline(b, color="0.3", ls="--", lw=0.8)
-        verdict = {True: "inside", False: "OUTSIDE", None: "n/a"}[row["inside"]]
-        ax.set_title(f"{row['name']}: {verdict}", fontsize=9,
-                     color={True: "tab:green", False: "tab:red", None: "0.4"}[row["inside"]])
-        ax.set_xlabel(row["label"], fontsize=7)
-        ax.set_ylabel("share of frames", fontsize=7)
-        ax.tick_params(labelsize=7)
-        ax.grid(alpha=0.3)
-    for ax in axes[len(rows):]:
-        ax.axis("off")
-    axes[0].legend(loc="best", fontsize=7)
-    fig.suptitle(f"candidate ({len(report.candidate)} frames) against the reference ({len(report.reference)} real "
-                 f"frames): protocol {report.protocol} v{report.protocol_version}, {report.draws} haze draws; "
-                 "shaded: reference range, dashed: accepted interval, lines: means", fontsize=9)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        with _io.atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=100)
-    finally:
-        plt.close(fig)
-    return path
-
-
 # -- a whole measurement, as ``hazebench realism`` runs it -----------------------------------------
 
 
@@ -803,7 +732,9 @@ def run_realism(protocol, source, out: str | os.PathLike, *, reference: str | os
     _io.atomic_write_json(out_dir / "realism.json", record)
     written, no_picture = [out_dir / "realism.json"], None
     try:
-        written.append(Path(write_histograms(report, out_dir / "realism.png")))
+        from hazebench.report import realism_histograms
+
+        written.append(Path(realism_histograms(report, out_dir / "realism.png")))
     except ImportError as exc:
         no_picture = str(exc)
     return RealismRun(report, tuple(indices), chosen, ref_root, tuple(written), no_picture)

@@ -342,3 +342,83 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
     fig.suptitle(f"{metric} against haze: {protocol['name']} v{protocol['version']}, "
                  f"{results[0][1]['dataset']['split']} split (95% intervals)", fontsize=10)
     return _save_figure(fig, plt, Path(out))
+
+
+# -- the realism report's picture --------------------------------------------------------------
+
+
+def _finite_values(values) -> np.ndarray:
+    a = np.asarray(values, dtype=np.float64).ravel()
+    return a[np.isfinite(a)]
+
+
+def realism_histograms(report, path: str | Path, *, bins: int = 12) -> Path:
+    """The realism report's picture (``report``, a :class:`hazebench.realism.RealismReport`):
+    one panel per row of its :meth:`~hazebench.realism.RealismReport.rows`, histograms of the
+    candidate's and the reference's per-frame values (as shares of each set's frames, so sets
+    of different sizes compare), the reference range shaded, the accepted interval dashed and
+    each set's mean marked. Written as PNG to ``path`` (atomically). Needs matplotlib (the
+    ``plots`` extra).
+
+    Raises
+    ------
+    ImportError
+        matplotlib is not installed.
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("plots need matplotlib: pip install 'hazebench[plots]'") from None
+    rows = report.rows()
+    ncols = 4
+    nrows = -(-len(rows) // ncols)
+    # fixed margins: constrained layout would double the drawing time of these 12 panels
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4 * ncols, 2.9 * nrows))
+    fig.subplots_adjust(left=0.04, right=0.99, bottom=0.07, top=0.92, wspace=0.22, hspace=0.5)
+    axes = axes.ravel()
+    ref_colour, cand_colour = "tab:blue", "tab:orange"
+    for ax, row in zip(axes, rows):
+        ref = _finite_values(report.reference.values(row["name"]))
+        cand = _finite_values(report.candidate.values(row["name"]))
+        every = np.concatenate([ref, cand] + ([np.asarray(row["bounds"])] if row["bounds"] else []))
+        if every.size:
+            lo, hi = float(every.min()), float(every.max())
+            if hi - lo < 1e-9:
+                lo, hi = lo - 0.5e-3, hi + 0.5e-3
+            edges = np.linspace(lo, hi, bins + 1)
+            if ref.size:
+                ax.axvspan(ref.min(), ref.max(), color=ref_colour, alpha=0.12, label="reference range")
+                ax.hist(ref, edges, weights=np.full(ref.size, 1 / ref.size), color=ref_colour, alpha=0.55,
+                        label=f"reference ({ref.size})")
+                ax.axvline(ref.mean(), color=ref_colour, lw=1.5)
+            if cand.size:
+                ax.hist(cand, edges, weights=np.full(cand.size, 1 / cand.size), color=cand_colour, alpha=0.55,
+                        label=f"candidate ({cand.size})")
+                ax.axvline(cand.mean(), color=cand_colour, lw=1.5)
+            if row["bounds"]:
+                for b in row["bounds"]:
+                    ax.axvline(b, color="0.3", ls="--", lw=0.8)
+        verdict = {True: "inside", False: "OUTSIDE", None: "n/a"}[row["inside"]]
+        ax.set_title(f"{row['name']}: {verdict}", fontsize=9,
+                     color={True: "tab:green", False: "tab:red", None: "0.4"}[row["inside"]])
+        ax.set_xlabel(row["label"], fontsize=7)
+        ax.set_ylabel("share of frames", fontsize=7)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axes[len(rows):]:
+        ax.axis("off")
+    axes[0].legend(loc="best", fontsize=7)
+    fig.suptitle(f"candidate ({len(report.candidate)} frames) against the reference ({len(report.reference)} real "
+                 f"frames): protocol {report.protocol} v{report.protocol_version}, {report.draws} haze draws; "
+                 "shaded: reference range, dashed: accepted interval, lines: means", fontsize=9)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with _io.atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=100)
+    finally:
+        plt.close(fig)
+    return path
