@@ -193,10 +193,10 @@ def write_csv(cmp: FlavourComparison, path: str | os.PathLike) -> Path:
     from hazebench import _io
 
     rec = cmp.record
-    table = cmp.table.assign(model=rec["model"]["name"], model_spec=rec["model"]["spec"],
-                             protocol=rec["protocol"]["name"], protocol_version=rec["protocol"]["version"],
-                             split=rec["dataset"]["split"], n_tuples=rec["dataset"]["tuples_scored"],
-                             dataset_fingerprint=rec["dataset"]["scored_fingerprint"])
+    r = run_record.RunRecord(rec)
+    table = cmp.table.assign(model=r.model_name, model_spec=r.model_spec, protocol=r.protocol["name"],
+                             protocol_version=r.protocol["version"], split=r.split, n_tuples=r.tuples_scored,
+                             dataset_fingerprint=r.scored_fingerprint)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with _io.atomic_path(path) as tmp:

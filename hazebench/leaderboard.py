@@ -116,35 +116,30 @@ def reported_rows(protocol: str, version: int | None = None) -> list[dict[str, A
 
 def leaderboard_row(record: dict[str, Any]) -> dict[str, Any]:
     """The leaderboard row of an evaluation's run record (harness ``run.json``)."""
-    from hazebench.scoring import DepthOptions
-
-    agg = record["aggregates"]
-    m = record["machine"]
-    depth = DepthOptions.from_dict(record.get("depth_scoring"))
+    rec = run_record.RunRecord(record)
+    agg, m, depth = rec.aggregates, record["machine"], rec.depth_options
     row = {
         "source": "measured",
-        "model": record["model"]["name"],
-        "model_spec": record["model"]["spec"],
-        "model_params": params_text(record["model"].get("params")),
+        "model": rec.model_name,
+        "model_spec": rec.model_spec,
+        "model_params": params_text(rec.model_params),
         "reference": f"hazebench {record['hazebench_version']}",
-        "weights": record["model"]["weights"].get("name", record["model"]["weights"]["path"]),
-        "weights_sha256": record["model"]["weights"]["sha256"] or "",
-        "protocol": record["protocol"]["name"],
-        "protocol_version": record["protocol"]["version"],
-        "protocol_sha256": record["protocol"]["sha256"],
-        "dataset_fingerprint": record["dataset"]["scored_fingerprint"],
-        "split": record["dataset"]["split"],
+        "weights": rec.weights_name,
+        "weights_sha256": rec.weights["sha256"] or "",
+        "protocol": rec.protocol["name"],
+        "protocol_version": rec.protocol["version"],
+        "protocol_sha256": rec.protocol["sha256"],
+        "dataset_fingerprint": rec.scored_fingerprint,
+        "split": rec.split,
         # the protocol's own flavour is "" (as on boards written before evaluate --flavour)
-        "flavour": "" if run_record.in_own_flavour(record) else run_record.flavour(record),
+        "flavour": "" if rec.in_own_flavour else rec.flavour,
         "depth_align": depth.align,
         "depth_crop": depth.crop,
         "depth_cap": math.nan if depth.cap is None else depth.cap,
-        "n_tuples": record["dataset"]["tuples_scored"],
+        "n_tuples": rec.tuples_scored,
         # published pairs (evaluate --layout): which set, in which layout; a generated dataset: ""
-        "data_set": (f"{record['dataset']['set']} ({record['dataset']['layout']} layout, "
-                     f"{record['dataset']['pairs']} pairs)" if run_record.scored_pairs(record) else ""),
-        "depth_scaling": (record["model"]["depth_scaling"]
-                          if isinstance(record["model"]["depth_scaling"], str) else None),
+        "data_set": rec.data_set,
+        "depth_scaling": rec.depth_scaling if isinstance(rec.depth_scaling, str) else None,
         "seconds_per_image": record["seconds_per_image"],
         "hazebench_version": record["hazebench_version"],
         "git_commit": record["git_commit"],

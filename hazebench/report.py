@@ -19,7 +19,7 @@ from hazebench.contract import check_prediction
 from hazebench.metrics.records import headline, metric_record
 from hazebench.models import load_model, params_text
 from hazebench.results import load_results, weights_sha256
-from hazebench.scoring import DepthOptions, depth_as_scored, unit_at
+from hazebench.scoring import depth_as_scored, unit_at
 
 __all__ = ["comparison_grid", "select_tuples", "haze_density_plot", "KINDS"]
 
@@ -140,13 +140,14 @@ def comparison_grid(result_dirs: Sequence[str | Path], out: str | Path, *, kind:
     in_size = scoring.input_size
     models = []
     for (t, rec), label in zip(results, _run_labels(results, result_dirs)):
-        w = rec["model"]["weights"]
+        r = run_record.RunRecord(rec)
+        w = r.weights
         if w["path"] is not None and w["sha256"] is not None:
             if weights_sha256(w["path"]) != w["sha256"]:  # a file, or a folder (a pretrained model's)
                 raise ValueError(f"{w['path']} is missing or changed since it was evaluated (results "
                                  f"{label}): the panels would not be the model that was scored")
-        model = load_model(rec["model"]["spec"], weights=w["path"], params=rec["model"].get("params"))
-        models.append((model, t.set_index("tuple_id"), label, DepthOptions.from_dict(rec.get("depth_scoring"))))
+        model = load_model(r.model_spec, weights=w["path"], params=r.model_params)
+        models.append((model, t.set_index("tuple_id"), label, r.depth_options))
     ph, pw = panel
     rows = []
     for tid in chosen:
@@ -211,7 +212,7 @@ def parameter_plot(result_dirs: Sequence[str | Path], out: str | Path, *, parame
     record = metric_record(metric)
     lines: dict[str, list[tuple[float, float, float, float]]] = {}
     for d, (t, rec) in zip(result_dirs, results):
-        params = dict(rec["model"].get("params") or {})
+        params = run_record.RunRecord(rec).model_params
         if parameter not in params or not isinstance(params[parameter], int | float):
             raise ValueError(f"{d}: run without a numeric --set {parameter}=... (its parameters: "
                              f"{params_text(params) or 'none'})")
@@ -220,7 +221,7 @@ def parameter_plot(result_dirs: Sequence[str | Path], out: str | Path, *, parame
             raise ValueError(f"{d}: no {metric!r}")
         sel = t[t[metric].notna()]
         m, lo, hi = bootstrap_ci(record.capped(sel[metric].to_numpy(dtype=float)), groups=sel["frame"].to_numpy())
-        label = rec["model"]["name"] + (f" ({params_text(params)})" if params else "")
+        label = run_record.RunRecord(rec).model_name + (f" ({params_text(params)})" if params else "")
         lines.setdefault(label, []).append((x, m, lo, hi))
     fig, ax = plt.subplots(figsize=(5.5, 3.8), constrained_layout=True)
     for label, pts in lines.items():

@@ -98,3 +98,29 @@ def test_a_real_write_limit_on_the_cli(dataset, tmp_path):
     assert lines[-1].startswith("hazebench: error: cannot write ") and "tuples.parquet" in lines[-1], proc.stderr
     assert "Traceback" not in proc.stderr
     assert not out.exists() or [p.name for p in out.iterdir()] == []
+
+
+def test_the_run_record_view_reads_records_written_before_its_keys_existed(dataset, tmp_path):
+    """RunRecord answers for a record of today and for one written before ``flavour``,
+    ``depth_scoring`` and model parameters were recorded: the protocol's flavour, the default
+    depth options and no parameters, as the leaderboard row of such a record says."""
+    import copy
+
+    from hazebench.depth_options import DepthOptions
+    from hazebench.leaderboard import leaderboard_row
+    from hazebench.run_record import RunRecord
+
+    run = evaluate("dcp", dataset, out=tmp_path / "r", limit=2)
+    today = RunRecord(run.record)
+    assert today.model_name == "dcp" and today.tuples_scored == 2 and today.split == "test"
+    assert today.in_own_flavour and not today.scored_pairs and today.data_set == ""
+    old_json = copy.deepcopy(run.record)
+    for key in ("flavour", "depth_scoring"):
+        del old_json[key]
+    del old_json["model"]["params"]
+    old = RunRecord(old_json)
+    assert old.flavour == run.record["protocol"]["scoring"]["ssim_flavour"] and old.in_own_flavour
+    assert old.depth_options == DepthOptions() and old.model_params == {}
+    a, b = leaderboard_row(run.record), leaderboard_row(old_json)
+    assert a == b
+    assert old.open_scored(check_pixels=False).fingerprint == run.record["dataset"]["fingerprint"]
