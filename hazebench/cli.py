@@ -735,7 +735,12 @@ class _ExperimentCommand(click.Command):
         if own is None:
             own = self._own = list(self.params)
         own[0].type = click.Choice(list(experiments()))
-        self.params = own + [_task_option(o) for o in experiment_options()]
+        declared = experiment_options()
+        clash = sorted({o.name for o in declared} & {p.name for p in own})
+        if clash:
+            raise click.UsageError("an experiments module declares options the command has already: "
+                                   + ", ".join(clash))
+        self.params = own + [_task_option(o) for o in declared]
         return super().get_params(ctx)
 
 
@@ -751,9 +756,9 @@ class _ExperimentCommand(click.Command):
 @click.option("--limit", type=click.IntRange(min=1), help="At most N training tuples.")
 @click.option("--patience", type=click.IntRange(min=1), help=_PATIENCE_HELP + " --epochs is then the cap.")
 @click.option("--paper", "paper_preset", is_flag=True,
-              help="The paper's networks and schedule: each task's paper preset at 512 x 512 (the training loop's "
-                   "defaults; with CUDA, mixed precision); any schedule option given still applies, e.g. --epochs 1 "
-                   "for a check.")
+              help="The paper's networks and schedule: the experiments' paper options (--variant paper) at 512 x 512 "
+                   "with the training loop's defaults (Adam 1e-4, batch 4, 100 epochs; with CUDA, mixed precision); "
+                   "any schedule option given still applies, e.g. --epochs 1 for a check.")
 @click.option("--no-real-frames", is_flag=True, help="Do not score the models on the real NYU frames as well.")
 @click.option("--seeds", type=click.IntRange(1, 100), default=1, show_default=True,
               help="Train every entry under training seeds 0..N-1; the table reports the mean, the seeds' spread and "

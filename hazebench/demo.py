@@ -57,9 +57,12 @@ def demo_models() -> dict[str, int | None]:
 
 def _check_same_limit(data: Path, limit: int | None) -> None:
     from hazebench.generate import GenerateError
-    from hazebench.store import recorded_plan
+    from hazebench.store import RecordError, recorded_plan, unreadable_there
 
-    done, interrupted = recorded_plan(data)  # a finished or an interrupted demo
+    try:
+        done, interrupted = recorded_plan(data)  # a finished or an interrupted demo
+    except RecordError as exc:
+        raise GenerateError(unreadable_there(data, exc)) from None
     if done is None and interrupted is None:
         return
     plan = done.plan if done is not None else interrupted

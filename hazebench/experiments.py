@@ -63,7 +63,9 @@ def experiment_options() -> tuple:
     seen: dict[str, Any] = {}
     for module in _modules():
         for option in getattr(module, "OPTIONS", ()):
-            seen.setdefault(option.name, option)
+            if seen.setdefault(option.name, option) != option:
+                raise ValueError(f"experiment option {option.name!r} is declared twice, differently "
+                                 f"({module.__name__} and another module)")
     return tuple(seen.values())
 
 
@@ -247,7 +249,11 @@ def _real_dataset(out: Path, data, folder, spec: dict[str, Any] | None, on_messa
         return target
     sc = open_dataset(data, check_pixels=False).protocol.scoring
 
-    text = real_frames_protocol(builtin_protocols()[spec["base"]].read_text(), spec, sc)
+    builtin = builtin_protocols()
+    if spec["base"] not in builtin:
+        raise ValueError(f"the real frames' base protocol {spec['base']!r} is not a built-in one; valid: "
+                         f"{', '.join(sorted(builtin))}")
+    text = real_frames_protocol(builtin[spec["base"]].read_text(), spec, sc)
     path = out / "real" / f"{spec['name']}.toml"
     path.parent.mkdir(parents=True, exist_ok=True)
     _io.atomic_write_bytes(path, text.encode())

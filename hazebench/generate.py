@@ -130,9 +130,9 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
                               "tuples": [], "frame_info": [], "files": {}}
     attrs = {"protocol": task.protocol.name, "protocol_version": task.protocol.version, "split": task.split,
              "shard": task.shard}
-    writer = store.shard_writer(task.fmt, out, task.split, task.shard, len(task.frames), draws, attrs)
-    done = False
+    writer, done = None, False
     try:
+        writer = store.shard_writer(task.fmt, out, task.split, task.shard, len(task.frames), draws, attrs)
         n_frames = n_tuples = 0
         for index in task.frames:
             try:
@@ -184,7 +184,7 @@ def _run_shard(task: _ShardTask, progress: Callable[[int], None] | None = None) 
         _io.atomic_write_json(out / f"{stem}.json", record)
         return record
     finally:
-        if not done:
+        if not done and writer is not None:
             writer.abort()
         task.source.close()
 
@@ -369,6 +369,8 @@ def generate(
     plan_path = out / PLAN_FILE
     try:
         done, old = store.recorded_plan(out)
+    except store.RecordError as exc:
+        raise GenerateError(store.unreadable_there(out, exc)) from None
     except ValueError as exc:
         raise GenerateError(str(exc)) from None
     if done is not None:

@@ -33,7 +33,16 @@ from hazebench.generate import (
 )
 from hazebench.jobs import claim_json, job_of
 from hazebench.protocol import Protocol, ProtocolError, recorded_protocol
-from hazebench.store import INFO_FILE, JOBS_FILE, PLAN_FILE, DatasetRecord, RecordError, file_entry, shard_stem
+from hazebench.store import (
+    INFO_FILE,
+    JOBS_FILE,
+    PLAN_FILE,
+    DatasetRecord,
+    RecordError,
+    file_entry,
+    shard_stem,
+    unreadable_there,
+)
 
 __all__ = ["merge"]
 
@@ -367,7 +376,7 @@ def _merged_before(target: Path, sources: list[Path], t0: float) -> GenerateSumm
     try:
         done = DatasetRecord.read(target)
     except RecordError as exc:
-        raise GenerateError(str(exc)) from None
+        raise GenerateError(unreadable_there(target, exc)) from None
     for src in sources:
         _, plan = _jobs_files(src)
         if plan_identity(plan) != plan_identity(done.plan):

@@ -21,7 +21,7 @@ from hazebench.models import load_model, params_text
 from hazebench.results import load_results, weights_sha256
 from hazebench.scoring import depth_as_scored, unit_at
 
-__all__ = ["comparison_grid", "select_tuples", "haze_density_plot", "KINDS"]
+__all__ = ["comparison_grid", "select_tuples", "haze_density_plot", "realism_histograms", "KINDS"]
 
 KINDS = ("dehazed", "transmission", "depth")
 _LABEL_H = 22

@@ -67,6 +67,13 @@ class RecordError(ValueError):
     format version (the message says which, and what to do)."""
 
 
+def unreadable_there(folder, exc: RecordError) -> str:
+    """What a command that would write into ``folder`` says of the dataset record there that
+    it cannot read: regenerating into the same folder would meet it again."""
+    return (f"{folder} holds a dataset this hazebench cannot read ({exc}): choose another folder, or delete that "
+            "one first")
+
+
 # dataset.json's keys (beside its format version) and the JSON kind of each; a record is written
 # with its keys in this order
 _RECORD_KINDS = {"format": str, "fingerprint": str, "protocol": dict, "source": dict, "splits": dict,

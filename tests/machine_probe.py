@@ -40,7 +40,7 @@ def _environment() -> dict:
 def _rooms() -> dict:
     from hazebench.sources.rooms import render_room, textures
 
-    out = {"atlas": _sha(textures._texture_atlas())}
+    out = {"atlas": _sha(textures.texture_atlas())}
     for seed, index, size in ROOMS_FRAMES:
         rgb, depth = render_room(seed, index, size)
         out[f"{seed}/{index}/{size[0]}x{size[1]}"] = [_sha(rgb), _sha(depth)]

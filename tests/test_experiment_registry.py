@@ -64,6 +64,21 @@ def test_two_modules_declaring_one_experiment_are_refused(monkeypatch):
         ex.experiments()
 
 
+def test_a_declared_option_that_clashes_is_refused(monkeypatch):
+    """A stranger's option named like one of the command's own (--epochs), or one option
+    declared twice in two ways, is refused by name rather than shadowing the other."""
+    clashing = _toy_module()
+    clashing.OPTIONS = (TaskOption("epochs", "3", "Shadows the loop's --epochs."),)
+    monkeypatch.setattr(ex, "_modules", lambda: (lee2020_tables, clashing))
+    r = CliRunner().invoke(main, ["experiment", "--help"])
+    assert r.exit_code == 2 and "declares options the command has already: epochs" in r.output
+    twice = _toy_module("other-table")
+    twice.OPTIONS = (TaskOption("variant", "small", "Another default.", choices=("paper", "small")),)
+    monkeypatch.setattr(ex, "_modules", lambda: (lee2020_tables, twice))
+    with pytest.raises(ValueError, match="option 'variant' is declared twice, differently"):
+        ex.experiment_options()
+
+
 def test_the_registered_group_finds_the_papers_tables():
     assert {"table3", "table4", "table5"} <= set(ex.experiments())
     assert ex.real_frames_spec("table3") == lee2020_tables.REAL_FRAMES

@@ -88,3 +88,11 @@ def test_the_dataset_record_is_one_typed_owner_read_by_every_reader(tmp_path):
     (data / store.INFO_FILE).write_text(json.dumps(raw))
     with pytest.raises(store.RecordError, match="dataset format version 2; this hazebench reads version"):
         store.DatasetRecord.read(data)
+    # generating into that folder again would meet the same record: say so, and where to go instead
+    from hazebench.generate import GenerateError, generate
+    from hazebench.protocol import load_protocol
+    from hazebench.sources import open_source
+
+    proto = load_protocol(tmp_path / "small.toml")  # the protocol small_rooms_dataset made it with
+    with pytest.raises(GenerateError, match="holds a dataset this hazebench cannot read .*choose another folder"):
+        generate(proto, open_source(proto), data, resume=True)

@@ -111,6 +111,7 @@ def test_a_cap_counts_values_above_it_at_the_cap_and_pooling_follows_the_protoco
     every record pools over pixels exactly when it is a depth metric under a pixel-pooled
     protocol, a root metric pooling its squares."""
     psnr = metric_record("psnr_dehazed")
+    assert psnr.cap == 100.0 and [m.name for m in METRIC_RECORDS if m.cap is not None] == ["psnr_dehazed"]  # docs
     img = np.full((8, 8, 3), 0.5)
     assert psnr.score(Pair(img, img)) == math.inf
     assert psnr.capped(np.array([math.inf, 20.0])).tolist() == [psnr.cap, 20.0]

@@ -9,12 +9,12 @@ import numpy as np
 RENDERER_VERSION = 3
 # the version whose random draws (scenes, textures, sensor noise) the renderer makes: version 3
 # draws version 2's rooms and renders them with arithmetic that rounds alike on every CPU
-_DRAWS_VERSION = 2
+DRAWS_VERSION = 2
 NYU_INTRINSICS = (518.86, 519.47, 325.58, 253.74)  # fx, fy, cx, cy at 640 x 480
-_TEX_BITS = 8
-_TEX = 1 << _TEX_BITS  # texture tile size in texels
-_SHADOW_STEP = 4  # shadow rays are traced on every 4th pixel in each direction
-_MAX_BOXES = 200  # surface ids are uint8: 6 room planes, the boxes and their front faces
+TEX_BITS = 8
+TEX = 1 << TEX_BITS  # texture tile size in texels
+SHADOW_STEP = 4  # shadow rays are traced on every 4th pixel in each direction
+MAX_BOXES = 200  # surface ids are uint8: 6 room planes, the boxes and their front faces
 
 
 def camera_intrinsics(size: tuple[int, int]) -> tuple[float, float, float, float]:
@@ -45,7 +45,7 @@ def _matmul3(a, b) -> list[list[float]]:
     return [[a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)] for i in range(3)]
 
 
-def _rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
+def camera_rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
     """World-from-camera rotation. Camera axes: x right, y down, z forward; world: y up."""
     sy, cy = _sin_cos(yaw)
     sp, cp = _sin_cos(pitch)

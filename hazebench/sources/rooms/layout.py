@@ -8,8 +8,8 @@ import dataclasses
 import numpy as np
 
 from hazebench.sources.base import SourceError
-from hazebench.sources.rooms.camera import _DRAWS_VERSION, _MAX_BOXES, _TEX, _rotation
-from hazebench.sources.rooms.textures import _VIVID
+from hazebench.sources.rooms.camera import DRAWS_VERSION, MAX_BOXES, TEX, camera_rotation
+from hazebench.sources.rooms.textures import VIVID
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,9 +62,9 @@ _WALL_PAINTS = np.array([
 ])
 _WOODS = np.array([[0.10, 0.05, 0.025], [0.40, 0.24, 0.11], [0.60, 0.46, 0.30], [0.22, 0.11, 0.05]])
 # the palettes :meth:`_Builder.colour` draws from, as lists of (r, g, b) lists (what ``tolist`` gives)
-_WOOD_RGB, _VIVID_RGB, _PAINT_RGB = _WOODS.tolist(), _VIVID.tolist(), _WALL_PAINTS.tolist()
+_WOOD_RGB, _VIVID_RGB, _PAINT_RGB = _WOODS.tolist(), VIVID.tolist(), _WALL_PAINTS.tolist()
 _POT_RGB = [[0.45, 0.18, 0.08], [0.05, 0.05, 0.05], [0.7, 0.7, 0.68]]
-_CHAIR_RGB = np.concatenate([_WOODS, _VIVID[[0, 1, 4, 10]]]).tolist()
+_CHAIR_RGB = np.concatenate([_WOODS, VIVID[[0, 1, 4, 10]]]).tolist()
 _SKIRTING_RGB = [[0.75, 0.75, 0.72], [0.05, 0.04, 0.03], [0.3, 0.2, 0.1]]
 _FLOOR_RGB = [[0.5, 0.48, 0.44], [0.3, 0.28, 0.25], [0.15, 0.15, 0.18], [0.45, 0.3, 0.2], [0.2, 0.25, 0.4]]
 
@@ -124,7 +124,7 @@ class _Builder:
     def mat(self, texture: str, tint, scale: float = 1.0, **kw) -> Material:
         """A material with a random offset, ``scale`` texture tiles per metre."""
         tpm = (256.0 * scale, 256.0 * scale)
-        off = tuple(self.rng.uniform(0, _TEX, 2).tolist())  # drawn even where ``offset`` is given
+        off = tuple(self.rng.uniform(0, TEX, 2).tolist())  # drawn even where ``offset`` is given
         if kw:
             tpm = kw.pop("texels_per_metre", tpm)
             off = kw.pop("offset", off)
@@ -134,7 +134,7 @@ class _Builder:
     def decal(self, wall: str, start: float, width: float, y0: float, height: float, texture: str, tint,
               emission: float = 0.0, thickness: float = 0.01) -> None:
         """A flat picture on a wall, its texture fitted to it exactly (posters, windows, doors)."""
-        tpm = (_TEX / width, _TEX / height)  # along the wall both ways: start is the world x or z it starts at
+        tpm = (TEX / width, TEX / height)  # along the wall both ways: start is the world x or z it starts at
         m = Material(texture, tuple(float(v) for v in tint), tpm, (-start * tpm[0], -y0 * tpm[1]), emission)
         self.local(wall, start, [0, y0, 0], [width, y0 + height, thickness], m, casts=False)
 
@@ -171,8 +171,8 @@ def _place(b: _Builder, wall: str, x: float, width: float, kind: str) -> float:
     if kind == "shelf":
         h, d = rng.uniform(0.9, 2.1), rng.uniform(0.28, 0.4)
         row = rng.uniform(0.28, 0.38)
-        books = Material("books", (0.9, 0.9, 0.9), (rng.uniform(200, 320), _TEX / row),
-                         (float(rng.uniform(0, _TEX)), 0.0))
+        books = Material("books", (0.9, 0.9, 0.9), (rng.uniform(200, 320), TEX / row),
+                         (float(rng.uniform(0, TEX)), 0.0))
         b.local(wall, x, [0, 0, 0], [width, h, d], wood, front=books)
         return d
     if kind == "cabinet":
@@ -238,7 +238,7 @@ def _monitor(b: _Builder, wall: str, x: float, y: float, width: float, z: float)
     black = b.mat("plain", (0.02, 0.02, 0.02))
     b.local(wall, x + width / 2 - 0.05, [0, y, z + 0.02], [0.1, y + 0.12, z + 0.08], black)
     h = width * rng.uniform(0.55, 0.62)
-    tpm = (_TEX / width, _TEX / h)
+    tpm = (TEX / width, TEX / h)
     screen = Material("screen", (1, 1, 1), tpm, (-x * tpm[0], -(y + 0.1) * tpm[1]))
     b.local(wall, x, [0, y + 0.1, z], [width, y + 0.1 + h, z + 0.04], black, front=screen)
 
@@ -276,7 +276,7 @@ def _chair(b: _Builder, wall: str, x: float, z: float, facing_wall: bool = True)
 
 
 def _streams(seed: int, index: int) -> tuple[np.random.Generator, np.random.Generator]:
-    geometry, looks = np.random.SeedSequence([_DRAWS_VERSION, seed, index]).spawn(2)
+    geometry, looks = np.random.SeedSequence([DRAWS_VERSION, seed, index]).spawn(2)
     return np.random.Generator(np.random.PCG64(geometry)), np.random.Generator(np.random.PCG64(looks))
 
 
@@ -289,7 +289,7 @@ def room_scene(seed: int, index: int) -> RoomScene:
     room = [W, H, D]
     cam = [rng.uniform(0.3, 0.7) * W, rng.uniform(1.0, 1.6), rng.uniform(0.2, 0.9)]
     # camera y points down, so a positive pitch looks down, as a hand-held Kinect mostly does
-    rot = _rotation(rng.uniform(-0.6, 0.6), rng.uniform(0.0, 0.4), rng.uniform(-0.04, 0.04))
+    rot = camera_rotation(rng.uniform(-0.6, 0.6), rng.uniform(0.0, 0.4), rng.uniform(-0.04, 0.04))
     b = _Builder(rng, room)
 
     kinds = ["shelf", "shelf", "cabinet", "desk", "sofa", "plant", "bin", "bed", "tv", "gap"]
@@ -368,7 +368,7 @@ def room_scene(seed: int, index: int) -> RoomScene:
     keep = [k for k, (lo, hi) in enumerate(b.boxes)
             if not (lo[0] - 0.35 < c0 < hi[0] + 0.35 and lo[1] - 0.35 < c1 < hi[1] + 0.35
                     and lo[2] - 0.35 < c2 < hi[2] + 0.35)]
-    keep = keep[:_MAX_BOXES]
+    keep = keep[:MAX_BOXES]
     boxes = tuple((tuple(b.boxes[k][0]), tuple(b.boxes[k][1])) for k in keep)
     # only boxes of some size cast shadows (small clutter's would be a few pixels at most)
     cast = set()

@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 
 from hazebench.sources.base import SourceError
-from hazebench.sources.rooms.camera import _DRAWS_VERSION, _SHADOW_STEP, _TEX, _TEX_BITS, camera_intrinsics
+from hazebench.sources.rooms.camera import DRAWS_VERSION, SHADOW_STEP, TEX, TEX_BITS, camera_intrinsics
 from hazebench.sources.rooms.layout import RoomScene, room_scene
-from hazebench.sources.rooms.textures import _T, _texture_atlas
+from hazebench.sources.rooms.textures import TEXTURE_INDEX, texture_atlas
 
 _BAND = 48  # rows shaded at a time: a band's float32 maps (120 kB each) stay in the L2 cache
 
@@ -111,7 +111,7 @@ def _render(seed: int, index: int, size: tuple[int, int], band_rows: int) -> tup
         raise SourceError(f"rooms renderer produced an infinite depth (seed {seed}, frame {index})")
     tables = _tables(scene)
     direct, ambient = _light_maps(scene, depth, d, surf, normal_axis, tables, ws["vignette"], ws["light"])
-    texels = _texture_atlas()
+    texels = texture_atlas()
     linear = ws["linear"]  # planes: every later step is per value
     glow_rows = _glow_rows(scene, tables, windows)
     for r0 in range(0, h, band_rows):
@@ -354,7 +354,7 @@ def _light_maps(scene: RoomScene, depth: np.ndarray, d, surf: np.ndarray, normal
     falls to 40 % at an edge: min(1, 0.4 + 2 e) at e metres from it, along both in-plane
     axes), halved in the furniture's shadow."""
     h, w = depth.shape
-    sub = np.s_[_SHADOW_STEP // 2:: _SHADOW_STEP, _SHADOW_STEP // 2:: _SHADOW_STEP]
+    sub = np.s_[SHADOW_STEP // 2:: SHADOW_STEP, SHADOW_STEP // 2:: SHADOW_STEP]
     cam, lamp = scene.camera, scene.lamp
     t = depth[sub] * np.float32(0.999)  # pulled a hair towards the camera: no surface shadows itself
     origin = [t * d[a][sub] + np.float32(cam[a]) for a in range(3)]
@@ -393,7 +393,7 @@ def _light_maps(scene: RoomScene, depth: np.ndarray, d, surf: np.ndarray, normal
     ambient *= _edge_light(second, np.take(tables.extent_v, s_surf))
     ambient *= lit * np.float32(0.5 * scene.ambient) + np.float32(0.5 * scene.ambient)
     for m, dst in zip((direct, ambient), out):
-        _upsample(m, _SHADOW_STEP, dst)
+        _upsample(m, SHADOW_STEP, dst)
         dst *= vignette
     return out[0], out[1]
 
@@ -470,7 +470,7 @@ def _tables(scene: RoomScene) -> _Tables:
     extent_u[:6], extent_v[:6] = [D, D, W, W, W, W], [H, H, D, D, H, H]
     face_light = _face_light(scene)
     return _Tables(
-        tex_base=table([_T[m.texture] << (2 * _TEX_BITS) for m in mats], np.intp),
+        tex_base=table([TEXTURE_INDEX[m.texture] << (2 * TEX_BITS) for m in mats], np.intp),
         tpm_u=table([m.texels_per_metre[0] for m in mats]), tpm_v=table([m.texels_per_metre[1] for m in mats]),
         off_u=table([m.offset[0] for m in mats]), off_v=table([m.offset[1] for m in mats]),
         extent_u=extent_u, extent_v=extent_v,
@@ -532,10 +532,10 @@ def _shade(out, depth, d, surf, normal_axis, direct, ambient, scene: RoomScene, 
     second *= cv2.LUT(surf, tables.tpm_v)
     second += cv2.LUT(surf, tables.off_v)
     ju = first.astype(np.int32)  # |coordinate| < 2^31: texels per metre and offsets are far below 2^20
-    ju &= _TEX - 1
+    ju &= TEX - 1
     jv = second.astype(np.int32)
-    jv &= _TEX - 1
-    jv <<= _TEX_BITS
+    jv &= TEX - 1
+    jv <<= TEX_BITS
     jv |= ju
     jv |= cv2.LUT(surf, tables.tex_base)
     # (the indices are in range: "clip" only spares numpy's checks)
@@ -574,7 +574,7 @@ def _edge_light(x: np.ndarray, extent: np.ndarray) -> np.ndarray:
 def _noise_field(size: tuple[int, int]) -> np.ndarray:
     """Unit Gaussian noise, flat float32 of 3 * (H + 32) * W values, fixed per size; a frame
     reads 3 * H * W of them from an offset."""
-    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([_DRAWS_VERSION, 0xBEEF, *size])))
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([DRAWS_VERSION, 0xBEEF, *size])))
     # drawn in float64 and rounded to float32: the float32 sampler's rare tail and rejection
     # steps call libm's logf and expf, whose last bit differs between CPUs' code paths; a
     # float64 value that differs in its last bit rounds to another float32 about once in 2^29

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from hazebench.sources.rooms.camera import _DRAWS_VERSION, _TEX, RENDERER_VERSION
+from hazebench.sources.rooms.camera import DRAWS_VERSION, RENDERER_VERSION, TEX
 
 # Each is a tileable T x T RGB albedo pattern in [0, 1], indexed [v, u] with v = 0 at the bottom
 # (u runs along a wall or a floor's x, v up a wall or along a floor's z), packed as RGBA8 in one
@@ -16,15 +16,15 @@ from hazebench.sources.rooms.camera import _DRAWS_VERSION, _TEX, RENDERER_VERSIO
 
 _TEXTURE_NAMES = ("paint", "planks", "wood", "tiles", "carpet", "stripes", "checks", "books", "art",
                   "photo", "window", "screen", "leaves", "cabinet", "plain", "door")
-_T = {name: i for i, name in enumerate(_TEXTURE_NAMES)}
+TEXTURE_INDEX = {name: i for i, name in enumerate(_TEXTURE_NAMES)}
 _texture_cache: dict[int, np.ndarray] = {}
 
 
-def _texture_atlas() -> np.ndarray:
+def texture_atlas() -> np.ndarray:
     """The textures, flat uint32 (n * T * T,), built once per process from a fixed seed (frames
     differ by tints, scales, offsets and geometry)."""
     if RENDERER_VERSION not in _texture_cache:
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([_DRAWS_VERSION, 0xC0FFEE])))
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([DRAWS_VERSION, 0xC0FFEE])))
         tex = _textures(rng)
         stack = np.stack([tex[n] for n in _TEXTURE_NAMES])  # (n, T, T, 3) float
         rgba = np.zeros(stack.shape[:3] + (4,), np.uint8)
@@ -36,7 +36,7 @@ def _texture_atlas() -> np.ndarray:
     return _texture_cache[RENDERER_VERSION]
 
 
-def _fractal(rng: np.random.Generator, alpha: float = 1.0, shape=(_TEX, _TEX), fmin: float = 1.0,
+def _fractal(rng: np.random.Generator, alpha: float = 1.0, shape=(TEX, TEX), fmin: float = 1.0,
              stretch: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
     """Tileable noise with a 1 / f^alpha amplitude spectrum (natural images: alpha about 1),
     zero mean, unit standard deviation; ``stretch`` elongates it along (v, u)."""
@@ -62,7 +62,7 @@ def _framed(img: np.ndarray, border: int, colour, mat: int = 0, mat_colour=(0.8,
 
 
 # colours of book spines, fabrics and objects: many dark, many saturated (linear albedo)
-_VIVID = np.array([
+VIVID = np.array([
     [0.55, 0.05, 0.04], [0.05, 0.12, 0.45], [0.06, 0.30, 0.08], [0.65, 0.45, 0.03], [0.02, 0.02, 0.02],
     [0.70, 0.68, 0.62], [0.30, 0.05, 0.30], [0.60, 0.20, 0.02], [0.03, 0.25, 0.35], [0.25, 0.04, 0.03],
     [0.10, 0.08, 0.06], [0.45, 0.45, 0.45], [0.02, 0.05, 0.15], [0.70, 0.60, 0.35], [0.50, 0.02, 0.15],
@@ -70,7 +70,7 @@ _VIVID = np.array([
 
 
 def _textures(rng: np.random.Generator) -> dict[str, np.ndarray]:
-    T = _TEX
+    T = TEX
     vv, uu = np.mgrid[0:T, 0:T]
     tex = {}
     tex["paint"] = _grey(np.clip(0.85 + 0.035 * _fractal(rng, 1.3) + 0.02 * _fractal(rng, 0.3), 0, 1))
@@ -117,7 +117,7 @@ def _textures(rng: np.random.Generator) -> dict[str, np.ndarray]:
             u += bw
             continue
         top = board + int(rng.uniform(0.45, 0.92) * (T - board))
-        colour = _VIVID[rng.integers(len(_VIVID))] * rng.uniform(0.6, 1.2)
+        colour = VIVID[rng.integers(len(VIVID))] * rng.uniform(0.6, 1.2)
         shading = 0.85 + 0.3 * np.sin(np.linspace(0.3, 2.8, min(bw, T - u)))
         spine = np.clip(colour[None, None, :] * shading[None, :, None], 0, 1)
         books[board:top, u: u + bw] = spine
@@ -129,11 +129,11 @@ def _textures(rng: np.random.Generator) -> dict[str, np.ndarray]:
     tex["books"] = np.clip(books * (1 + 0.04 * _fractal(rng, 0.5)[..., None]), 0, 1)
 
     art = np.empty((T, T, 3))
-    art[:] = _VIVID[rng.integers(len(_VIVID))] * 0.8 + 0.1
+    art[:] = VIVID[rng.integers(len(VIVID))] * 0.8 + 0.1
     for _ in range(14):
         cy, cx, ry, rx = rng.uniform(0, T), rng.uniform(0, T), rng.uniform(8, 70), rng.uniform(8, 70)
         mask = ((vv - cy) / ry) ** 2 + ((uu - cx) / rx) ** 2 < 1
-        art[mask] = _VIVID[rng.integers(len(_VIVID))]
+        art[mask] = VIVID[rng.integers(len(VIVID))]
     art = _blur64(art, 1.5) * (1 + 0.15 * _fractal(rng, 1.0))[..., None]
     tex["art"] = np.clip(_framed(art, 8, (0.03, 0.025, 0.02), 12), 0, 1)
 
