@@ -74,6 +74,23 @@ def open_scored(rec: dict[str, Any], *, check_pixels: bool = True):
     return data
 
 
+def _key(*path: str, doc: str) -> property:
+    """A read-only property: the record's value at ``path`` (nested keys)."""
+
+    def get(self) -> Any:
+        value = self.json
+        for key in path:
+            value = value[key]
+        return value
+
+    return property(get, doc=doc)
+
+
+def _asked(question) -> property:
+    """A read-only property: ``question`` (a function of this module) of the record."""
+    return property(lambda self: question(self.json), doc=question.__doc__)
+
+
 @dataclasses.dataclass(frozen=True)
 class RunRecord:
     """A run record (``run.json``) read through one typed view: what ran (model, weights,
@@ -82,55 +99,28 @@ class RunRecord:
 
     json: dict[str, Any]
 
-    @property
-    def model_name(self) -> str:
-        return self.json["model"]["name"]
-
-    @property
-    def model_spec(self) -> str:
-        return self.json["model"]["spec"]
+    model_name = _key("model", "name", doc="The model's name (a registered name, or the spec's).")
+    model_spec = _key("model", "spec", doc="What was loaded: NAME, package.module:attr or file.py:attr.")
+    weights = _key("model", "weights", doc='``{"path", "sha256", "name"}`` of the weights (all None for none).')
+    depth_scaling = _key("model", "depth_scaling",
+                         doc="How the run's depth was aligned: one rule, the rules of its tuples, or None.")
+    protocol = _key("protocol", doc="The protocol as recorded (``Protocol.as_dict()``).")
+    dataset = _key("dataset", doc="What the run scored: path, fingerprints, split, counts (or the pairs' set).")
+    split = _key("dataset", "split", doc="The split scored.")
+    tuples_scored = _key("dataset", "tuples_scored", doc="How many tuples were scored.")
+    scored_fingerprint = _key("dataset", "scored_fingerprint",
+                              doc="The fingerprint of the tuples scored (a split, or its first ``--limit``).")
+    aggregates = _key("aggregates", doc='Metric -> ``{"mean", "ci_low", "ci_high", "n"}``.')
 
     @property
     def model_params(self) -> dict[str, Any]:
-        """The model's parameters (``--set``); {} for none."""
+        """The model's parameters (``--set``); {} for none (and for records written before)."""
         return dict(self.json["model"].get("params") or {})
-
-    @property
-    def weights(self) -> dict[str, Any]:
-        """``{"path", "sha256", "name"}`` of the weights (all None for none)."""
-        return self.json["model"]["weights"]
 
     @property
     def weights_name(self) -> str | None:
         """What a leaderboard shows for the weights: the shipped file's place, or the path."""
         return self.weights.get("name", self.weights["path"])
-
-    @property
-    def depth_scaling(self) -> str | list[str] | None:
-        """How the run's depth was aligned: one rule, the rules of its tuples, or None."""
-        return self.json["model"]["depth_scaling"]
-
-    @property
-    def protocol(self) -> dict[str, Any]:
-        """The protocol as recorded (``Protocol.as_dict()``)."""
-        return self.json["protocol"]
-
-    @property
-    def dataset(self) -> dict[str, Any]:
-        return self.json["dataset"]
-
-    @property
-    def split(self) -> str:
-        return self.dataset["split"]
-
-    @property
-    def tuples_scored(self) -> int:
-        return self.dataset["tuples_scored"]
-
-    @property
-    def scored_fingerprint(self) -> str:
-        """The fingerprint of the tuples scored (all of a split, or the first ``--limit``)."""
-        return self.dataset["scored_fingerprint"]
 
     @property
     def depth_options(self):
@@ -139,26 +129,11 @@ class RunRecord:
 
         return DepthOptions.from_dict(self.json.get("depth_scoring"))
 
-    @property
-    def aggregates(self) -> dict[str, dict[str, float]]:
-        """Metric -> ``{"mean", "ci_low", "ci_high", "n"}``."""
-        return self.json["aggregates"]
-
-    @property
-    def flavour(self) -> str:
-        return flavour(self.json)
-
-    @property
-    def in_own_flavour(self) -> bool:
-        return in_own_flavour(self.json)
-
-    @property
-    def scored_pairs(self) -> bool:
-        return scored_pairs(self.json)
-
-    @property
-    def scored_on(self) -> str:
-        return scored_on(self.json)
+    # the questions of this module, asked of this record
+    flavour = _asked(flavour)
+    in_own_flavour = _asked(in_own_flavour)
+    scored_pairs = _asked(scored_pairs)
+    scored_on = _asked(scored_on)
 
     @property
     def data_set(self) -> str:

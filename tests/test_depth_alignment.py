@@ -159,7 +159,7 @@ def test_depth_options():
             DepthOptions(**bad)
     for align in DEPTH_ALIGNMENTS:  # every alignment offered is accepted and recorded as given
         assert DepthOptions(align).as_dict()["align"] == align
-    # the CLI's choices are these (it lists them itself so that --help imports nothing heavy)
+    # the CLI offers exactly what DepthOptions accepts (both read hazebench.depth_options)
     params = {p.name: p for p in main.commands["evaluate"].params}
     assert tuple(params["depth_align"].type.choices) == DEPTH_ALIGNMENTS
     assert tuple(params["depth_crop"].type.choices) == DEPTH_CROPS
