@@ -77,17 +77,9 @@ def protocols() -> None:
 @protocols.command("list")
 def protocols_list() -> None:
     """The built-in protocols."""
-    from hazebench.protocol import builtin_protocols, load_protocol
+    from hazebench.protocol import protocols_table
 
-    rows = []
-    for name in builtin_protocols():
-        p = load_protocol(name)
-        splits = ", ".join(f"{s} {len(f) if f is not None else 'all'}" for s, f in p.splits.items())
-        draws = f"x{p.haze.draws_per_frame}" if p.haze is not None else "-"
-        rows.append((p.name, f"v{p.version}", p.source, splits, draws, p.description))
-    widths = [max(len(r[i]) for r in rows) for i in range(5)]
-    for r in rows:
-        click.echo("  ".join(c.ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5])
+    click.echo("\n".join(protocols_table()))
 
 
 @protocols.command("show")
@@ -98,31 +90,7 @@ def protocols_show(name: str, as_json: bool) -> None:
     from hazebench.protocol import load_protocol
 
     p = load_protocol(name)
-    if as_json:
-        click.echo(json.dumps(p.as_dict(), indent=1))
-        return
-    s = p.scoring
-    click.echo(f"{p.name} (version {p.version}) from {p.path}")
-    click.echo(f"  {p.description}")
-    click.echo(f"  source: {p.source}, seed {p.seed}"
-               + (f", rooms seed {p.rooms.seed} at {p.rooms.size[1]} x {p.rooms.size[0]} (width x height)"
-                  if p.rooms else ""))
-    from hazebench.haze import describe
-
-    click.echo("  haze:")
-    for line in describe(p):
-        click.echo(f"    - {line}")
-    wh = lambda hw: "native" if hw is None else f"{hw[1]} x {hw[0]}"  # noqa: E731 - width x height, as the paper
-    dss = "native" if s.depth_score_size is None else wh(s.depth_score_size)
-    click.echo(f"  scoring (width x height): input {wh(s.input_size)} ({s.image_resize}), images scored at "
-               f"{wh(s.image_score_size)}, depth at {dss} ({s.map_resize}); "
-               f"SSIM {s.ssim_flavour}, depth range {list(s.depth_range)} m, {s.depth_aggregation}")
-    for split, frames in p.splits.items():
-        if frames is None:
-            click.echo(f"  {split}: every frame of the source")
-        else:
-            head = ", ".join(map(str, frames[:8])) + (", ..." if len(frames) > 8 else "")
-            click.echo(f"  {split}: {len(frames)} frames [{head}]")
+    click.echo(json.dumps(p.as_dict(), indent=1) if as_json else "\n".join(p.describe()))
 
 
 # -- generate -------------------------------------------------------------------------------

@@ -32,6 +32,7 @@ __all__ = [
     "ProtocolError",
     "load_protocol",
     "builtin_protocols",
+    "protocols_table",
     "recorded_protocol",
     "PROTOCOL_DIR",
     "SOURCE_KINDS",
@@ -148,6 +149,32 @@ class Protocol:
         for k, v in state.items():
             object.__setattr__(self, k, v)
         self.__post_init__()
+
+    def describe(self) -> list[str]:
+        """The protocol in words, as ``hazebench protocols show`` prints it: where it is from, its
+        source, its haze (:func:`hazebench.haze.describe`), its scoring sizes and rules (width x
+        height, as the paper gives sizes) and its splits."""
+        from hazebench.haze import describe
+
+        s = self.scoring
+
+        def wh(hw):
+            return "native" if hw is None else f"{hw[1]} x {hw[0]}"
+
+        lines = [f"{self.name} (version {self.version}) from {self.path}", f"  {self.description}",
+                 f"  source: {self.source}, seed {self.seed}"
+                 + (f", rooms seed {self.rooms.seed} at {wh(self.rooms.size)} (width x height)" if self.rooms else ""),
+                 "  haze:", *(f"    - {line}" for line in describe(self)),
+                 f"  scoring (width x height): input {wh(s.input_size)} ({s.image_resize}), images scored at "
+                 f"{wh(s.image_score_size)}, depth at {wh(s.depth_score_size)} ({s.map_resize}); "
+                 f"SSIM {s.ssim_flavour}, depth range {list(s.depth_range)} m, {s.depth_aggregation}"]
+        for split, frames in self.splits.items():
+            if frames is None:
+                lines.append(f"  {split}: every frame of the source")
+            else:
+                head = ", ".join(map(str, frames[:8])) + (", ..." if len(frames) > 8 else "")
+                lines.append(f"  {split}: {len(frames)} frames [{head}]")
+        return lines
 
     def as_dict(self) -> dict[str, Any]:
         """The resolved protocol, JSON-serialisable (for dataset.json and run records)."""
@@ -516,6 +543,19 @@ def _parse(data: dict, path: str, sha256: str, text: str) -> Protocol:
         name=name, version=version, description=description, source=source, seed=seed,
         haze=haze, scoring=scoring, splits=splits, rooms=rooms, path=path, sha256=sha256, text=text,
     )
+
+
+def protocols_table() -> list[str]:
+    """One aligned line per built-in protocol (name, version, source, splits, draws per frame,
+    description), as ``hazebench protocols list`` prints them."""
+    rows = []
+    for name in builtin_protocols():
+        p = load_protocol(name)
+        splits = ", ".join(f"{s} {len(f) if f is not None else 'all'}" for s, f in p.splits.items())
+        draws = f"x{p.haze.draws_per_frame}" if p.haze is not None else "-"
+        rows.append((p.name, f"v{p.version}", p.source, splits, draws, p.description))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    return ["  ".join(c.ljust(w) for c, w in zip(r[:5], widths)) + "  " + r[5] for r in rows]
 
 
 def builtin_protocols() -> dict[str, Path]:
