@@ -26,6 +26,12 @@ def as_float_array(value, name: str) -> np.ndarray:
     return arr
 
 
+def finite_values(values) -> np.ndarray:
+    """``values`` as a flat float64 array without its NaNs and infinities."""
+    a = np.asarray(values, dtype=np.float64).ravel()
+    return a[np.isfinite(a)]
+
+
 def require_finite(arr: np.ndarray, name: str) -> None:
     finite_range(arr, name)
 

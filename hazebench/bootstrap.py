@@ -31,20 +31,22 @@ def _cluster_sums(values, groups, weights, root):
             np.bincount(labels, weights=w, minlength=n_groups), n_groups)
 
 
+def _stat(num, den, root: bool):
+    """The pooled statistic from sums: ``num / den``, its square root for a root metric."""
+    out = num / den
+    return np.sqrt(out) if root else out
+
+
 def _bootstrap(sides, n_groups: int, root: bool, resamples: int, seed: int, level: float):
     """The statistic ``sum_s sign_s stat(side s)`` and its percentile interval, clusters resampled
     (the same resample for every side: a paired difference). ``sides``: (sum_wv, sum_w, sign)."""
 
-    def stat(num, den):
-        out = num / den
-        return np.sqrt(out) if root else out
-
-    value = float(sum(sign * stat(wv.sum(), w.sum()) for wv, w, sign in sides))
+    value = float(sum(sign * _stat(wv.sum(), w.sum(), root) for wv, w, sign in sides))
     if n_groups < 2:  # one frame: no spread to resample, and no interval to claim
         return value, math.nan, math.nan
     rng = np.random.Generator(np.random.PCG64(seed))
     idx = rng.integers(0, n_groups, (resamples, n_groups))
-    stats = sum(sign * stat(wv[idx].sum(axis=1), w[idx].sum(axis=1)) for wv, w, sign in sides)
+    stats = sum(sign * _stat(wv[idx].sum(axis=1), w[idx].sum(axis=1), root) for wv, w, sign in sides)
     alpha = (1 - level) / 2
     return value, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))
 
@@ -56,8 +58,7 @@ def pooled_mean(values: np.ndarray, weights: np.ndarray | None = None, *, root: 
     if np.asarray(values).size == 0:
         return math.nan
     wv, w, _ = _cluster_sums(values, None, weights, root)
-    out = wv.sum() / w.sum()
-    return float(np.sqrt(out) if root else out)
+    return float(_stat(wv.sum(), w.sum(), root))
 
 
 def bootstrap_ci(values: np.ndarray, *, groups: np.ndarray | None = None, weights: np.ndarray | None = None,

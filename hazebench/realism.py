@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 from hazebench import _io, physics
+from hazebench._checks import finite_values
 from hazebench.dataset import resize_unit
 from hazebench.metrics.image import ssim
 
@@ -292,16 +293,11 @@ WIDEN = 0.1
 SSIM_TOLERANCE = 0.04
 
 
-def _finite(values) -> np.ndarray:
-    v = np.asarray(values, np.float64).ravel()
-    return v[np.isfinite(v)]
-
-
 def _checked_reference(ref_values, name: str, margin: float) -> np.ndarray:
     """The finite reference values, after checking the rule's ``margin`` (called ``name``)."""
     if not (np.isfinite(margin) and margin >= 0):
         raise ValueError(f"{name} must be a finite number >= 0, got {margin!r}")
-    v = _finite(ref_values)
+    v = finite_values(ref_values)
     if v.size == 0:
         raise ValueError("no finite reference values to compare against")
     return v
@@ -508,7 +504,7 @@ class RealismReport:
         ref_sum, cand_sum = self.reference.summary(), self.candidate.summary()
         out = []
         for row in ROWS:
-            ref = _finite(self.reference.values(row))
+            ref = finite_values(self.reference.values(row))
             cand = cand_sum[row]
             bounds = inside = None
             if ref.size:

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from hazebench import _io, run_record
+from hazebench._checks import finite_values
 from hazebench.bootstrap import bootstrap_ci
 from hazebench.contract import check_prediction
 from hazebench.metrics.records import headline, metric_record
@@ -348,11 +349,6 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
 # -- the realism report's picture --------------------------------------------------------------
 
 
-def _finite_values(values) -> np.ndarray:
-    a = np.asarray(values, dtype=np.float64).ravel()
-    return a[np.isfinite(a)]
-
-
 def realism_histograms(report, path: str | Path, *, bins: int = 12) -> Path:
     """The realism report's picture (``report``, a :class:`hazebench.realism.RealismReport`):
     one panel per row of its :meth:`~hazebench.realism.RealismReport.rows`, histograms of the
@@ -382,8 +378,8 @@ def realism_histograms(report, path: str | Path, *, bins: int = 12) -> Path:
     axes = axes.ravel()
     ref_colour, cand_colour = "tab:blue", "tab:orange"
     for ax, row in zip(axes, rows):
-        ref = _finite_values(report.reference.values(row["name"]))
-        cand = _finite_values(report.candidate.values(row["name"]))
+        ref = finite_values(report.reference.values(row["name"]))
+        cand = finite_values(report.candidate.values(row["name"]))
         every = np.concatenate([ref, cand] + ([np.asarray(row["bounds"])] if row["bounds"] else []))
         if every.size:
             lo, hi = float(every.min()), float(every.max())

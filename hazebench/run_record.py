@@ -13,6 +13,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from hazebench.depth_options import DepthOptions
+
 __all__ = ["RunRecord", "flavour", "protocol_flavour", "in_own_flavour", "scored_pairs", "scored_on", "open_scored"]
 
 
@@ -123,10 +125,8 @@ class RunRecord:
         return self.weights.get("name", self.weights["path"])
 
     @property
-    def depth_options(self):
+    def depth_options(self) -> DepthOptions:
         """The depth alignment, crop and cap (:class:`hazebench.depth_options.DepthOptions`)."""
-        from hazebench.depth_options import DepthOptions
-
         return DepthOptions.from_dict(self.json.get("depth_scoring"))
 
     # the questions of this module, asked of this record

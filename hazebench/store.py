@@ -23,9 +23,11 @@ PNG's other images nor the stored checksums; it is refused with a message to reg
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -455,14 +457,10 @@ class _HDF5Shard(ShardWriter):
             return {}
         self.writer.close(n_frames, n_tuples)
         self.writer = None
-        import os
-
         os.replace(self.tmp, self.final)
         return {self.rel: file_entry(self.final)}
 
     def abort(self):
-        import contextlib
-
         if self.writer is not None:
             with contextlib.suppress(Exception):
                 self.writer.f.close()
