@@ -15,6 +15,7 @@ repeats exactly what an uninterrupted one would have done.
 
 from __future__ import annotations
 
+import atexit
 import csv
 import dataclasses
 import io
@@ -299,6 +300,9 @@ def train(
 
         if not dist.is_initialized():
             dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+            # a group left alive at exit can abort the process as its threads are torn down
+            # ("terminate called without an active exception"): the one made here is ended first
+            atexit.register(_end_group)
         if device.type == "cuda":
             device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
             torch.cuda.set_device(device)
@@ -439,6 +443,14 @@ def other_configuration(state: dict[str, Any], task, cfg: TrainConfig) -> list[s
     same = getattr(task, "same_task", None)  # a task's own reading of records of older versions of itself
     differ = [] if (same(recorded) if same is not None else recorded == task.describe()) else ["task"]
     return differ + [k for k in new if k not in _MAY_CHANGE and old.get(k) != new[k]]
+
+
+def _end_group() -> None:
+    """End the process group :func:`train` made, if it is still there (at interpreter exit)."""
+    import torch.distributed as dist
+
+    if dist.is_initialized():
+        dist.destroy_process_group()
 
 
 def stopped_early(history: list[dict[str, Any]], cfg: TrainConfig) -> bool:

@@ -379,6 +379,7 @@ def test_distributed_training_with_two_cpu_processes(train_data, tmp_path):
         "history = [{'val_total': v if rank == 0 else math.nan} for v in (0.5, 0.7)]\n"
         "assert _stop_now(history, TrainConfig(patience=1), 2, 'cpu') is True, rank\n"
         "assert _stop_now(history, TrainConfig(patience=2), 2, 'cpu') is False, rank\n"
+        "dist.destroy_process_group()\n"  # a group alive at exit can abort the process
     )
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533", str(stop)]
     result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120, cwd=Path(__file__).parents[1])
