@@ -170,7 +170,7 @@ def test_the_name_finder_finds_names_in_code_strings_and_comments_but_not_docstr
 
 def test_the_core_names_no_model_and_no_built_in_protocol():
     """Adding, renaming or removing a model or a built-in protocol needs no edit to
-    hazebench/*.py (nor to the metrics): models declare their facts in baselines/, protocols in
+    hazebench/*.py (nor to the metrics or the command line): models declare their facts in baselines/, protocols in
     protocols/, the paper's tables in an experiments module."""
     from hazebench.models import registered_models
     from hazebench.protocol import SOURCE_KINDS, builtin_protocols
@@ -178,7 +178,7 @@ def test_the_core_names_no_model_and_no_built_in_protocol():
     names = ({*registered_models(), *builtin_protocols()} | {n.replace("-", "_") for n in registered_models()}) \
         - set(SOURCE_KINDS) - CORE_WORDS
     assert {"joint", "rgbdepth", "aodnet", "dcp", "hf-depth", "lee2020", "rooms-mini"} <= names
-    files = sorted((ROOT / "hazebench").glob("*.py")) + sorted((ROOT / "hazebench" / "metrics").glob("*.py"))
+    files = [p for sub in ("", "metrics", "cli") for p in sorted((ROOT / "hazebench" / sub).glob("*.py"))]
     found = [f"{path.relative_to(ROOT)}:{line}: {name}" for path in files
              for line, name in named_models_and_protocols(path.read_text(), names)]
     assert not found, "model or protocol names in the core:\n" + "\n".join(found)

@@ -122,6 +122,26 @@ def test_a_source_checkout_imports_without_an_install(tmp_path):
     subprocess.run([sys.executable, "-c", code, str(tmp_path)], check=True, cwd=tmp_path)
 
 
+def test_every_subpackage_is_in_the_wheel():
+    """A wheel holds only the packages pyproject.toml lists (an editable install finds the
+    rest), so every package folder of the repository must be listed, under the name it
+    installs as."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    conf = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]
+    mapped = {v: k for k, v in conf.get("package-dir", {}).items()}
+    found = set()
+    for top in ("hazebench", "protocols", "baselines"):
+        for init in (root / top).rglob("__init__.py"):
+            folder = init.parent.relative_to(root).as_posix()
+            if "__pycache__" not in folder:
+                found.add(mapped.get(folder, folder.replace("/", ".")))
+    missing = sorted(found - set(conf["packages"]))
+    assert not missing, f"missing from [tool.setuptools] packages: {missing}"
+
+
 def test_the_code_passes_the_linter():
     """ruff with the configuration in pyproject.toml, over the package, the baselines, the tests
     and the benchmarks (the test extra installs it)."""
@@ -154,7 +174,7 @@ def test_citations_point_inside_the_repository():
 def test_ctrl_c_in_any_command_closes_its_bars_says_what_was_kept_and_exits_130(capsys):
     """One handler for every long command (generate, fetch, evaluate, compare, realism,
     experiment, train): the message may depend on what exists when Ctrl-C comes."""
-    from hazebench.cli import _interruptible
+    from hazebench.cli._base import interruptible
 
     class Bar:
         closed = 0
@@ -162,10 +182,10 @@ def test_ctrl_c_in_any_command_closes_its_bars_says_what_was_kept_and_exits_130(
         def close(self):
             Bar.closed += 1
 
-    with pytest.raises(SystemExit) as stop, _interruptible(lambda: "shards are kept", Bar(), Bar()):
+    with pytest.raises(SystemExit) as stop, interruptible(lambda: "shards are kept", Bar(), Bar()):
         raise KeyboardInterrupt
     assert stop.value.code == 130 and Bar.closed == 2
     assert capsys.readouterr().err == "hazebench: interrupted; shards are kept\n"
-    with _interruptible("not reached", Bar()):
+    with interruptible("not reached", Bar()):
         pass
     assert Bar.closed == 2  # on the normal path the command closes its bars itself
