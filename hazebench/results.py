@@ -36,6 +36,7 @@ from hazebench.jobs import Job
 from hazebench.metrics.records import FLAVOURED, METRIC_RECORDS, OUTPUTS, Metric, headline
 from hazebench.models import ModelError
 from hazebench.protocol import Protocol, ProtocolError, recorded_protocol
+from hazebench.run_record import RunRecord
 from hazebench.store import INFO_FILE
 
 __all__ = ["aggregate", "compare", "load_results", "write_results", "check_out_folder", "git_commit",
@@ -185,24 +186,17 @@ def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: Protoco
         tuples.to_parquet(tmp, index=False)
     scaling = sorted({s for s in tuples["depth_scaling"].dropna()})
     n = len(tuples)
-    record = {
-        "hazebench_results": 1,
-        "model": {"name": model["name"], "spec": model["spec"], "params": model.get("params", {}),
-                  "outputs": [f for f in OUTPUTS if tuples[headline(f).name].notna().any()],
-                  "weights": model["weights"], "depth_scaling": scaling[0] if len(scaling) == 1 else (scaling or None)},
-        "depth_scoring": _depth_scoring(depth_scoring),
-        "protocol": protocol.as_dict(),
-        "flavour": flavour or protocol.scoring.ssim_flavour,
-        "dataset": dict(dataset),
-        "aggregates": aggregate(tuples, depth_aggregation=protocol.scoring.depth_aggregation),
-        "seconds_per_image": model_seconds / n,
-        "harness_seconds_per_image": (total_seconds - model_seconds) / n,
-        "hazebench_version": __version__,
-        "git_commit": git_commit(),
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "machine": machine_description(),
-        "tuples_sha256": _io.sha256_file(out / "tuples.parquet"),
-    }
+    record = RunRecord.new(
+        model=model, outputs=[f for f in OUTPUTS if tuples[headline(f).name].notna().any()],
+        depth_scaling=scaling[0] if len(scaling) == 1 else (scaling or None),
+        depth_scoring=_depth_scoring(depth_scoring), protocol=protocol.as_dict(),
+        flavour=flavour or protocol.scoring.ssim_flavour, dataset=dataset,
+        aggregates=aggregate(tuples, depth_aggregation=protocol.scoring.depth_aggregation),
+        seconds_per_image=model_seconds / n, harness_seconds_per_image=(total_seconds - model_seconds) / n,
+        version=__version__, git_commit=git_commit(),
+        date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), machine=machine_description(),
+        tuples_sha256=_io.sha256_file(out / "tuples.parquet"),
+    ).json
     record.update(provenance or {})
     try:
         with _writing(out / "run.json"):

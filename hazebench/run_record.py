@@ -101,6 +101,34 @@ class RunRecord:
 
     json: dict[str, Any]
 
+    VERSION = 1  # run.json's "hazebench_results": the version of this layout
+
+    @classmethod
+    def new(cls, *, model: dict[str, Any], outputs: list[str], depth_scaling, depth_scoring: dict[str, Any],
+            protocol: dict[str, Any], flavour: str, dataset: dict[str, Any], aggregates: dict[str, Any],
+            seconds_per_image: float, harness_seconds_per_image: float, version: str, git_commit: str | None,
+            date: str, machine: str, tuples_sha256: str) -> RunRecord:
+        """A new run's record, laid out as every reader here reads it: ``model`` is the
+        model's name, spec, parameters and weights (its ``outputs`` and ``depth_scaling`` are
+        filed beside them), ``protocol`` its ``as_dict()``, the rest as named."""
+        return cls({
+            "hazebench_results": cls.VERSION,
+            "model": {"name": model["name"], "spec": model["spec"], "params": model.get("params", {}),
+                      "outputs": list(outputs), "weights": model["weights"], "depth_scaling": depth_scaling},
+            "depth_scoring": depth_scoring,
+            "protocol": protocol,
+            "flavour": flavour,
+            "dataset": dict(dataset),
+            "aggregates": aggregates,
+            "seconds_per_image": seconds_per_image,
+            "harness_seconds_per_image": harness_seconds_per_image,
+            "hazebench_version": version,
+            "git_commit": git_commit,
+            "date": date,
+            "machine": machine,
+            "tuples_sha256": tuples_sha256,
+        })
+
     model_name = _key("model", "name", doc="The model's name (a registered name, or the spec's).")
     model_spec = _key("model", "spec", doc="What was loaded: NAME, package.module:attr or file.py:attr.")
     weights = _key("model", "weights", doc='``{"path", "sha256", "name"}`` of the weights (all None for none).')
