@@ -43,6 +43,7 @@ from hazebench import _io, physics
 from hazebench._checks import finite_values
 from hazebench.dataset import resize_unit
 from hazebench.metrics.image import ssim
+from hazebench.sources.folder import read_depth_file, read_rgb_file
 
 __all__ = [
     "STATISTICS", "STATISTIC_LABELS", "RealFrame", "frame_statistics", "hazy_input_ssim",
@@ -209,18 +210,9 @@ def _depth_scale(name: str) -> float:
     raise ValueError(f"{name}: no depth unit in the file name (one of {[t for t, _ in _DEPTH_UNITS]})")
 
 
-def _read_rgb(path: Path) -> np.ndarray:
-    """A reference frame's colour image (``.npy`` H x W x 3 uint8, or a photo read by
-    :func:`hazebench._io.read_rgb`)."""
-    rgb = np.load(path, allow_pickle=False) if path.suffix == ".npy" else _io.read_rgb(path)
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ValueError(f"{path}: expected an H x W x 3 uint8 image, got {rgb.shape} {rgb.dtype}")
-    return rgb
-
-
 def _read_depth(path: Path) -> np.ndarray:
-    raw = np.load(path, allow_pickle=False) if path.suffix == ".npy" else _io.read_image(path)
-    return (raw.astype(np.float64) / _depth_scale(path.name)).astype(np.float32)
+    """A reference depth file, read as the folder source reads one with the unit its name states."""
+    return read_depth_file(path, _depth_scale(path.name))
 
 
 def _depth_for(rgb_path: Path) -> Path | None:
@@ -272,7 +264,7 @@ def reference_frames(root: str | Path) -> Iterator[RealFrame]:
         raise FileNotFoundError(f"no real indoor frames under {root} (expected nyu/**/*_rgb* and "
                                 "synthetic_pairs/sots_indoor/gt/*.png, as in shared/data)")
     for p in rgbs:
-        rgb = _read_rgb(p)
+        rgb = read_rgb_file(p)
         dpath = _depth_for(p) if p.parent.name != "gt" else None
         depth = _read_depth(dpath) if dpath is not None else None
         if depth is not None and depth.shape != rgb.shape[:2]:

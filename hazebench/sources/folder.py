@@ -28,7 +28,7 @@ import numpy as np
 from hazebench import _io
 from hazebench.sources.base import Frame, Source, SourceError
 
-__all__ = ["FolderSource"]
+__all__ = ["FolderSource", "read_rgb_file", "read_depth_file"]
 
 RGB_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".npy")
 DEPTH_EXTS = (".png", ".npy")
@@ -142,8 +142,8 @@ class FolderSource(Source):
     def read(self, index: int) -> Frame:
         index = self._check_index(index)
         name, rgb_path, depth_path = self.pairs[index]
-        rgb = _read_rgb(rgb_path)
-        depth = _read_depth(depth_path, self.depth_scale)
+        rgb = read_rgb_file(rgb_path)
+        depth = read_depth_file(depth_path, self.depth_scale)
         if rgb.shape[:2] != depth.shape:
             raise SourceError(
                 f"{self.root}: frame {index} ({name}): RGB {rgb_path.name} is {rgb.shape[1]} x {rgb.shape[0]} "
@@ -184,7 +184,9 @@ def _load_npy(path: Path, mmap_mode=None) -> np.ndarray:
         raise SourceError(f"{path}: not a readable .npy array ({exc})") from None
 
 
-def _read_rgb(path: Path) -> np.ndarray:
+def read_rgb_file(path: Path) -> np.ndarray:
+    """One RGB file as this source reads it (module docstring): H x W x 3 uint8, RGB order.
+    Raises :class:`SourceError` naming the file."""
     if path.suffix.lower() == ".npy":
         arr = _load_npy(path)
         if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
@@ -196,7 +198,10 @@ def _read_rgb(path: Path) -> np.ndarray:
         raise SourceError(str(exc)) from None
 
 
-def _read_depth(path: Path, scale: float | None) -> np.ndarray:
+def read_depth_file(path: Path, scale: float | None) -> np.ndarray:
+    """One depth file as this source reads it: ``.npy`` float metres, or a 16-bit PNG of
+    ``scale`` units per metre; float32 metres, 0 = no measurement. Raises :class:`SourceError`
+    naming the file."""
     if path.suffix.lower() == ".npy":
         arr = _load_npy(path)
         if arr.ndim != 2 or arr.dtype.kind != "f":
@@ -208,5 +213,6 @@ def _read_depth(path: Path, scale: float | None) -> np.ndarray:
         raise SourceError(str(exc)) from None
     if img.dtype != np.uint16 or img.ndim != 2:
         raise SourceError(f"{path}: depth PNGs must be single-channel 16-bit, got {img.dtype} with shape {img.shape}")
-    assert scale is not None  # checked in FolderSource.__init__
+    if scale is None:
+        raise SourceError(f"{path}: a PNG depth map needs its units per metre (depth_scale)")
     return (img.astype(np.float64) / scale).astype(np.float32)
