@@ -9,6 +9,7 @@ import json
 import math
 import types
 
+import click
 import numpy as np
 import pandas as pd
 import pytest
@@ -159,10 +160,15 @@ def test_depth_options():
             DepthOptions(**bad)
     for align in DEPTH_ALIGNMENTS:  # every alignment offered is accepted and recorded as given
         assert DepthOptions(align).as_dict()["align"] == align
-    # the CLI offers exactly what DepthOptions accepts (both read hazebench.depth_options)
-    params = {p.name: p for p in main.commands["evaluate"].params}
-    assert tuple(params["depth_align"].type.choices) == DEPTH_ALIGNMENTS
-    assert tuple(params["depth_crop"].type.choices) == DEPTH_CROPS
+    # evaluate parses every alignment and crop that DepthOptions accepts, and refuses others
+    evaluate = main.commands["evaluate"]
+    for flag, values, wrong in (("--depth-align", DEPTH_ALIGNMENTS, "least-squares"),
+                                ("--depth-crop", DEPTH_CROPS, "kitti")):
+        for value in values:
+            ctx = evaluate.make_context("evaluate", ["--model", "dcp", "--data", "d", flag, value])
+            assert ctx.params[flag[2:].replace("-", "_")] == value
+        with pytest.raises(click.BadParameter, match=wrong):
+            evaluate.make_context("evaluate", ["--model", "dcp", "--data", "d", flag, wrong])
 
 
 def test_which_alignment_each_prediction_gets():
