@@ -47,9 +47,22 @@ def _layers(graph: dict[str, set[str]]) -> dict[str, int]:
     return {m: depth(m, frozenset()) for m in graph}
 
 
+def _by_top_module(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    """The graph between hazebench's top-level modules and subpackages: a subpackage's modules
+    (``cli.data``, ``sources.rooms.layout``) are one node, importing what any of them imports;
+    the baselines are left out."""
+    def top(m: str) -> str:
+        return ".".join(m.split(".")[:2])
+
+    out: dict[str, set[str]] = {}
+    for m, deps in graph.items():
+        if not m.startswith("hazebench.baselines"):
+            out.setdefault(top(m), set()).update(top(d) for d in deps if not d.startswith("hazebench.baselines"))
+    return {m: deps - {m} for m, deps in out.items()}
+
+
 def draw(ax, graph: dict[str, set[str]], title: str) -> None:
-    graph = {m: {d for d in deps if d.count(".") <= 1 and not d.startswith("hazebench.baselines")}
-             for m, deps in graph.items() if m.count(".") <= 1 and not m.startswith("hazebench.baselines")}
+    graph = _by_top_module(graph)
     layers = _layers(graph)
     columns: dict[int, list[str]] = {}
     for m in sorted(graph):
