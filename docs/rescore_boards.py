@@ -11,15 +11,22 @@ fingerprint with the committed row. Rows made with weights outside the package, 
 pairs and rows of another flavour or depth option are listed as not re-scored. Exit status 1
 when any row differs. A board of the built-in rooms takes minutes on two cores (the joint
 network's rows most of them).
+
+The networks run on one thread (``OMP_NUM_THREADS=1`` unless set): float32 convolutions sum
+in an order that depends on the thread count, so the shipped boards' network rows, scored on
+one thread, differ from a two-thread run in the ninth decimal (measured: AOD-Net's dehazed
+SSIM 0.885385999570 on one thread, 0.885386001035 on two).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 from pathlib import Path
 
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # before torch is imported: see the docstring
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
