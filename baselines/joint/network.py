@@ -79,7 +79,7 @@ SMALL = JointConfig(name="small", growth=12, blocks=(2, 2, 2), stem=16, bn_size=
                     bottleneck_channels=32, decoder=((16, 16), (16, 16), (8, 8), (8, 8)), refine=8)
 
 
-class _DenseLayer(nn.Module):
+class DenseLayer(nn.Module):
     """torchvision's DenseNet layer: BN-ReLU-1x1 conv (bn_size x growth), BN-ReLU-3x3 conv (growth)."""
 
     def __init__(self, c_in: int, growth: int, bn_size: int):
@@ -97,14 +97,14 @@ class _DenseLayer(nn.Module):
         return torch.cat([x, y], 1)
 
 
-class _DenseBlock(nn.Sequential):
+class DenseBlock(nn.Sequential):
     def __init__(self, n: int, c_in: int, growth: int, bn_size: int):
         super().__init__(OrderedDict(
-            (f"denselayer{i + 1}", _DenseLayer(c_in + i * growth, growth, bn_size)) for i in range(n)
+            (f"denselayer{i + 1}", DenseLayer(c_in + i * growth, growth, bn_size)) for i in range(n)
         ))
 
 
-class _Transition(nn.Sequential):
+class Transition(nn.Sequential):
     """BN-ReLU-1x1 conv, then 2x2 average pooling (down) or 2x upsampling (up)."""
 
     def __init__(self, c_in: int, c_out: int, *, up: bool):
@@ -134,14 +134,14 @@ class Encoder(nn.Module):
         layers = [("conv0", nn.Conv2d(3, c, 7, stride=2, padding=3, bias=False)), ("norm0", nn.BatchNorm2d(c)),
                   ("relu0", nn.ReLU(inplace=True)), ("pool0", nn.MaxPool2d(3, stride=2, padding=1))]
         for i, n in enumerate(cfg.blocks):
-            layers.append((f"denseblock{i + 1}", _DenseBlock(n, c, cfg.growth, cfg.bn_size)))
+            layers.append((f"denseblock{i + 1}", DenseBlock(n, c, cfg.growth, cfg.bn_size)))
             c += n * cfg.growth
-            layers.append((f"transition{i + 1}", _Transition(c, c // 2, up=False)))
+            layers.append((f"transition{i + 1}", Transition(c, c // 2, up=False)))
             c //= 2
         self.features = nn.Sequential(OrderedDict(layers))
-        self.block4 = _DenseLayer(c, cfg.block4_growth, cfg.bn_size)
+        self.block4 = DenseLayer(c, cfg.block4_growth, cfg.bn_size)
         c += cfg.block4_growth
-        self.transition4 = _Transition(c, cfg.bottleneck_channels, up=True)
+        self.transition4 = Transition(c, cfg.bottleneck_channels, up=True)
         self.out_channels = cfg.bottleneck_channels
         # torchvision's ImageNet weights expect mean/std-normalised RGB; the encoder always
         # normalises so that the same network works with and without them
@@ -160,7 +160,7 @@ class Decoder(nn.Module):
         stages = []
         c = c_in
         for growth, c_out in cfg.decoder:
-            stages.append(nn.Sequential(_DenseLayer(c, growth, cfg.bn_size), _Transition(c + growth, c_out, up=True),
+            stages.append(nn.Sequential(DenseLayer(c, growth, cfg.bn_size), Transition(c + growth, c_out, up=True),
                                         _Residual(c_out), _Residual(c_out)))
             c = c_out
         self.stages = nn.Sequential(*stages)
