@@ -10,8 +10,9 @@ experiment's options; None: no training).
 - ``table3``: Table III's ablation of the joint network: the baseline without decoder D (so
   without depth and consistency losses), with decoder D but no consistency loss, and the whole
   network.
-- ``table4``: Table IV's dehazing comparison among the models hazebench has: DCP (no
-  training), AOD-Net and the joint network, each trained here.
+- ``table4``: Table IV's dehazing comparison, all five of its rows: DCP (no training), MSCNN,
+  AOD-Net, DCPDN (its small variant with ``--variant small``) and the joint network, each CNN
+  trained here on the same data, as the paper's were.
 - ``table5``: Table V's depth comparison: the RGB-only regressor (Ma and Karaman's ResNet-50
   with up-projection, as the paper's; ResNet-18 with the small variant) and the joint network,
   each trained here.
@@ -55,6 +56,18 @@ def _joint(**kw):
     return make
 
 
+def _mscnn(opts):
+    from hazebench.baselines.mscnn import MSCNNTask
+
+    return MSCNNTask()
+
+
+def _dcpdn(opts):
+    from hazebench.baselines.dcpdn import DCPDNTask
+
+    return DCPDNTask(opts.get("variant", "paper"))
+
+
 def _aodnet(opts):
     from hazebench.baselines.aodnet import AODNetTask
 
@@ -74,8 +87,8 @@ def _rgbdepth(opts):
 
 # the tables' options, as every entry's task reads them (``opts``): shown by ``hazebench experiment``
 OPTIONS = (
-    TaskOption("variant", "paper", "The networks' sizes: the joint network's, and the RGB-only regressor's encoder "
-               "(paper: ResNet-50; small: ResNet-18).", choices=("paper", "small")),
+    TaskOption("variant", "paper", "The networks' sizes: the joint network's and DCPDN's, and the RGB-only regressor's "
+               "encoder (paper: ResNet-50; small: ResNet-18).", choices=("paper", "small")),
     TaskOption("encoder_weights", None, "torchvision densenet201 weights for the joint network's encoder.", path=True),
     TaskOption("rgbdepth_encoder_weights", None, "torchvision resnet50 weights for the RGB-only regressor (table5).",
                path=True),
@@ -112,7 +125,8 @@ EXPERIMENTS: dict[str, dict[str, Any]] = {
         "reported_on": "NYU-Depth V2, Lee et al. 2020",
         "metrics": ("ssim_dehazed", "ssim_transmission"),
         "select": "val_ssim_dehazed",
-        "entries": (Entry("dcp", "dcp", None), Entry("aodnet", "aodnet", _aodnet), Entry("joint", "joint", _joint())),
+        "entries": (Entry("dcp", "dcp", None), Entry("mscnn", "mscnn", _mscnn), Entry("aodnet", "aodnet", _aodnet),
+                    Entry("dcpdn", "dcpdn", _dcpdn), Entry("joint", "joint", _joint())),
     },
     "table5": {
         "title": "Table V: depth",

@@ -44,7 +44,11 @@ def test_table3_on_a_tiny_run(train_data, tmp_path):
     assert again.exit_code == 0 and again.output.count("already scored") == 3, again.output
 
 
-@pytest.mark.slow  # four trainings (aodnet and the small joint network, two seeds each)
+# Table IV's five rows: DCP once, each CNN under both seeds
+TRAINED_TWICE = {"aodnet": 2, "dcp": 1, "dcpdn": 2, "joint": 2, "mscnn": 2}
+
+
+@pytest.mark.slow  # eight trainings (mscnn, aodnet, the small dcpdn and joint networks, two seeds each)
 def test_a_two_seed_experiment_reports_two_runs_per_row_and_their_spread(train_data, tmp_path):
     """Issue 24: seeds as an axis. Each trained entry is trained and scored under seeds 0 and 1
     (its own runs/ and results/ folders), DCP once; the table gives the mean over seeds, their
@@ -56,7 +60,7 @@ def test_a_two_seed_experiment_reports_two_runs_per_row_and_their_spread(train_d
     assert res.exit_code == 0, res.output
     board = read_leaderboard(out / "table4.csv")
     measured = board[board.source == "measured"]
-    assert measured.groupby("model").size().to_dict() == {"aodnet": 2, "dcp": 1, "joint": 2}
+    assert measured.groupby("model").size().to_dict() == TRAINED_TWICE
     seeds = sorted(measured[measured.model == "aodnet"].model_params)
     assert seeds == ["training_seed=0", "training_seed=1"]
     for entry in ("aodnet", "joint"):
@@ -68,7 +72,7 @@ def test_a_two_seed_experiment_reports_two_runs_per_row_and_their_spread(train_d
     md = (out / "table4.md").read_text()
     mean, sd = sum(a) / 2, abs(a[0] - a[1]) / 2 ** 0.5
     assert f"| aodnet | {mean:.4f} (sd {sd:.4f}; {min(a):.4f} to {max(a):.4f})" in md
-    assert "mean over 2 training seeds" in md and "- ssim_dehazed: aodnet vs dcp: " in md
+    assert "mean over 2 training seeds" in md and "- ssim_dehazed: mscnn vs dcp: " in md
     assert "seeds (mean difference" in md
     assert "weights are those of the epoch with the best validation ssim_dehazed" in md
     for entry in ("aodnet", "joint"):  # the learning curves, both seeds in one picture
@@ -78,11 +82,11 @@ def test_a_two_seed_experiment_reports_two_runs_per_row_and_their_spread(train_d
 
     require_shared()
     real = read_leaderboard(out / "table4-real.csv")
-    assert real[real.source == "measured"].groupby("model").size().to_dict() == {"aodnet": 2, "dcp": 1, "joint": 2}
+    assert real[real.source == "measured"].groupby("model").size().to_dict() == TRAINED_TWICE
     assert set(real.protocol) == {"real-nyu"} and (real.n_tuples == 32).all()  # 4 frames x 8 draws
     assert "## Real NYU frames (sim-to-real)" in md and "| joint | " in md.split("sim-to-real")[1]
     again = CliRunner().invoke(main, args)  # per seed, finished runs are kept
-    assert again.exit_code == 0 and again.output.count("already scored") == 5, again.output
+    assert again.exit_code == 0 and again.output.count("already scored") == 9, again.output
     assert "on the real NYU frames" not in again.output  # kept too
 
 
@@ -118,7 +122,7 @@ def test_the_paper_experiment_runs_end_to_end_for_one_step_on_the_cpu(train_data
     state = load_checkpoint(out / "runs" / "joint" / "best.pt")
     assert state["task"]["variant"] == "paper" and state["train_config"]["size"] == [512, 512]
     board = read_leaderboard(out / "table4.csv")
-    assert sorted(board[board.source == "measured"].model) == ["aodnet", "dcp", "joint"]
+    assert sorted(board[board.source == "measured"].model) == ["aodnet", "dcp", "dcpdn", "joint", "mscnn"]
     assert not (out / "real").exists()
     refused = CliRunner().invoke(main, [*args, "--variant", "small"])
     assert refused.exit_code == 2 and "--paper trains the paper's network" in refused.output
