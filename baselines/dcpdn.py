@@ -54,6 +54,10 @@ were read; nothing was copied):
   decoder stages of 16/16, 16/16, 8/8, 8/8, 8/8 and 8 refinement maps, a five-level U-Net and a
   discriminator of width 8.
 
+No weights are shipped yet: ``hazebench train dcpdn --variant small --data DIR --out RUN``
+trains them (the first CPU training on rooms, 128 x 160, reached a validation dehazed SSIM of
+only 0.61 after two epochs, below the hazy input's 0.83: not worth shipping).
+
 Input sizes must be multiples of 32 (the encoder) and of 2^levels of the U-Net (256 for the
 paper's); the registered model pads other sizes by reflection and crops the outputs back.
 """
@@ -418,18 +422,15 @@ def predictions(net: DCPDN, hazy: list[np.ndarray], device) -> list[Prediction]:
 
 
 class DCPDNModel(Model):
-    """DCPDN inference; without ``weights``, the shipped ones (the small variant trained on rooms)."""
+    """DCPDN inference from a checkpoint of ``hazebench train dcpdn`` (``weights``)."""
 
     name = "dcpdn"
     outputs = ("dehazed", "transmission", "airlight")
     task = DCPDNTask
-    shipped_weights = "dcpdn-small-rooms.pt"
-    demo_tuples = 16
+    needs_weights = True  # none shipped yet (see the module docstring)
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "dcpdn", device, shipped=self.shipped_weights)
-        if weights is None:
-            self.weights_path = weights = state["path"]
+        self.device, state = load_for_inference(weights, "dcpdn", device)
         self.provenance = state.get("provenance", {})
         try:
             cfg = dict(state["task"]["config"])

@@ -158,6 +158,10 @@ def test_trained_weights_load_alone_and_others_are_refused(train_data, tmp_path)
     assert "\n" not in str(err.value)
 
 
-def test_shipped_weights_are_labelled():
-    p = load_model("dcpdn").provenance
-    assert p["protocol"].startswith("rooms v") and len(p["dataset_fingerprint"]) == 64 and p["note"]
+def test_without_weights_it_says_how_to_train_them():
+    """None are shipped yet: the model says so in one line, and the demo leaves it out."""
+    from hazebench.demo import demo_models
+
+    with pytest.raises(ModelError, match="needs --weights .*hazebench train dcpdn") as err:
+        load_model("dcpdn")
+    assert "\n" not in str(err.value) and "dcpdn" not in demo_models()

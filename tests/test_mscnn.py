@@ -113,6 +113,10 @@ def test_weights_of_another_network_are_one_line(tmp_path, train_data):
     assert "\n" not in str(err.value)
 
 
-def test_shipped_weights_are_labelled():
-    p = load_model("mscnn").provenance
-    assert p["protocol"].startswith("rooms v") and len(p["dataset_fingerprint"]) == 64 and p["note"]
+def test_without_weights_it_says_how_to_train_them():
+    """None are shipped yet: the model says so in one line, and the demo leaves it out."""
+    from hazebench.demo import demo_models
+
+    with pytest.raises(ModelError, match="needs --weights .*hazebench train mscnn") as err:
+        load_model("mscnn")
+    assert "\n" not in str(err.value) and "mscnn" not in demo_models()
