@@ -16,7 +16,7 @@ Three parts, trained together with a joint discriminator:
   the innermost three), whose 3-channel output is averaged over the image: one airlight colour.
 - **Physics-embedded reconstruction**: J = (I - A) / max(t, 0.1) + A, then the refinement of the
   authors' code: [J, I] -> 3 x 3 convolutions to 20 and 20 maps, the same pyramid pooling, a
-  3 x 3 convolution to 3 channels: the dehazed image.
+  3 x 3 convolution to 3 channels, here a correction added to J (see below): the dehazed image.
 - **Losses** (as the authors' ``train.py`` weighs them): L1 of the dehazed image; the
   edge-preserving loss on t: L1 + 2 L1 of its horizontal and of its vertical differences, plus
   0.8 L1 of VGG-16 relu1_2 and of relu2_2 features where VGG weights are given; L1 of the
@@ -31,9 +31,19 @@ were read; nothing was copied):
   term and the weights above. The code's choice is followed.
 - **One-channel t, [0, 1] images, sigmoid outputs.** The released code normalises images to
   [-1, 1], predicts a 3-channel t with tanh and takes ``|t| + 1e-10``; hazebench's data are in
-  [0, 1] with one transmission map, so t and the dehazed image end in a sigmoid (for [0, 1]
-  data the affine image of tanh) and t is bounded below by 0.1 (He et al.'s bound, as the joint
+  [0, 1] with one transmission map, so t ends in a sigmoid (for [0, 1] data the affine image
+  of tanh) and the dehazed image is clipped to [0, 1]; t is bounded below by 0.1 (He et al.'s bound, as the joint
   network's) instead of 1e-10. The discriminator sees 4 channels ([t, J]) instead of 6.
+- **A residual refinement.** The released code's refinement outputs the dehazed image itself
+  (tanh); the paper trains the transmission and airlight nets first and only then the whole,
+  so the refinement starts from a good J. Trained in one stage from random weights on a CPU,
+  that refinement learned the image far slower than t and A (on one batch, 60 Adam steps at
+  1e-3: L1 0.226 -> 0.124 while t's fell to 0.015, and with the adversarial term it diverged).
+  Here the refinement's output convolution starts near zero (weights of sd 0.001, no bias),
+  and its output is added to J clipped to [0, 1], the sum clipped again: training starts from
+  the physics image and learns a correction (the same 60 steps, adversarial term included: L1 0.173 -> 0.025).
+- **No image pool.** The released ``train.py`` shows the discriminator fakes drawn from a pool
+  of 50 earlier predictions; here it sees the current batch's.
 - **Airlight colour**: the released code pools the U-Net's map with a kernel of the image's
   height (one value only for square inputs); here it is the mean over the whole image, the same
   for squares. The airlight scored is that colour clipped to [0, 1].
@@ -187,6 +197,8 @@ class _AirlightUNet(nn.Module):
 
     def __init__(self, levels: int, width: int):
         super().__init__()
+        if levels < 2:
+            raise ValueError(f"the airlight U-Net needs at least 2 levels, got {levels}")
         ch = [width * min(2 ** i, 8) for i in range(levels)]
         down = [nn.Conv2d(3, ch[0], 4, 2, 1, bias=False)]
         for i in range(1, levels):
@@ -223,6 +235,7 @@ class DCPDNOutput:
     transmission: torch.Tensor
     airlight: torch.Tensor
     j_physics: torch.Tensor
+    judged: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None  # with the truth: DCPDN.forward
 
 
 class DCPDNNet(nn.Module):
@@ -237,6 +250,8 @@ class DCPDNNet(nn.Module):
         self.refine = nn.Sequential(nn.Conv2d(6, r, 3, padding=1), nn.LeakyReLU(0.2),
                                     nn.Conv2d(r, r, 3, padding=1), nn.LeakyReLU(0.2))
         self.pyramid = _Pyramid(r, 3)
+        nn.init.normal_(self.pyramid.out.weight, std=1e-3)  # the refinement starts near no correction: J
+        nn.init.zeros_(self.pyramid.out.bias)
 
     def forward(self, hazy: torch.Tensor) -> DCPDNOutput:
         m = self.cfg.size_multiple
@@ -245,7 +260,8 @@ class DCPDNNet(nn.Module):
         t = self.transmission(hazy)
         a = self.airlight(hazy)
         j = (hazy - a[:, :, None, None]) / t.clamp(min=self.cfg.t_min) + a[:, :, None, None]
-        dehazed = torch.sigmoid(self.pyramid(self.refine(torch.cat([j, hazy], 1))))
+        correction = self.pyramid(self.refine(torch.cat([j, hazy], 1)))
+        dehazed = (j.clamp(0, 1) + correction).clamp(0, 1)
         return DCPDNOutput(dehazed, t, a, j)
 
 
@@ -264,15 +280,26 @@ class _Discriminator(nn.Sequential):
 
 
 class DCPDN(nn.Module):
-    """What trains: the generator and the joint discriminator; ``forward`` is the generator's."""
+    """What trains: the generator and the joint discriminator.
+
+    ``forward(hazy)`` is the generator's; ``forward(hazy, t_true, clear)`` also has the
+    discriminator judge the prediction (through detached parameters: :meth:`judge`), the true
+    pair and the detached prediction, as ``DCPDNOutput.judged`` (fooled, real, fake logits), so
+    that every parameter is used inside ``forward`` (as DistributedDataParallel needs)."""
 
     def __init__(self, cfg: DCPDNConfig = PAPER):
         super().__init__()
         self.generator = DCPDNNet(cfg)
         self.discriminator = _Discriminator(4, cfg.disc_width)
 
-    def forward(self, hazy: torch.Tensor) -> DCPDNOutput:
-        return self.generator(hazy)
+    def forward(self, hazy: torch.Tensor, t_true: torch.Tensor | None = None,
+                clear: torch.Tensor | None = None) -> DCPDNOutput:
+        out = self.generator(hazy)
+        if t_true is not None:
+            out.judged = (self.judge(out.transmission, out.dehazed, frozen=True),
+                          self.judge(t_true, clear, frozen=False),
+                          self.judge(out.transmission.detach(), out.dehazed.detach(), frozen=False))
+        return out
 
     def judge(self, t: torch.Tensor, j: torch.Tensor, *, frozen: bool) -> torch.Tensor:
         """The discriminator's logits for the pair [t, J]; ``frozen``: through detached
@@ -329,8 +356,12 @@ class DCPDNTask:
     It trains on the training loop's default schedule (Lee et al.'s, as in their comparison)."""
 
     name = "dcpdn"
-    schedule: dict[str, Any] = {}
-    size_multiple = 32  # the encoder's stride and the small U-Net's; the paper's U-Net needs 256 (said by forward)
+    # best.pt by the dehazed image: the validation total holds the discriminator's own loss,
+    # which is lowest where the discriminator wins, whatever the dehazing
+    schedule: dict[str, Any] = {"select": "val_ssim_dehazed"}
+    # the encoder's stride and the small U-Net's; an instance has its variant's (the paper's
+    # U-Net needs 256), which the training loop checks before it starts
+    size_multiple = 32
     options = (
         TaskOption("variant", "paper", "paper: the published sizes; small: trains on 2 CPU cores.",
                    choices=tuple(VARIANTS)),
@@ -350,6 +381,7 @@ class DCPDNTask:
         if variant not in VARIANTS:
             raise ValueError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
         self.variant, self.cfg = variant, VARIANTS[variant]
+        self.size_multiple = self.cfg.size_multiple
         self.encoder_weights, self.vgg_weights = encoder_weights, vgg_weights
         for path in (encoder_weights, vgg_weights):
             if path is not None:
@@ -374,9 +406,9 @@ class DCPDNTask:
         return self._vgg.to(device)
 
     def loss(self, model, batch) -> dict[str, torch.Tensor]:
-        out = model(batch["hazy"])
         t_true = batch["transmission"].mean(dim=1, keepdim=True)
         clear = batch["clear"]
+        out = model(batch["hazy"], t_true, clear)
         terms = {"dehaze": F.l1_loss(out.dehazed, clear), "transmission": F.l1_loss(out.transmission, t_true)}
         (ph, pv), (th, tv) = differences(out.transmission), differences(t_true)
         terms["gradient"] = GRADIENT_WEIGHT * (F.l1_loss(ph, th) + F.l1_loss(pv, tv))
@@ -385,10 +417,8 @@ class DCPDNTask:
             mine, true = vgg(out.transmission), vgg(t_true)
             terms["feature"] = FEATURE_WEIGHT * sum(F.l1_loss(a, b) for a, b in zip(mine, true))
         terms["airlight"] = F.l1_loss(out.airlight, batch["airlight"].expand_as(out.airlight))
-        fooled = model.judge(out.transmission, out.dehazed, frozen=True)
+        fooled, real, fake = out.judged
         terms["adversarial"] = ADVERSARIAL_WEIGHT * F.binary_cross_entropy_with_logits(fooled, torch.ones_like(fooled))
-        real = model.judge(t_true, clear, frozen=False)
-        fake = model.judge(out.transmission.detach(), out.dehazed.detach(), frozen=False)
         terms["discriminator"] = (F.binary_cross_entropy_with_logits(real, torch.ones_like(real))
                                   + F.binary_cross_entropy_with_logits(fake, torch.zeros_like(fake)))
         terms["total"] = sum(terms.values())

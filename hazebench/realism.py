@@ -211,8 +211,12 @@ def _depth_scale(name: str) -> float:
 
 
 def _read_depth(path: Path) -> np.ndarray:
-    """A reference depth file, read as the folder source reads one with the unit its name states."""
-    return read_depth_file(path, _depth_scale(path.name))
+    """A reference depth file, read as the folder source reads one with the unit its name states
+    (a ``.npy`` holds float metres: its name must say ``_f32_m``)."""
+    scale = _depth_scale(path.name)
+    if path.suffix == ".npy" and scale != 1.0:
+        raise ValueError(f"{path}: a .npy depth holds float metres, but its name states another unit")
+    return read_depth_file(path, scale)
 
 
 def _depth_for(rgb_path: Path) -> Path | None:

@@ -290,6 +290,10 @@ def train(
         if cfg.val_fraction == 0 or cfg.select == "last":
             raise ValueError("patience stops on the validation value that select keeps: it needs a validation split "
                              "(val_fraction > 0) and a select other than last")
+    multiple = getattr(task, "size_multiple", 1)
+    if any(int(v) % multiple for v in cfg.size):
+        raise ValueError(f"task {task.name!r} trains at sizes that are multiples of {multiple}, got "
+                         f"{' x '.join(map(str, cfg.size))}")
     if cfg.select.startswith("val_") and cfg.select != "val_total" and not hasattr(task, "predictions"):
         raise ValueError(f"task {task.name!r} cannot be scored during training: select val_total or last")
     world = int(os.environ.get("WORLD_SIZE", "1"))

@@ -122,7 +122,7 @@ def test_steps_lower_the_reconstruction_losses(train_data):
         opt.zero_grad()
         terms["total"].backward()
         opt.step()
-    assert seen[-1] < 0.8 * seen[0], seen
+    assert seen[-1] < 0.7 * seen[0], seen
 
 
 def test_vgg_features_join_the_loss_and_a_wrong_file_is_one_line(train_data, tmp_path):
@@ -165,3 +165,19 @@ def test_without_weights_it_says_how_to_train_them():
     with pytest.raises(ModelError, match="needs --weights .*hazebench train dcpdn") as err:
         load_model("dcpdn")
     assert "\n" not in str(err.value) and "dcpdn" not in demo_models()
+
+
+def test_the_loss_runs_through_distributed_data_parallel(train_data, tmp_path):
+    """Under torchrun the loop hands the loss a DistributedDataParallel wrapper: the whole
+    step, discriminator included, runs through its forward (one gloo process here)."""
+    import torch.distributed as dist
+
+    dist.init_process_group("gloo", init_method=f"file://{tmp_path / 'rendezvous'}", rank=0, world_size=1)
+    try:
+        task = DCPDNTask("small")
+        ddp = torch.nn.parallel.DistributedDataParallel(task.build().train())
+        terms = task.loss(ddp, tensor_batch(train_data, 2, (32, 32)))
+        terms["total"].backward()
+        assert all(p.grad is not None for p in ddp.parameters())
+    finally:
+        dist.destroy_process_group()

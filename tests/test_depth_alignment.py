@@ -160,6 +160,12 @@ def test_depth_options():
             DepthOptions(**bad)
     for align in DEPTH_ALIGNMENTS:  # every alignment offered is accepted and recorded as given
         assert DepthOptions(align).as_dict()["align"] == align
+    # every alignment and crop evaluate offers is one DepthOptions accepts
+    params = {p.name: p for p in main.commands["evaluate"].params}
+    for align in params["depth_align"].type.choices:
+        assert DepthOptions(align=align).align == align
+    for crop in params["depth_crop"].type.choices:
+        assert DepthOptions(crop=crop).crop == crop
     # evaluate parses every alignment and crop that DepthOptions accepts, and refuses others
     evaluate = main.commands["evaluate"]
     for flag, values, wrong in (("--depth-align", DEPTH_ALIGNMENTS, "least-squares"),
