@@ -64,9 +64,9 @@ were read; nothing was copied):
   decoder stages of 16/16, 16/16, 8/8, 8/8, 8/8 and 8 refinement maps, a five-level U-Net and a
   discriminator of width 8.
 
-No weights are shipped yet: ``hazebench train dcpdn --variant small --data DIR --out RUN``
-trains them (the first CPU training on rooms, 128 x 160, reached a validation dehazed SSIM of
-only 0.61 after two epochs, below the hazy input's 0.83: not worth shipping).
+The package ships the small variant's weights trained on the built-in ``rooms`` protocol
+(``weights/dcpdn-small-rooms.pt``, see ``weights/README.md``); ``hazebench train dcpdn
+--variant small --data DIR --out RUN`` trains your own.
 
 Input sizes must be multiples of 32 (the encoder) and of 2^levels of the U-Net (256 for the
 paper's); the registered model pads other sizes by reflection and crops the outputs back.
@@ -452,15 +452,18 @@ def predictions(net: DCPDN, hazy: list[np.ndarray], device) -> list[Prediction]:
 
 
 class DCPDNModel(Model):
-    """DCPDN inference from a checkpoint of ``hazebench train dcpdn`` (``weights``)."""
+    """DCPDN inference; without ``weights``, the shipped ones (the small variant trained on rooms)."""
 
     name = "dcpdn"
     outputs = ("dehazed", "transmission", "airlight")
     task = DCPDNTask
-    needs_weights = True  # none shipped yet (see the module docstring)
+    shipped_weights = "dcpdn-small-rooms.pt"
+    demo_tuples = 16  # about 0.35 s a tuple at 512 x 512 on one core
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "dcpdn", device)
+        self.device, state = load_for_inference(weights, "dcpdn", device, shipped=self.shipped_weights)
+        if weights is None:
+            self.weights_path = weights = state["path"]
         self.provenance = state.get("provenance", {})
         try:
             cfg = dict(state["task"]["config"])

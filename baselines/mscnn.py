@@ -30,10 +30,9 @@ deviations from it:
 - Inputs of odd height or width are padded by reflection to even sizes and the outputs
   cropped back (pooling then upsampling needs even sizes).
 
-No weights are shipped yet: ``hazebench train mscnn --data DIR --out RUN`` trains them, and
-``hazebench evaluate --model mscnn --weights RUN/best.pt`` scores them. (Two CPU trainings on
-rooms, 120 x 160, Adam at 1e-3 and 5e-3, stayed at the mean-transmission predictor for their
-first epochs, validation MSE about 0.051 per scale: not worth shipping.)
+The package ships weights trained on the built-in ``rooms`` protocol (``weights/mscnn-rooms.pt``,
+see ``weights/README.md``), so ``hazebench evaluate --model mscnn`` works out of the box;
+``hazebench train mscnn --data DIR --out RUN`` trains your own (pass ``--weights``).
 """
 
 from __future__ import annotations
@@ -142,15 +141,18 @@ def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
 
 
 class MSCNNModel(Model):
-    """MSCNN inference from a checkpoint of ``hazebench train mscnn`` (``weights``)."""
+    """MSCNN inference; without ``weights`` it uses the shipped rooms-trained ones."""
 
     name = "mscnn"
     outputs = ("dehazed", "transmission", "airlight")
     task = MSCNNTask
-    needs_weights = True  # none shipped yet (see the module docstring)
+    shipped_weights = "mscnn-rooms.pt"
+    demo_tuples = 16  # about 0.4 s a tuple at 512 x 512 on one core (11 x 11 convolutions at full size)
 
     def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "mscnn", device)
+        self.device, state = load_for_inference(weights, "mscnn", device, shipped=self.shipped_weights)
+        if weights is None:
+            self.weights_path = state["path"]  # recorded with results as if passed with --weights
         self.provenance = state.get("provenance", {})
         self.net = MSCNN().to(self.device).eval()
         load_state_into(self.net, state["model"], state["path"], "mscnn")

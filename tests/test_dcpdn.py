@@ -158,13 +158,14 @@ def test_trained_weights_load_alone_and_others_are_refused(train_data, tmp_path)
     assert "\n" not in str(err.value)
 
 
-def test_without_weights_it_says_how_to_train_them():
-    """None are shipped yet: the model says so in one line, and the demo leaves it out."""
+def test_shipped_weights_are_labelled_and_in_the_demo():
     from hazebench.demo import demo_models
 
-    with pytest.raises(ModelError, match="needs --weights .*hazebench train dcpdn") as err:
-        load_model("dcpdn")
-    assert "\n" not in str(err.value) and "dcpdn" not in demo_models()
+    model = load_model("dcpdn")
+    p = model.provenance
+    assert p["protocol"].startswith("rooms v") and len(p["dataset_fingerprint"]) == 64 and p["note"]
+    assert model.weights_path.endswith(type(model).shipped_weights) and demo_models()["dcpdn"] == 16
+
 
 
 def test_the_loss_runs_through_distributed_data_parallel(train_data, tmp_path):

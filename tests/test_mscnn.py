@@ -113,10 +113,10 @@ def test_weights_of_another_network_are_one_line(tmp_path, train_data):
     assert "\n" not in str(err.value)
 
 
-def test_without_weights_it_says_how_to_train_them():
-    """None are shipped yet: the model says so in one line, and the demo leaves it out."""
+def test_shipped_weights_are_labelled_and_in_the_demo():
     from hazebench.demo import demo_models
 
-    with pytest.raises(ModelError, match="needs --weights .*hazebench train mscnn") as err:
-        load_model("mscnn")
-    assert "\n" not in str(err.value) and "mscnn" not in demo_models()
+    model = load_model("mscnn")
+    p = model.provenance
+    assert p["protocol"].startswith("rooms v") and len(p["dataset_fingerprint"]) == 64 and p["note"]
+    assert model.weights_path.endswith(type(model).shipped_weights) and demo_models()["mscnn"] == 16
