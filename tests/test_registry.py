@@ -17,10 +17,13 @@ def test_registry_holds_the_baselines():
 
 
 def test_unknown_model_lists_and_suggests():
-    with pytest.raises(
-        ModelError, match=r"unknown model 'dpc'; did you mean 'dcp'\? Registered models: .*cap, dcp, hazy"
-    ):
+    """The nearest name is suggested, and every registered model is listed, in sorted order."""
+    from hazebench.models import registered_models
+
+    with pytest.raises(ModelError, match=r"unknown model 'dpc'; did you mean 'dcp'\? Registered models: ") as err:
         load_model("dpc")
+    listed = str(err.value).split("Registered models: ")[1].split(" (or name")[0].split(", ")
+    assert listed == sorted(registered_models()) and {"cap", "dcp", "hazy"} <= set(listed)
 
 
 def test_module_attr_and_file_specs(tmp_path):
