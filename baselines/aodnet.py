@@ -19,8 +19,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from hazebench.inference import images_to_batch, load_for_inference, load_state_into
-from hazebench.models import Model, Prediction
+from hazebench.inference import NetworkModel, images_to_batch
+from hazebench.models import Prediction
 
 __all__ = ["AODNet", "AODNetTask", "AODNetModel"]
 
@@ -79,7 +79,7 @@ def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     return [Prediction(dehazed=j[i]) for i in range(len(hazy))]
 
 
-class AODNetModel(Model):
+class AODNetModel(NetworkModel):
     """AOD-Net inference; without ``weights`` it uses the shipped rooms-trained ones."""
 
     name = "aodnet"
@@ -87,16 +87,7 @@ class AODNetModel(Model):
     task = AODNetTask
     shipped_weights = "aodnet-rooms.pt"
 
-    def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "aodnet", device, shipped=self.shipped_weights)
-        if weights is None:
-            self.weights_path = state["path"]  # recorded with results as if passed with --weights
-        self.provenance = state.get("provenance", {})
-        self.net = AODNet().to(self.device).eval()
-        load_state_into(self.net, state["model"], state["path"], "aodnet")
+    predictions = staticmethod(predictions)
 
-    def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        return predictions(self.net, hazy, self.device)
-
-    def predict(self, hazy: np.ndarray) -> Prediction:
-        return self.predict_batch([hazy])[0]
+    def build_net(self, state) -> AODNet:
+        return AODNet()

@@ -86,8 +86,8 @@ from torch import nn
 
 from hazebench.baselines.joint.network import DenseBlock, DenseLayer, Transition, load_densenet_weights
 from hazebench.contract import TaskOption
-from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
-from hazebench.models import Model, ModelError, Prediction
+from hazebench.inference import NetworkModel, config_from_record, images_to_batch, init_encoder, read_state_dict
+from hazebench.models import ModelError, Prediction
 
 __all__ = ["DCPDNConfig", "DCPDN", "DCPDNNet", "DCPDNTask", "DCPDNModel", "PAPER", "SMALL", "VARIANTS"]
 
@@ -451,7 +451,7 @@ def predictions(net: DCPDN, hazy: list[np.ndarray], device) -> list[Prediction]:
     return [Prediction(dehazed=j[i], transmission=t[i], airlight=a[i]) for i in range(len(hazy))]
 
 
-class DCPDNModel(Model):
+class DCPDNModel(NetworkModel):
     """DCPDN inference; without ``weights``, the shipped ones (the small variant trained on rooms)."""
 
     name = "dcpdn"
@@ -460,24 +460,7 @@ class DCPDNModel(Model):
     shipped_weights = "dcpdn-small-rooms.pt"
     demo_tuples = 16  # about 0.35 s a tuple at 512 x 512 on one core
 
-    def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "dcpdn", device, shipped=self.shipped_weights)
-        if weights is None:
-            self.weights_path = weights = state["path"]
-        self.provenance = state.get("provenance", {})
-        try:
-            cfg = dict(state["task"]["config"])
-            cfg["blocks"] = tuple(cfg["blocks"])
-            cfg["decoder"] = tuple(tuple(s) for s in cfg["decoder"])
-            net = DCPDN(DCPDNConfig(**cfg))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ModelError(f"{weights} holds a 'dcpdn' checkpoint whose network configuration this version "
-                             f"cannot build: {type(exc).__name__}: {exc}") from None
-        self.net = net.to(self.device).eval()
-        load_state_into(self.net, state["model"], weights, "dcpdn")
+    predictions = staticmethod(predictions)
 
-    def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        return predictions(self.net, hazy, self.device)
-
-    def predict(self, hazy: np.ndarray) -> Prediction:
-        return self.predict_batch([hazy])[0]
+    def build_net(self, state) -> DCPDN:
+        return DCPDN(config_from_record(DCPDNConfig, state["task"]["config"]))

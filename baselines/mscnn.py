@@ -44,8 +44,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hazebench.inference import images_to_batch, load_for_inference, load_state_into
-from hazebench.models import Model, Prediction
+from hazebench.inference import NetworkModel, images_to_batch
+from hazebench.models import Prediction
 
 __all__ = ["MSCNN", "MSCNNTask", "MSCNNModel", "airlight_from_transmission", "recover"]
 
@@ -140,7 +140,7 @@ def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     return out
 
 
-class MSCNNModel(Model):
+class MSCNNModel(NetworkModel):
     """MSCNN inference; without ``weights`` it uses the shipped rooms-trained ones."""
 
     name = "mscnn"
@@ -149,16 +149,7 @@ class MSCNNModel(Model):
     shipped_weights = "mscnn-rooms.pt"
     demo_tuples = 16  # about 0.4 s a tuple at 512 x 512 on one core (11 x 11 convolutions at full size)
 
-    def __init__(self, weights: str | None = None, device: str = "auto"):
-        self.device, state = load_for_inference(weights, "mscnn", device, shipped=self.shipped_weights)
-        if weights is None:
-            self.weights_path = state["path"]  # recorded with results as if passed with --weights
-        self.provenance = state.get("provenance", {})
-        self.net = MSCNN().to(self.device).eval()
-        load_state_into(self.net, state["model"], state["path"], "mscnn")
+    predictions = staticmethod(predictions)
 
-    def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        return predictions(self.net, hazy, self.device)
-
-    def predict(self, hazy: np.ndarray) -> Prediction:
-        return self.predict_batch([hazy])[0]
+    def build_net(self, state) -> MSCNN:
+        return MSCNN()

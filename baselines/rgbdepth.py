@@ -23,8 +23,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from hazebench.contract import TaskOption
-from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
-from hazebench.models import Model, ModelError, Prediction
+from hazebench.inference import NetworkModel, images_to_batch, init_encoder, read_state_dict
+from hazebench.models import Prediction
 
 __all__ = ["ResNetEncoder", "RGBDepthNet", "RGBDepthTask", "RGBDepthModel", "load_resnet_weights", "MA_KARAMAN"]
 
@@ -226,7 +226,7 @@ def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     return [Prediction(depth=d[i]) for i in range(len(hazy))]
 
 
-class RGBDepthModel(Model):
+class RGBDepthModel(NetworkModel):
     """Depth from the hazy image alone, in metres; without ``weights``, the shipped ones
     (ResNet-18 with deconvolutions, trained on rooms v2)."""
 
@@ -236,22 +236,7 @@ class RGBDepthModel(Model):
     shipped_weights = "rgbdepth-resnet18-rooms.pt"
     demo_tuples = 16
 
-    def __init__(self, weights: str | None = None, device: str = "auto"):
-        # no weights: the shipped ones
-        self.device, state = load_for_inference(weights, "rgbdepth", device, shipped=self.shipped_weights)
-        if weights is None:
-            self.weights_path = weights = state["path"]  # recorded with results as if passed with --weights
-        task = state["task"]
-        try:
-            net = RGBDepthNet(task["encoder"], task["decoder"])
-        except (KeyError, ValueError) as exc:
-            raise ModelError(f"{weights} holds an 'rgbdepth' checkpoint whose network this version cannot build: "
-                             f"{type(exc).__name__}: {exc}") from None
-        self.net = net.to(self.device).eval()
-        load_state_into(self.net, state["model"], weights, "rgbdepth")  # tensors already on the device
+    predictions = staticmethod(predictions)
 
-    def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        return predictions(self.net, hazy, self.device)
-
-    def predict(self, hazy: np.ndarray) -> Prediction:
-        return self.predict_batch([hazy])[0]
+    def build_net(self, state) -> RGBDepthNet:
+        return RGBDepthNet(state["task"]["encoder"], state["task"]["decoder"])

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from hazebench.models import ModelError, Prediction
+from hazebench.models import Model, ModelError, Prediction
 
 if TYPE_CHECKING:  # pragma: no cover
     import torch
@@ -303,6 +303,51 @@ def load_state_into(net: torch.nn.Module, state_dict: Mapping[str, Any], path: s
     if problems:
         raise ModelError(f"{path} does not fit model {model_name!r}: {'; '.join(problems)}")
     net.load_state_dict(state_dict)
+
+
+def config_from_record(cls, record: Mapping[str, Any]):
+    """A network's configuration (a dataclass) from the dict a checkpoint recorded of it: the
+    lists that saving made of its tuples (nested too) become tuples again."""
+    def restored(v):
+        return tuple(restored(x) for x in v) if isinstance(v, list | tuple) else v
+
+    return cls(**{k: restored(v) for k, v in record.items()})
+
+
+class NetworkModel(Model):
+    """A registered network's inference, loaded from a checkpoint of its training task.
+
+    Subclasses declare ``name`` (the task's name, which the checkpoint must hold),
+    ``shipped_weights`` (loaded when no ``weights`` are given, and then recorded as
+    ``weights_path``), ``build_net(state)`` (the untrained network a checkpoint's ``state``
+    describes; a KeyError, TypeError or ValueError there means this version cannot build it)
+    and ``predictions(net, hazy, device)`` (the batch prediction the training loop's validation
+    uses too). The network's weights are loaded onto the device, in eval mode.
+    """
+
+    def __init__(self, weights: str | os.PathLike | None = None, device: str = "auto"):
+        self.device, state = load_for_inference(weights, self.name, device,
+                                                shipped=getattr(self, "shipped_weights", None))
+        if weights is None:
+            self.weights_path = state["path"]  # recorded with results as if passed with --weights
+        path = state["path"] if weights is None else weights
+        self.provenance = state.get("provenance", {})
+        try:
+            net = self.build_net(state)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelError(f"{path} holds a {self.name!r} checkpoint whose network configuration this version "
+                             f"cannot build: {type(exc).__name__}: {exc}") from None
+        self.net = net.to(self.device).eval()
+        load_state_into(self.net, state["model"], path, self.name)
+
+    def build_net(self, state: dict[str, Any]):
+        raise NotImplementedError
+
+    def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
+        return type(self).predictions(self.net, hazy, self.device)
+
+    def predict(self, hazy: np.ndarray) -> Prediction:
+        return self.predict_batch([hazy])[0]
 
 
 def images_to_batch(images, device: torch.device, multiple: int = 1) -> tuple[torch.Tensor, int, int]:

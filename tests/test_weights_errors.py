@@ -191,7 +191,7 @@ def test_a_joint_checkpoint_of_wrong_shapes_names_the_model_and_the_file(tmp_pat
     torch.save({"format": CHECKPOINT_FORMAT, "task": {"name": "joint", "config": {"name": "x", "wings": 2}},
                 "model": {}}, odd)
     with pytest.raises(ModelError, match=r"odd\.pt holds a 'joint' checkpoint whose network configuration this "
-                                         r"version cannot build: KeyError: 'blocks'"):
+                                         r"version cannot build: TypeError: .*'wings'"):
         load_model("joint", weights=str(odd))
 
 

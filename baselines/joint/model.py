@@ -17,8 +17,8 @@ import torch
 from hazebench.baselines.joint.losses import DEPTH_TERMS, REHAZE_FROM, LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
 from hazebench.contract import TaskOption
-from hazebench.inference import images_to_batch, init_encoder, load_for_inference, load_state_into, read_state_dict
-from hazebench.models import Model, ModelError, Prediction
+from hazebench.inference import NetworkModel, config_from_record, images_to_batch, init_encoder, read_state_dict
+from hazebench.models import Prediction
 
 __all__ = ["JointTask", "JointModel", "VARIANTS", "DENSENET201_FILE"]
 
@@ -154,41 +154,6 @@ class JointTask:
         return d
 
 
-class JointModel(Model):
-    """Inference: dehazed (Eq. 2 reconstruction), transmission, airlight, metric depth; without
-    ``weights``, the shipped ones (the small variant trained on rooms v2, not the paper's)."""
-
-    name = "joint"
-    outputs = ("dehazed", "transmission", "airlight", "depth")
-    task = JointTask
-    shipped_weights = "joint-small-rooms.pt"
-    demo_tuples = 8  # about 0.3 s a tuple at 512 x 512 on one core
-
-    def __init__(self, weights: str | None = None, device: str = "auto"):
-        # no weights: the shipped ones
-        self.device, state = load_for_inference(weights, "joint", device, shipped=self.shipped_weights)
-        if weights is None:
-            self.weights_path = weights = state["path"]  # recorded with results as if passed with --weights
-        try:
-            cfg = dict(state["task"]["config"])
-            cfg.setdefault("airlight_channels", 3)  # checkpoints from before the option had 3
-            cfg["blocks"] = tuple(cfg["blocks"])
-            cfg["decoder"] = tuple(tuple(s) for s in cfg["decoder"])
-            self.cfg = JointConfig(**cfg)
-            net = JointNet(self.cfg)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ModelError(f"{weights} holds a 'joint' checkpoint whose network configuration this version "
-                             f"cannot build: {type(exc).__name__}: {exc}") from None
-        self.net = net.to(self.device).eval()
-        load_state_into(self.net, state["model"], weights, "joint")  # tensors already on the device
-
-    def predict_batch(self, hazy: list[np.ndarray]) -> list[Prediction]:
-        return predictions(self.net, hazy, self.device)
-
-    def predict(self, hazy: np.ndarray) -> Prediction:
-        return self.predict_batch([hazy])[0]
-
-
 @torch.no_grad()
 def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     """The network's outputs for H x W x 3 float images in [0, 1], as the harness scores them:
@@ -205,6 +170,24 @@ def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     d = out.depth[:, 0, :h, :w].cpu().numpy() if out.depth is not None else [None] * len(hazy)
     a = out.airlight.cpu().numpy().astype(np.float64)
     return [Prediction(dehazed=j[i], transmission=t[i], airlight=a[i], depth=d[i]) for i in range(len(hazy))]
+
+
+class JointModel(NetworkModel):
+    """Inference: dehazed (Eq. 2 reconstruction), transmission, airlight, metric depth; without
+    ``weights``, the shipped ones (the small variant trained on rooms v2, not the paper's)."""
+
+    name = "joint"
+    outputs = ("dehazed", "transmission", "airlight", "depth")
+    task = JointTask
+    shipped_weights = "joint-small-rooms.pt"
+    demo_tuples = 8  # about 0.3 s a tuple at 512 x 512 on one core
+
+    predictions = staticmethod(predictions)
+
+    def build_net(self, state) -> JointNet:
+        # checkpoints from before the airlight option had 3 channels
+        self.cfg = config_from_record(JointConfig, {"airlight_channels": 3, **state["task"]["config"]})
+        return JointNet(self.cfg)
 
 
 def loss_weights_from(text: str | None) -> LossWeights:
