@@ -6,7 +6,8 @@
   against ``skimage.metrics.structural_similarity`` with Wang's settings on the same
   arrays; the score difference is printed beside the times.
 - ``depth_metrics`` on a 480 x 640 frame against a plain numpy implementation of the
-  same definitions.
+  same definitions, and the harness's path for a prediction known up to scale (the median
+  scale factor, the scaling, the metrics) against the same in plain numpy (``np.median``).
 
 Prints median milliseconds and the ratio (alternative / ours). Numbers drift with the
 machine; the ratios are the claim.
@@ -20,7 +21,7 @@ import numpy as np
 from _timing import median_ms
 from skimage.metrics import structural_similarity
 
-from hazebench.metrics import depth_metrics, ssim
+from hazebench.metrics import depth_metrics, median_scale_factor, ssim
 
 
 def skimage_wang(x, y):
@@ -45,6 +46,17 @@ def plain_numpy_depth(pred, gt, min_depth=1e-3, max_depth=10.0):
         "delta2": np.mean(thresh < 1.25**2),
         "delta3": np.mean(thresh < 1.25**3),
     }
+
+
+def plain_numpy_median_scaled(pred, gt, min_depth=1e-3, max_depth=10.0):
+    valid = np.isfinite(gt) & (gt >= min_depth) & (gt <= max_depth) & (pred > 0)
+    factor = np.median(gt[valid].astype(np.float64)) / np.median(pred[valid].astype(np.float64))
+    return plain_numpy_depth(pred.astype(np.float64) * factor, gt, min_depth, max_depth)
+
+
+def median_scaled(pred, gt):
+    """What the harness does with a prediction known up to scale (hazebench.scoring)."""
+    return depth_metrics(np.asarray(pred, np.float64) * median_scale_factor(pred, gt), gt)
 
 
 def main() -> None:
@@ -73,6 +85,12 @@ def main() -> None:
     got = depth_metrics(pred, gt)
     diff = max(abs(getattr(got, k) - v) for k, v in ref.items())
     rows.append(("depth_metrics 480x640", "plain numpy", ours, theirs, f"{diff:.1e}"))
+    up_to_scale = (pred * 0.37).astype(np.float32)
+    ours = median_ms(lambda: median_scaled(up_to_scale, gt), args.repeat)
+    theirs = median_ms(lambda: plain_numpy_median_scaled(up_to_scale, gt), args.repeat)
+    ref, got = plain_numpy_median_scaled(up_to_scale, gt), median_scaled(up_to_scale, gt)
+    diff = max(abs(getattr(got, k) - v) for k, v in ref.items())
+    rows.append(("+ median scaling 480x640", "plain numpy (np.median)", ours, theirs, f"{diff:.1e}"))
 
     header = f"{'case':<26} {'alternative':<24} {'ours ms':>8} {'alt ms':>8} {'ratio':>6}  {'|diff|':>8}"
     print(header)

@@ -259,6 +259,40 @@ def test_median_scale_uses_numpys_median(n, dtype):
     assert _median(a) == float(np.median(a.astype(np.float64)))
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_radix_selection_is_numpys_partition(dtype):
+    """The median's selection (a histogram of each value's top 16 bits, then the one bin)
+    gives np.partition's values at every rank asked: spread values, many ties, a bin that
+    holds nearly every value, tiny and huge magnitudes, odd and even counts."""
+    from hazebench.metrics.depth import _median, _select
+
+    rng = np.random.default_rng(11)
+    cases = [rng.uniform(1e-3, 10, 300_001), np.round(rng.uniform(0.5, 5, 200_000), 3),
+             np.full(70_000, 2.5) + (rng.random(70_000) < 0.3) * rng.random(70_000),
+             rng.lognormal(0, 4, 50_000), np.concatenate([np.full(9_000, 1e-30), np.full(9_001, 3e30)])]
+    for a in (c.astype(dtype) for c in cases):
+        if not np.all(np.isfinite(a) & (a > 0)):
+            continue  # float32 cannot hold 3e30 * 1: only positive finite values are selected
+        n = a.size
+        ranks = sorted({0, 1, n // 2 - 1, n // 2, n - 2, n - 1, int(rng.integers(0, n))})
+        assert [*_select(a, ranks)] == [np.partition(a, r)[r] for r in ranks]
+        assert _median(a) == float(np.median(a.astype(np.float64)))
+
+
+def test_dense_maps_take_whole_blocks_and_give_the_chunk_by_chunk_sums():
+    """A dense map is summed in blocks of whole chunks; the sums are those of the chunk-by-chunk
+    path to the bit (480 x 640 and a size with a partial last chunk and block)."""
+    from hazebench.metrics.depth import _chunk_sums, _sums
+
+    rng = np.random.default_rng(5)
+    for shape in ((480, 640), (333, 517)):
+        gt = rng.uniform(0.3, 9.0, shape).astype(np.float32).reshape(-1)
+        pred = (gt * rng.lognormal(0, 0.3, gt.shape)).astype(np.float32)
+        dense = _sums(pred, gt, 1e-3, 10.0)
+        chunked = _chunk_sums(pred, gt, np.ones(gt.size, bool), 1e-3, 10.0)
+        assert dense == chunked
+
+
 @pytest.mark.parametrize("how", ["image-mean", "pixel-pooled"])
 def test_aggregation_is_the_harness_rule_for_a_split(how):
     """aggregate_depth_metrics and the harness's split value (results.aggregate over a

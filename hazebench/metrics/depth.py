@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
+import threading
 
 import numpy as np
 
@@ -131,6 +133,7 @@ def _no_valid_pixel(g: np.ndarray, min_depth: float, max_depth: float) -> ValueE
 # malloc's mmap threshold), where whole-map temporaries of a 640 x 480 frame cost page
 # faults; about 3x faster, and the sums agree with whole-array ones to ~1e-16.
 _CHUNK = 1 << 14
+_BLOCK = 4 * _CHUNK  # _sums' unit of work on dense maps: whole chunks, 512 kB a buffer
 
 
 def depth_metrics(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0) -> DepthMetrics:
@@ -172,14 +175,80 @@ def depth_metrics(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0)
 
 def _sums(pred: np.ndarray, gt: np.ndarray, min_depth: float, max_depth: float) -> dict[str, float]:
     """Per-pixel sums over the valid pixels from which every metric follows; they add
-    across images. The prediction is clipped to the range; everything is float64."""
+    across images. The prediction is clipped to the range; everything is float64.
+
+    Each sum is taken over chunks of ``_CHUNK`` valid pixels, the chunks' sums added in order,
+    so that the result does not depend on how the work is laid out. Where every pixel is valid
+    (dense ground truth) the whole map is one pass per operation into per-thread buffers, and
+    the chunks' sums are the rows of one reduction: the same numbers to the bit, without the
+    per-chunk overhead."""
+    valid = valid_depth(gt, min_depth, max_depth)
+    if not valid.all():
+        return _chunk_sums(pred, gt, valid, min_depth, max_depth)
+    sums = dict.fromkeys(("sq", "sq_rel", "rel", "log_abs", "sq_log"), 0.0)
+    counts = [0, 0, 0]
+    bufs = _scratch(min(_BLOCK, pred.size))
+    for start in range(0, pred.size, _BLOCK):  # blocks of whole chunks, small enough to stay in cache
+        k = min(_BLOCK, pred.size - start)
+        p, g, d, w, ld, r, b = (x[:k] for x in bufs)
+        g[...], p[...] = gt[start : start + k], pred[start : start + k]
+        np.clip(p, min_depth, max_depth, out=p)
+        np.subtract(p, g, out=d)
+        np.multiply(d, d, out=w)  # diff^2
+        sums["sq"] = _chunked_sum(w, sums["sq"])
+        np.divide(w, g, out=w)
+        sums["sq_rel"] = _chunked_sum(w, sums["sq_rel"])
+        np.abs(d, out=w)
+        np.divide(w, g, out=w)
+        sums["rel"] = _chunked_sum(w, sums["rel"])
+        np.divide(p, g, out=r)
+        np.log(r, out=ld)  # ln p - ln g in one log
+        np.divide(g, p, out=w)
+        np.maximum(r, w, out=r)
+        np.abs(ld, out=w)
+        sums["log_abs"] = _chunked_sum(w, sums["log_abs"])
+        np.multiply(ld, ld, out=w)
+        sums["sq_log"] = _chunked_sum(w, sums["sq_log"])
+        for i, t in enumerate((1.25, 1.25**2, 1.25**3)):
+            counts[i] += int(np.count_nonzero(np.less(r, t, out=b)))
+    return {"n": pred.size, "sq": sums["sq"], "rel": sums["rel"], "sq_rel": sums["sq_rel"],
+            "log10": sums["log_abs"] / math.log(10.0), "sq_log": sums["sq_log"], "d1": counts[0], "d2": counts[1],
+            "d3": counts[2]}
+
+
+_BUFFERS = threading.local()
+
+
+def _scratch(n: int) -> list[np.ndarray]:
+    """Six float64 buffers and one boolean of ``n`` values, kept per thread between calls (a
+    fresh 2 MB array costs more in page faults than an operation over it)."""
+    bufs = getattr(_BUFFERS, "bufs", None)
+    if bufs is None or bufs[0].size < n:
+        bufs = _BUFFERS.bufs = [*(np.empty(n) for _ in range(6)), np.empty(n, dtype=bool)]
+    return [x[:n] for x in bufs]
+
+
+def _chunked_sum(x: np.ndarray, total: float = 0.0) -> float:
+    """``total`` plus the sum of each ``_CHUNK`` values of ``x`` in turn, added one by one in
+    order (as :func:`_chunk_sums` adds them; ``x`` holds whole chunks but for the map's last),
+    the full chunks' sums taken as the rows of one reduction."""
+    full = x.size // _CHUNK * _CHUNK
+    for v in x[:full].reshape(-1, _CHUNK).sum(axis=1).tolist():
+        total += v
+    if full < x.size:
+        total += float(x[full:].sum())
+    return total
+
+
+def _chunk_sums(pred, gt, valid, min_depth: float, max_depth: float) -> dict[str, float]:
+    """:func:`_sums` where some pixels are not valid: chunk by chunk, each chunk's valid
+    pixels gathered (the sums of the first ``_CHUNK`` pixels, then the next, ...)."""
     s = dict.fromkeys(("sq", "rel", "sq_rel", "log_abs", "sq_log"), 0.0)
     n = d1 = d2 = d3 = 0
     for start in range(0, pred.size, _CHUNK):
-        g = gt[start : start + _CHUNK]
-        valid = valid_depth(g, min_depth, max_depth)
-        g = g[valid].astype(np.float64)
-        p = pred[start : start + _CHUNK][valid].astype(np.float64)
+        v = valid[start : start + _CHUNK]
+        g = gt[start : start + _CHUNK][v].astype(np.float64)
+        p = pred[start : start + _CHUNK][v].astype(np.float64)
         np.clip(p, min_depth, max_depth, out=p)
         diff = p - g
         sq = diff * diff
@@ -230,6 +299,8 @@ def median_scale_factor(pred, gt, *, min_depth: float = 1e-3, max_depth: float =
     pred, gt, min_depth, max_depth = _check_maps(pred, gt, min_depth, max_depth)
     valid = valid_depth(gt, min_depth, max_depth)
     valid &= pred > 0
+    if valid.all():  # nothing to leave out: no copies
+        return _median(gt.reshape(-1)) / _median(pred.reshape(-1))
     if not valid.any():
         raise ValueError(
             f"no pixel has both a valid ground truth in [{min_depth:g}, {max_depth:g}] m and a positive prediction"
@@ -238,14 +309,47 @@ def median_scale_factor(pred, gt, *, min_depth: float = 1e-3, max_depth: float =
 
 
 def _median(a: np.ndarray) -> float:
-    """``float(np.median(a.astype(float64)))`` of a 1-D array without NaN, selecting in the
-    array's own dtype (half the memory traffic for float32; the selected values are the
-    same) and averaging the two middle values in float64 as numpy does."""
+    """``float(np.median(a.astype(float64)))`` of a 1-D array of positive finite values,
+    selecting in the array's own dtype (the selected values are the same) and averaging the
+    two middle values in float64 as numpy does."""
     k = a.size // 2
     if a.size % 2:
-        return float(np.partition(a, k)[k])
-    part = np.partition(a, (k - 1, k))
-    return (float(part[k - 1]) + float(part[k])) / 2.0
+        return float(_select(a, (k,))[0])
+    low, high = _select(a, (k - 1, k))
+    return (float(low) + float(high)) / 2.0
+
+
+_SMALL = 4096  # below this many values a plain selection is as quick
+_SORTED = 1 << 16  # a bin of up to this many values is sorted, a larger one selected in
+
+
+def _select(a: np.ndarray, ranks) -> list:
+    """The values of ranks ``ranks`` (0-based) of a 1-D array of positive finite floats, as
+    ``np.partition(a, rank)[rank]`` gives them, by a radix selection.
+
+    A positive IEEE float's bit pattern, read as an unsigned integer, orders like its value.
+    So one histogram of each value's top 16 bits (65,536 bins; read in place as every value's
+    most significant 16-bit word) finds the bin that holds each rank, and only that bin's
+    values are sorted or partitioned: a pass and a histogram instead of a selection over all
+    values (about 5x quicker on 300,000 float32 values, measured in benchmarks/metrics.py).
+    Other dtypes, non-native byte order and small arrays take ``np.partition``."""
+    if a.dtype not in (np.float32, np.float64) or not a.dtype.isnative or a.size < _SMALL:
+        part = np.partition(a, tuple(ranks))
+        return [part[r] for r in ranks]
+    words = a.itemsize // 2
+    top = a.view(np.uint16)[words - 1 :: words] if sys.byteorder == "little" else a.view(np.uint16)[::words]
+    counts = np.bincount(top, minlength=1 << 16)
+    ends = np.cumsum(counts)
+    out, members = [], {}
+    for r in ranks:
+        b = int(np.searchsorted(ends, r, side="right"))  # the bin of the r-th value
+        if b not in members:
+            members[b] = a[top == b]
+            if members[b].size <= _SORTED:
+                members[b].sort()
+        m, i = members[b], r - int(ends[b] - counts[b])
+        out.append(m[i] if m.size <= _SORTED else np.partition(m, i)[i])  # a crowded bin: select in it
+    return out
 
 
 def median_scale(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0) -> np.ndarray:
