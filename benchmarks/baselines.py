@@ -12,10 +12,11 @@
    second, the model's own time per image, and what the harness adds on top (reading,
    resizing, checking, scoring) as a percentage of the model's time.
 3. Where the harness's time goes, step by step on one tuple, next to DCP's own time at the
-   input size: this is the floor of what a sequential harness adds. The SSIM of a 512 x 512
-   colour image alone (five 11 x 11 Gaussian filterings, OpenCV) costs over half of DCP's
-   time, which is why "under 20 % on top of the model" is out of reach for a model this fast
-   on 2 cores (threads beside the model slowed it: see the note in ``harness.evaluate``).
+   input size. The harness scores in a thread beside the model (``harness._scorer``), so on
+   2 cores its cost on top of the model is about the scorer's time less the model's; run
+   with ``HAZEBENCH_SEQUENTIAL=1`` to time the sequential harness in the same way. The SSIM
+   of a 512 x 512 colour image alone (five 11 x 11 Gaussian filterings, OpenCV) costs about
+   as much as DCP.
 """
 
 from __future__ import annotations

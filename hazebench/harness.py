@@ -27,8 +27,12 @@ CLI) import from it, which live in the modules above.
 
 from __future__ import annotations
 
+import collections
+import concurrent.futures
+import contextlib
 import dataclasses
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -84,6 +88,48 @@ class EvaluationResult:
                     f"its empty part is in {self.out}, so that merge sees every job")
         return (f"job {job}: scored tuples {part['first']} to {part['stop'] - 1} of {total} into {self.out}; when "
                 f"every job is done: hazebench merge {self.out}")
+
+
+_AHEAD = 4  # predictions waiting for the scorers at most (each holds a few full-size images)
+_SCORERS = 1  # one scorer thread: a second (three threads on two cores) slowed the model more than it scored
+
+
+@contextlib.contextmanager
+def _scorer():
+    """``submit(fn, *args) -> Future``: scorer threads beside this one, with OpenCV on one
+    thread of its own meanwhile; on a one-core machine, or a ``HAZEBENCH_SEQUENTIAL`` run,
+    ``fn`` runs at once here (its result or error wrapped in a finished Future)."""
+    if (os.cpu_count() or 1) < 2 or os.environ.get("HAZEBENCH_SEQUENTIAL"):
+        def now(fn, *args):
+            done: concurrent.futures.Future = concurrent.futures.Future()
+            try:
+                done.set_result(fn(*args))
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller by result()
+                done.set_exception(exc)
+            return done
+
+        yield now
+        return
+    import cv2
+
+    with _OPENCV_LOCK:  # evaluations side by side (the demo's): the first saves, the last restores
+        if _OPENCV_USERS[0] == 0:
+            _OPENCV_USERS[1] = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _OPENCV_USERS[0] += 1
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=_SCORERS, thread_name_prefix="hazebench-scorer")
+    try:
+        yield pool.submit
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        with _OPENCV_LOCK:
+            _OPENCV_USERS[0] -= 1
+            if _OPENCV_USERS[0] == 0:
+                cv2.setNumThreads(_OPENCV_USERS[1])
+
+
+_OPENCV_LOCK = threading.Lock()
+_OPENCV_USERS = [0, 0]  # evaluations running, OpenCV's thread count before the first
 
 
 def evaluate(
@@ -234,6 +280,7 @@ def evaluate(
                "airlight": float(np.mean(sample.airlight.astype(np.float64))) if sample.airlight is not None
                else float("nan"), "beta": sample.beta if sample.beta is not None else float("nan"),
                "hazy_sha256": native.rows.hazy_sha256.iat[i]}
+        extra: list[dict[str, Any]] = []
         try:
             pairs = image_pairs(sample, pred, scoring) if flavours else None  # resized once for both
             row.update(score_tuple(sample, pred, scoring, depth, pairs=pairs))
@@ -241,17 +288,18 @@ def evaluate(
                 others = score_flavours(sample, pred, scoring, [f for f in flavours if f != scoring.ssim_flavour],
                                         pairs=pairs)
                 own = {m.name: row[m.name] for m in FLAVOURED}
-                flavour_rows.extend({"tuple_id": sample.tuple_id, "frame": sample.frame, "flavour": f,
-                                     **(own if f == scoring.ssim_flavour else others[f])} for f in flavours)
+                extra = [{"tuple_id": sample.tuple_id, "frame": sample.frame, "flavour": f,
+                          **(own if f == scoring.ssim_flavour else others[f])} for f in flavours]
         except ValueError as exc:
             raise PredictionError(f"model {name!r}, tuple {sample.tuple_id}: cannot be scored: {exc}") from exc
         # plain Python numbers: a job's part keeps them as JSON, and its merge must build the very
         # table this run builds from them
-        return {k: v.item() if isinstance(v, np.generic) else v for k, v in row.items()}
+        return {k: v.item() if isinstance(v, np.generic) else v for k, v in row.items()}, extra
 
-    # Sequential on purpose: OpenCV already spreads each filter over the cores, and a reader
-    # or scorer thread beside the model slowed the model more than it saved (measured on
-    # 2 cores), and would make its timing depend on the harness.
+    # Scoring overlaps the model: scorer threads take each prediction while the main
+    # thread reads and predicts the next tuples (NumPy and OpenCV release the GIL). OpenCV's
+    # own thread pool is cut to one thread meanwhile, so that the two stages do not fight over
+    # the cores; rows come back in tuple order, so the results are those of a sequential run.
     rows: list[dict[str, Any]] = []
     model_seconds = 0.0
     t_start = time.perf_counter()
@@ -259,30 +307,41 @@ def evaluate(
     step = batch_size if batched else 1
     if on_progress:
         on_progress(0, len(todo))
-    for start in range(todo.start, todo.stop, step):
-        loaded = [load(i) for i in range(start, min(start + step, todo.stop))]
-        t0 = time.perf_counter()
-        try:
-            raws = list(model.predict_batch([h for _, h in loaded])) if batched else [model.predict(loaded[0][1])]
-        except KeyboardInterrupt:  # the user's Ctrl-C, not the model's failure
-            raise
-        except BaseException as exc:  # the model's own failure, SystemExit included: which model, which tuple(s)
-            ids = ", ".join(s.tuple_id for s, _ in loaded)
-            raise PredictionError(
-                f"model {name!r}, tuple{'s' if len(loaded) > 1 else ''} {ids}: "
-                f"{'predict_batch' if batched else 'predict'} failed: {type(exc).__name__}: {exc}"
-            ) from exc
-        model_seconds += time.perf_counter() - t0
-        if len(raws) != len(loaded):
-            raise PredictionError(
-                f"model {name!r}: predict_batch returned {len(raws)} predictions for {len(loaded)} images"
-            )
-        for i, (sample, _), raw in zip(range(start, todo.stop), loaded, raws):
-            pred = check_prediction(name, sample.tuple_id, raw, in_size or sample.hazy.shape[:2],
-                                    scale_free=model_scale_free)
-            rows.append(score(i, sample, pred))
-        if on_progress:
-            on_progress(len(rows), len(todo))
+    with _scorer() as submit:
+        pending: collections.deque = collections.deque()
+
+        def collect(ahead: int) -> None:
+            while pending and (len(pending) > ahead or pending[0].done()):
+                row, extra = pending.popleft().result()
+                rows.append(row)
+                flavour_rows.extend(extra)
+                if on_progress:
+                    on_progress(len(rows), len(todo))
+
+        for start in range(todo.start, todo.stop, step):
+            loaded = [load(i) for i in range(start, min(start + step, todo.stop))]
+            t0 = time.perf_counter()
+            try:
+                raws = list(model.predict_batch([h for _, h in loaded])) if batched else [model.predict(loaded[0][1])]
+            except KeyboardInterrupt:  # the user's Ctrl-C, not the model's failure
+                raise
+            except BaseException as exc:  # the model's own failure, SystemExit included: which model, which tuple(s)
+                ids = ", ".join(s.tuple_id for s, _ in loaded)
+                raise PredictionError(
+                    f"model {name!r}, tuple{'s' if len(loaded) > 1 else ''} {ids}: "
+                    f"{'predict_batch' if batched else 'predict'} failed: {type(exc).__name__}: {exc}"
+                ) from exc
+            model_seconds += time.perf_counter() - t0
+            if len(raws) != len(loaded):
+                raise PredictionError(
+                    f"model {name!r}: predict_batch returned {len(raws)} predictions for {len(loaded)} images"
+                )
+            for i, (sample, _), raw in zip(range(start, todo.stop), loaded, raws):
+                pred = check_prediction(name, sample.tuple_id, raw, in_size or sample.hazy.shape[:2],
+                                        scale_free=model_scale_free)
+                pending.append(submit(score, i, sample, pred))
+            collect(_AHEAD)
+        collect(0)
     total_seconds = time.perf_counter() - t_start
     dataset = {"path": str(ds.path.resolve()), "fingerprint": ds.fingerprint, "format": ds.format, "split": split,
                "tuples_in_split": len(native), "tuples_scored": n,

@@ -459,3 +459,30 @@ def test_compare_verdict_reads_the_interval_the_metric_direction_way():
     assert verdict(-0.1, -0.2, -0.05, "lower", names) == "a better"
     assert verdict(0.01, -0.02, 0.03, "higher", names) == "no clear difference"
     assert verdict(0.0, math.nan, math.nan, "higher", names) == "too few frames to tell"
+
+
+def test_overlapped_scoring_writes_the_sequential_runs_bytes(data, tmp_path, monkeypatch):
+    """Issue 27: the scorer thread beside the model changes nothing: tuples.parquet is the
+    same file, byte for byte, as a sequential run's, and the per-flavour rows come in the same
+    order (DCP predicts every output, so every metric is scored)."""
+    monkeypatch.setenv("HAZEBENCH_SEQUENTIAL", "1")
+    one = evaluate("dcp", data, out=tmp_path / "sequential", flavours=["matlab", "uint8"])
+    monkeypatch.delenv("HAZEBENCH_SEQUENTIAL")
+    two = evaluate("dcp", data, out=tmp_path / "overlapped", flavours=["matlab", "uint8"])
+    seq, ovl = (p / "tuples.parquet" for p in (tmp_path / "sequential", tmp_path / "overlapped"))
+    assert seq.read_bytes() == ovl.read_bytes()
+    pd.testing.assert_frame_equal(one.flavours, two.flavours)
+
+
+def test_opencv_gets_its_threads_back_after_evaluations_side_by_side(data, tmp_path):
+    """Two evaluations in threads (as the demo runs them): OpenCV is on one thread while any
+    runs and has its own count back when both are done, whichever ends first."""
+    import threading
+
+    before = cv2.getNumThreads()
+    runs = [threading.Thread(target=evaluate, args=(m, data), kwargs={"out": tmp_path / m}) for m in ("hazy", "dcp")]
+    for r in runs:
+        r.start()
+    for r in runs:
+        r.join()
+    assert cv2.getNumThreads() == before and (tmp_path / "dcp" / "run.json").exists()
