@@ -43,9 +43,13 @@ if TYPE_CHECKING:
 
 __all__ = ["DATASET_FORMAT_VERSION", "FORMATS", "PLAN_FILE", "JOBS_FILE", "GZIP_LEVEL", "DEPTH_PNG_SCALE",
            "TRANSMISSION_PNG_SCALE", "FINGERPRINT_COLUMNS", "dataset_fingerprint", "StoreError", "DatasetRecord",
-           "RecordError", "INFO_FILE", "ShardWriter", "shard_writer"]
+           "RecordError", "INFO_FILE", "ShardWriter", "shard_writer", "up_filter", "up_unfilter",
+           "sub_bits_filter", "sub_bits_unfilter"]
 
-DATASET_FORMAT_VERSION = 3  # 3: the protocol's own text in dataset.json
+# 3: the protocol's own text in dataset.json; 4: 8-bit images stored as row differences
+# (PNG's Up filter) and depth as differences of its float32 bits along the rows, before
+# deflate: smaller, and quicker to compress
+DATASET_FORMAT_VERSION = 4
 FORMATS = ("hdf5", "png")
 PLAN_FILE = ".hazebench-generate.json"  # an unfinished generation's plan, next to its shards
 JOBS_FILE = ".hazebench-jobs.json"  # a generation by jobs K of N (generate --shard): N and the protocol
@@ -329,6 +333,43 @@ def deflate(data) -> bytearray:
     return libdeflate.zlib_compress(data, GZIP_LEVEL)  # h5py's write_direct_chunk takes it as it is
 
 
+IMAGE_FILTER = "up"  # the HDF5 image datasets' ``filter`` attribute: how their chunks hold the pixels
+
+
+def up_filter(img: np.ndarray) -> np.ndarray:
+    """PNG's Up filter on an H x W (x C) uint8 image: the first row as it is, then each row
+    minus the row above, modulo 256. Neighbouring rows of a photograph are alike, so the
+    differences are small numbers that deflate packs tighter than the pixels."""
+    out = np.empty_like(img)
+    out[0] = img[0]
+    np.subtract(img[1:], img[:-1], out=out[1:])  # uint8 arithmetic wraps modulo 256
+    return out
+
+
+def up_unfilter(diff: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`up_filter`: running sums down the rows, modulo 256."""
+    return np.cumsum(diff, axis=0, dtype=np.uint8)
+
+
+DEPTH_FILTER = "sub-bits"  # the depth dataset's ``filter``: float32 bit patterns minus their left neighbour's
+
+
+def sub_bits_filter(depth: np.ndarray) -> np.ndarray:
+    """An H x W float32 map's bit patterns, read as uint32, minus their left neighbour's
+    (modulo 2^32; the first column as it is), returned as float32 bits: lossless, and a
+    smooth depth map's differences are small, so shuffle + deflate halve it."""
+    bits = np.ascontiguousarray(depth, dtype=np.float32).view(np.uint32)
+    out = np.empty_like(bits)
+    out[:, 0] = bits[:, 0]
+    np.subtract(bits[:, 1:], bits[:, :-1], out=out[:, 1:])  # uint32 arithmetic wraps modulo 2^32
+    return out.view(np.float32)
+
+
+def sub_bits_unfilter(diff: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`sub_bits_filter`: running sums of the bits along each row."""
+    return np.cumsum(diff.view(np.uint32), axis=1, dtype=np.uint32).view(np.float32)
+
+
 def byte_shuffle(arr: np.ndarray) -> bytes:
     """HDF5's shuffle filter: byte k of every element together, for k = 0 .. itemsize - 1."""
     return np.ascontiguousarray(arr.view(np.uint8).reshape(-1, arr.dtype.itemsize).T).tobytes()
@@ -363,6 +404,9 @@ class HDF5Writer:
                                            maxshape=(None, h, w), shuffle=True, **gz)
         self.hazy = self.f.create_dataset("hazy", (n_tuples, h, w, 3), np.uint8, chunks=(1, h, w, 3),
                                           maxshape=(None, h, w, 3), **gz)
+        for images in (self.clear, self.hazy):  # readers undo them: read_chunk
+            images.attrs["filter"] = IMAGE_FILTER
+        self.depth.attrs["filter"] = DEPTH_FILTER
         self.frame = np.zeros(n_frames, np.int64)
         self.t_frame = np.zeros(n_tuples, np.int64)
         self.t_row = np.zeros(n_tuples, np.int64)
@@ -371,13 +415,12 @@ class HDF5Writer:
         self.t_beta = np.zeros(n_tuples, np.float64)
 
     def add_frame(self, row: int, index: int, rgb: np.ndarray, depth: np.ndarray) -> None:
-        self.clear.id.write_direct_chunk((row, 0, 0, 0), deflate(np.ascontiguousarray(rgb)))
-        depth = np.ascontiguousarray(depth, dtype=np.float32)
-        self.depth.id.write_direct_chunk((row, 0, 0), deflate(byte_shuffle(depth)))
+        self.clear.id.write_direct_chunk((row, 0, 0, 0), deflate(up_filter(rgb)))
+        self.depth.id.write_direct_chunk((row, 0, 0), deflate(byte_shuffle(sub_bits_filter(depth))))
         self.frame[row] = index
 
     def add_tuple(self, i: int, row: int, index: int, draw: int, air, beta, hazy8) -> None:
-        self.hazy.id.write_direct_chunk((i, 0, 0, 0), deflate(hazy8))
+        self.hazy.id.write_direct_chunk((i, 0, 0, 0), deflate(up_filter(hazy8)))
         self.t_frame[i], self.t_row[i], self.t_draw[i] = index, row, draw
         self.t_air[i], self.t_beta[i] = air, beta
 
@@ -500,14 +543,23 @@ class _PNGShard(ShardWriter):
         return {rel: file_entry(self.out / rel) for rel in self.written}
 
 
+def _as_stored(arr: np.ndarray) -> np.ndarray:
+    return arr.copy()  # a writable array of its own, not a view of the inflated buffer
+
+
+_UNFILTER = {IMAGE_FILTER: up_unfilter, DEPTH_FILTER: sub_bits_unfilter}
+
+
 def read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
     """Row ``row`` of a one-image-per-chunk dataset, inflated with libdeflate (several times
-    faster than HDF5's zlib; the stream's Adler-32 and length are checked); falls back to
-    h5py for any other layout. A damaged chunk raises :class:`StoreError` naming the file,
-    the dataset and the row."""
+    faster than HDF5's zlib; the stream's Adler-32 and length are checked), with the filter
+    its ``filter`` attribute names undone (``"up"``: :func:`up_unfilter`; ``"sub-bits"``:
+    :func:`sub_bits_unfilter`); falls back to h5py for any other layout. A damaged chunk
+    raises :class:`StoreError` naming the file, the dataset and the row."""
     import deflate as libdeflate
 
     shape = ds.shape[1:]
+    undo = _UNFILTER.get(ds.attrs.get("filter"), _as_stored)  # the stored differences summed back
     try:
         if ds.chunks == (1, *shape) and ds.compression == "gzip" and ds.scaleoffset is None and not ds.fletcher32:
             mask, raw = ds.id.read_direct_chunk((int(row),) + (0,) * len(shape))
@@ -515,8 +567,8 @@ def read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
                 data = libdeflate.zlib_decompress(raw, int(np.prod(shape)) * ds.dtype.itemsize)
                 if ds.shuffle:
                     data = byte_unshuffle(data, ds.dtype.itemsize)
-                return np.frombuffer(data, ds.dtype).reshape(shape).copy()
-        return ds[int(row)]
+                return undo(np.frombuffer(data, ds.dtype).reshape(shape))
+        return undo(ds[int(row)])
     except (libdeflate.DeflateError, ValueError, OSError) as exc:  # bad stream, checksum or length
         raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} row {row} cannot be read, the file is "
                          f"damaged ({exc}); regenerate the dataset or restore the file") from None

@@ -76,16 +76,20 @@ def lee2020_dataset(nyu_full_mat, tmp_path_factory):
 
 
 def test_every_hazy_pixel_is_rounded_scattering_model(lee2020_dataset, nyu_full_mat):
-    """Read with plain h5py, per docs/dataset-format.md: hazy == round(255 (J t + A (1 - t))) with
-    J = clear / 255, t = exp(-beta d / max d), from the stored clear image, depth, airlight, beta."""
+    """Read with plain h5py, per docs/dataset-format.md (the 8-bit images are stored as row
+    differences: summed back down the rows, modulo 256): hazy == round(255 (J t + A (1 - t)))
+    with J = clear / 255, t = exp(-beta d / max d), from the stored clear image, depth,
+    airlight, beta."""
     manifest = pd.read_parquet(lee2020_dataset / "manifest.parquet")
     source = NYUSource(nyu_full_mat)
     assert len(manifest) == 2 * 3 * 4  # two splits x 3 frames x 4 draws
     for r in manifest.itertuples():
         with h5py.File(lee2020_dataset / r.file, "r") as f:
-            hazy = f["hazy"][r.row]
-            clear = f["clear"][r.frame_row]
-            depth = f["depth"][r.frame_row]
+            assert f["hazy"].attrs["filter"] == f["clear"].attrs["filter"] == "up"
+            hazy = np.cumsum(f["hazy"][r.row], axis=0, dtype=np.uint8)
+            clear = np.cumsum(f["clear"][r.frame_row], axis=0, dtype=np.uint8)
+            assert f["depth"].attrs["filter"] == "sub-bits"  # float32 bits minus the left neighbour's
+            depth = np.cumsum(f["depth"][r.frame_row].view(np.uint32), axis=1, dtype=np.uint32).view(np.float32)
             assert f["tuple_frame"][r.row] == r.frame and f["draw"][r.row] == r.draw
             np.testing.assert_array_equal(f["airlight"][r.row], [r.airlight_r, r.airlight_g, r.airlight_b])
             assert f["beta"][r.row] == r.beta
@@ -117,7 +121,8 @@ def test_reader_gives_exact_transmission_and_unit_images(lee2020_dataset):
     assert s.hazy.dtype == np.float32 and 0 <= s.hazy.min() and s.hazy.max() <= 1
     with h5py.File(lee2020_dataset / ds["test"].rows.file.iat[0], "r") as f:  # unit images: v / 255, bit for bit
         row = ds["test"].rows.iloc[0]
-        hazy8, clear8 = f["hazy"][int(row.row)], f["clear"][int(row.frame_row)]
+        hazy8, clear8 = (np.cumsum(f[k][int(row[c])], axis=0, dtype=np.uint8) for k, c in (("hazy", "row"),
+                                                                                           ("clear", "frame_row")))
     np.testing.assert_array_equal(s.hazy, hazy8.astype(np.float32) / np.float32(255))
     np.testing.assert_array_equal(s.clear, clear8.astype(np.float32) / np.float32(255))
     assert s.clear.shape == (480, 640, 3) and s.depth.shape == (480, 640)
@@ -565,11 +570,14 @@ def test_reader_reads_where_the_manifest_says(tmp_path):
 def test_a_dataset_of_an_older_format_is_refused_saying_so(tmp_path):
     summary, _ = rooms_run(tmp_path)
     info = json.loads((summary.out / "dataset.json").read_text())
-    info["hazebench_dataset"] = 1
-    (summary.out / "dataset.json").write_text(json.dumps(info))
-    with pytest.raises(DatasetError, match=r"dataset format version 1; this hazebench reads version 3 only: "
-                                           r"regenerate the dataset with `hazebench generate`"):
-        open_dataset(summary.out)
+    from hazebench.store import DATASET_FORMAT_VERSION as now
+
+    for old in (1, now - 1):  # the first version, and the one before this (3: images without the Up filter)
+        info["hazebench_dataset"] = old
+        (summary.out / "dataset.json").write_text(json.dumps(info))
+        with pytest.raises(DatasetError, match=rf"dataset format version {old}; this hazebench reads version {now} "
+                                               r"only: regenerate the dataset with `hazebench generate`"):
+            open_dataset(summary.out)
 
 
 @pytest.mark.slow
@@ -716,3 +724,26 @@ def test_verify_checks_pixels_even_when_the_dataset_was_opened_without(tmp_path)
     ds.manifest.loc[ds.manifest.tuple_id == "00006_1", "hazy_sha256"] = "0" * 64
     with pytest.raises(DatasetError, match=r"hazy image of tuple 00006_1 does not match its checksum"):
         ds.verify()
+
+
+def test_the_image_and_depth_filters_are_undone_exactly():
+    """Row differences modulo 256, summed back: every uint8 image comes back, with the
+    wrap-around at both ends of the range, grey and colour, one row and many."""
+    from hazebench.store import up_filter, up_unfilter
+
+    rng = np.random.default_rng(3)
+    for shape in ((1, 5, 3), (7, 1), (480, 640, 3), (33, 17)):
+        img = rng.integers(0, 256, shape, dtype=np.uint8)
+        img[0], img[-1] = 255, 0  # wrap both ways
+        diff = up_filter(img)
+        assert diff.dtype == np.uint8 and np.array_equal(diff[0], img[0])
+        np.testing.assert_array_equal(up_unfilter(diff), img)
+    smooth = np.tile(np.arange(640, dtype=np.uint8)[None, :, None], (480, 1, 3))  # every row the same
+    assert not up_filter(smooth)[1:].any()
+    from hazebench.store import sub_bits_filter, sub_bits_unfilter
+
+    depth = rng.uniform(0.5, 9.0, (48, 64)).astype(np.float32)
+    depth[3, :5] = 0.0  # no measurement
+    depth[7, 9] = np.float32(np.inf)  # any bit pattern comes back
+    back = sub_bits_unfilter(sub_bits_filter(depth))
+    assert back.dtype == np.float32 and np.array_equal(back.view(np.uint32), depth.view(np.uint32))
