@@ -90,6 +90,17 @@ class EvaluationResult:
                 f"every job is done: hazebench merge {self.out}")
 
 
+# how a run's seconds were measured, by whether scoring overlapped the model (run.json "timing")
+TIMING = {True: "model beside one scorer thread, OpenCV on one thread", False: "model and scoring in turn"}
+
+
+def overlapped() -> bool:
+    """Whether evaluate scores in a thread beside the model: with two or more cores this
+    process may use, unless ``HAZEBENCH_SEQUENTIAL`` is set to anything but "" or "0"."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores >= 2 and os.environ.get("HAZEBENCH_SEQUENTIAL", "") in ("", "0")
+
+
 _AHEAD = 4  # predictions waiting for the scorers at most (each holds a few full-size images)
 _SCORERS = 1  # one scorer thread: a second (three threads on two cores) slowed the model more than it scored
 
@@ -99,7 +110,7 @@ def _scorer():
     """``submit(fn, *args) -> Future``: scorer threads beside this one, with OpenCV on one
     thread of its own meanwhile; on a one-core machine, or a ``HAZEBENCH_SEQUENTIAL`` run,
     ``fn`` runs at once here (its result or error wrapped in a finished Future)."""
-    if (os.cpu_count() or 1) < 2 or os.environ.get("HAZEBENCH_SEQUENTIAL"):
+    if not overlapped():
         def now(fn, *args):
             done: concurrent.futures.Future = concurrent.futures.Future()
             try:
@@ -356,5 +367,6 @@ def evaluate(
         return EvaluationResult(Path(out), tuples, record, pd.DataFrame(flavour_rows) if flavours else None)
     tuples.insert(0, "model", name)
     record = write_results(Path(out), tuples, model=model_entry, protocol=protocol, dataset=dataset, flavour=flavour,
-                           model_seconds=model_seconds, total_seconds=total_seconds, depth_scoring=depth.as_dict())
+                           model_seconds=model_seconds, total_seconds=total_seconds, depth_scoring=depth.as_dict(),
+                           timing=TIMING[overlapped()])
     return EvaluationResult(Path(out), tuples, record, pd.DataFrame(flavour_rows) if flavours else None)

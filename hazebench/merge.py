@@ -34,6 +34,7 @@ from hazebench.generate import (
 from hazebench.jobs import claim_json, job_of
 from hazebench.protocol import Protocol, ProtocolError, recorded_protocol
 from hazebench.store import (
+    DATASET_FORMAT_VERSION,
     INFO_FILE,
     JOBS_FILE,
     PLAN_FILE,
@@ -232,6 +233,11 @@ def _merge(
     checked = ([target] if in_parts else []) + sources
     controls = [_jobs_files(p) for p in checked]
     jobs_rec, plan = controls[0]
+    for folder, (_, p) in zip(checked, controls):
+        if p.get("hazebench_dataset") != DATASET_FORMAT_VERSION:
+            raise GenerateError(f"{folder} holds jobs' shards of dataset format {p.get('hazebench_dataset')!r}; this "
+                                f"hazebench writes and merges version {DATASET_FORMAT_VERSION} only: make the jobs "
+                                "again with this version")
     for folder, (j, p) in zip(checked[1:], controls[1:]):
         if plan_identity(p) != plan_identity(plan) or bool(p.get("skip_bad")) != bool(plan.get("skip_bad")):
             raise GenerateError(f"{folder} was made with other arguments than {checked[0]} (differs in: "

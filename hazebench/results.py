@@ -167,7 +167,7 @@ def aggregate(tuples, *, depth_aggregation: str = "image-mean") -> dict[str, dic
 def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: Protocol, dataset: dict[str, Any],
                   model_seconds: float, total_seconds: float, flavour: str | None = None,
                   provenance: dict[str, Any] | None = None,
-                  depth_scoring: dict[str, Any] | None = None) -> dict[str, Any]:
+                  depth_scoring: dict[str, Any] | None = None, timing: str | None = None) -> dict[str, Any]:
     """Write ``tuples.parquet`` and the run record ``run.json`` into ``out``; returns the record.
 
     ``model``: name, spec and weights (:func:`weights_entry`); ``dataset``: what
@@ -178,7 +178,8 @@ def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: Protoco
     ``flavour``: the image-metric flavour it was scored in (``evaluate --flavour``), recorded as
     ``flavour`` [default: the protocol's ``ssim_flavour``].
     ``depth_scoring``: the depth alignment, crop and cap
-    (:meth:`hazebench.scoring.DepthOptions.as_dict`) [default: the defaults].
+    (:meth:`hazebench.scoring.DepthOptions.as_dict`) [default: the defaults]. ``timing``: how
+    the seconds were measured, recorded as ``timing`` (:data:`hazebench.harness.TIMING`).
     """
     out.mkdir(parents=True, exist_ok=True)
     (out / "run.json").unlink(missing_ok=True)  # an earlier run's record never stands beside new tuples
@@ -195,7 +196,7 @@ def write_results(out: Path, tuples, *, model: dict[str, Any], protocol: Protoco
         seconds_per_image=model_seconds / n, harness_seconds_per_image=(total_seconds - model_seconds) / n,
         version=__version__, git_commit=git_commit(),
         date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"), machine=machine_description(),
-        tuples_sha256=_io.sha256_file(out / "tuples.parquet"),
+        tuples_sha256=_io.sha256_file(out / "tuples.parquet"), timing=timing,
     ).json
     record.update(provenance or {})
     try:

@@ -107,10 +107,11 @@ class RunRecord:
     def new(cls, *, model: dict[str, Any], outputs: list[str], depth_scaling, depth_scoring: dict[str, Any],
             protocol: dict[str, Any], flavour: str, dataset: dict[str, Any], aggregates: dict[str, Any],
             seconds_per_image: float, harness_seconds_per_image: float, version: str, git_commit: str | None,
-            date: str, machine: str, tuples_sha256: str) -> RunRecord:
+            date: str, machine: str, tuples_sha256: str, timing: str | None = None) -> RunRecord:
         """A new run's record, laid out as every reader here reads it: ``model`` is the
         model's name, spec, parameters and weights (its ``outputs`` and ``depth_scaling`` are
-        filed beside them), ``protocol`` its ``as_dict()``, the rest as named."""
+        filed beside them), ``protocol`` its ``as_dict()``, ``timing`` how the seconds were
+        measured (the model beside a scorer thread, or alone), the rest as named."""
         return cls({
             "hazebench_results": cls.VERSION,
             "model": {"name": model["name"], "spec": model["spec"], "params": model.get("params", {}),
@@ -122,6 +123,7 @@ class RunRecord:
             "aggregates": aggregates,
             "seconds_per_image": seconds_per_image,
             "harness_seconds_per_image": harness_seconds_per_image,
+            **({"timing": timing} if timing else {}),
             "hazebench_version": version,
             "git_commit": git_commit,
             "date": date,

@@ -340,7 +340,7 @@ def up_filter(img: np.ndarray) -> np.ndarray:
     """PNG's Up filter on an H x W (x C) uint8 image: the first row as it is, then each row
     minus the row above, modulo 256. Neighbouring rows of a photograph are alike, so the
     differences are small numbers that deflate packs tighter than the pixels."""
-    out = np.empty_like(img)
+    out = np.empty(img.shape, img.dtype)  # C order whatever the input's: deflate takes its buffer
     out[0] = img[0]
     np.subtract(img[1:], img[:-1], out=out[1:])  # uint8 arithmetic wraps modulo 256
     return out
@@ -559,7 +559,11 @@ def read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
     import deflate as libdeflate
 
     shape = ds.shape[1:]
-    undo = _UNFILTER.get(ds.attrs.get("filter"), _as_stored)  # the stored differences summed back
+    stored = ds.attrs.get("filter")
+    if stored is not None and stored not in _UNFILTER:
+        raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} is stored with filter {stored!r}, which this "
+                         f"hazebench cannot undo (it knows {', '.join(map(repr, _UNFILTER))})")
+    undo = _as_stored if stored is None else _UNFILTER[stored]  # the stored differences summed back
     try:
         if ds.chunks == (1, *shape) and ds.compression == "gzip" and ds.scaleoffset is None and not ds.fletcher32:
             mask, raw = ds.id.read_direct_chunk((int(row),) + (0,) * len(shape))

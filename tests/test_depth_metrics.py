@@ -269,7 +269,8 @@ def test_the_radix_selection_is_numpys_partition(dtype):
     rng = np.random.default_rng(11)
     cases = [rng.uniform(1e-3, 10, 300_001), np.round(rng.uniform(0.5, 5, 200_000), 3),
              np.full(70_000, 2.5) + (rng.random(70_000) < 0.3) * rng.random(70_000),
-             rng.lognormal(0, 4, 50_000), np.concatenate([np.full(9_000, 1e-30), np.full(9_001, 3e30)])]
+             rng.lognormal(0, 4, 50_000), np.concatenate([np.full(9_000, 1e-30), np.full(9_001, 3e30)]),
+             3.0 + rng.random(200_000) * 1e-3]  # one crowded bin: more values than it sorts, selected in
     for a in (c.astype(dtype) for c in cases):
         if not np.all(np.isfinite(a) & (a > 0)):
             continue  # float32 cannot hold 3e30 * 1: only positive finite values are selected
@@ -277,6 +278,11 @@ def test_the_radix_selection_is_numpys_partition(dtype):
         ranks = sorted({0, 1, n // 2 - 1, n // 2, n - 2, n - 1, int(rng.integers(0, n))})
         assert [*_select(a, ranks)] == [np.partition(a, r)[r] for r in ranks]
         assert _median(a) == float(np.median(a.astype(np.float64)))
+    colour = rng.uniform(0.5, 9, (240, 320, 3)).astype(dtype)
+    strided = colour[..., 0].reshape(-1)  # a view with a stride: selected by np.partition, the same values
+    assert _median(strided) == float(np.median(strided.astype(np.float64)))
+    assert median_scale_factor(colour[..., 0], colour[..., 1]) == (
+        float(np.median(colour[..., 1].astype(np.float64))) / float(np.median(colour[..., 0].astype(np.float64))))
 
 
 def test_dense_maps_take_whole_blocks_and_give_the_chunk_by_chunk_sums():

@@ -738,6 +738,8 @@ def test_the_image_and_depth_filters_are_undone_exactly():
         diff = up_filter(img)
         assert diff.dtype == np.uint8 and np.array_equal(diff[0], img[0])
         np.testing.assert_array_equal(up_unfilter(diff), img)
+    fortran = np.asfortranarray(rng.integers(0, 256, (6, 5, 3), dtype=np.uint8))  # any memory order
+    assert up_filter(fortran).flags.c_contiguous and np.array_equal(up_unfilter(up_filter(fortran)), fortran)
     smooth = np.tile(np.arange(640, dtype=np.uint8)[None, :, None], (480, 1, 3))  # every row the same
     assert not up_filter(smooth)[1:].any()
     from hazebench.store import sub_bits_filter, sub_bits_unfilter
@@ -747,3 +749,15 @@ def test_the_image_and_depth_filters_are_undone_exactly():
     depth[7, 9] = np.float32(np.inf)  # any bit pattern comes back
     back = sub_bits_unfilter(sub_bits_filter(depth))
     assert back.dtype == np.float32 and np.array_equal(back.view(np.uint32), depth.view(np.uint32))
+
+
+def test_an_unknown_image_filter_is_refused_naming_the_file(tmp_path):
+    import h5py
+
+    from hazebench.store import StoreError, read_chunk
+
+    with h5py.File(tmp_path / "x.h5", "w") as f:
+        d = f.create_dataset("hazy", data=np.zeros((1, 4, 4, 3), np.uint8), chunks=(1, 4, 4, 3), compression="gzip")
+        d.attrs["filter"] = "paeth"
+    with h5py.File(tmp_path / "x.h5", "r") as f, pytest.raises(StoreError, match=r"x\.h5: hazy .*'paeth'"):
+        read_chunk(f["hazy"], 0)

@@ -465,6 +465,10 @@ def test_overlapped_scoring_writes_the_sequential_runs_bytes(data, tmp_path, mon
     """Issue 27: the scorer thread beside the model changes nothing: tuples.parquet is the
     same file, byte for byte, as a sequential run's, and the per-flavour rows come in the same
     order (DCP predicts every output, so every metric is scored)."""
+    from hazebench.harness import TIMING, overlapped
+
+    if not overlapped():
+        pytest.skip("one core: evaluate never overlaps here, so there is nothing to compare")
     monkeypatch.setenv("HAZEBENCH_SEQUENTIAL", "1")
     one = evaluate("dcp", data, out=tmp_path / "sequential", flavours=["matlab", "uint8"])
     monkeypatch.delenv("HAZEBENCH_SEQUENTIAL")
@@ -472,6 +476,7 @@ def test_overlapped_scoring_writes_the_sequential_runs_bytes(data, tmp_path, mon
     seq, ovl = (p / "tuples.parquet" for p in (tmp_path / "sequential", tmp_path / "overlapped"))
     assert seq.read_bytes() == ovl.read_bytes()
     pd.testing.assert_frame_equal(one.flavours, two.flavours)
+    assert (one.record["timing"], two.record["timing"]) == (TIMING[False], TIMING[True])
 
 
 def test_opencv_gets_its_threads_back_after_evaluations_side_by_side(data, tmp_path):
@@ -480,9 +485,14 @@ def test_opencv_gets_its_threads_back_after_evaluations_side_by_side(data, tmp_p
     import threading
 
     before = cv2.getNumThreads()
-    runs = [threading.Thread(target=evaluate, args=(m, data), kwargs={"out": tmp_path / m}) for m in ("hazy", "dcp")]
-    for r in runs:
-        r.start()
-    for r in runs:
-        r.join()
-    assert cv2.getNumThreads() == before and (tmp_path / "dcp" / "run.json").exists()
+    cv2.setNumThreads(3)  # a count of its own, so that a missing restore shows
+    try:
+        runs = [threading.Thread(target=evaluate, args=(m, data), kwargs={"out": tmp_path / m})
+                for m in ("hazy", "dcp")]
+        for r in runs:
+            r.start()
+        for r in runs:
+            r.join()
+        assert cv2.getNumThreads() == 3 and (tmp_path / "dcp" / "run.json").exists()
+    finally:
+        cv2.setNumThreads(before)

@@ -33,7 +33,7 @@ from tests.test_generate import data_files, interrupt_after
 CLI = [sys.executable, "-m", "hazebench.cli"]
 PER_SHARD = 2  # 6 train + 4 test frames: 5 shards, so 3 jobs take 1, 2 and 2 of them
 # what differs between any two runs of one evaluation: when, how fast, and (merged) each job's own record
-RUN_TIMING = ("date", "seconds_per_image", "harness_seconds_per_image", "jobs")
+RUN_TIMING = ("date", "seconds_per_image", "harness_seconds_per_image", "jobs", "timing")
 
 
 @pytest.fixture
@@ -475,3 +475,20 @@ def test_a_second_merge_of_a_merged_folder_reports_it_complete(tmp_path, proto):
     merge([shared])
     res = CliRunner().invoke(main, ["merge", str(shared)])
     assert res.exit_code == 0 and "was already a complete dataset" in res.output, res.output
+
+
+def test_jobs_of_an_older_dataset_format_are_not_merged(tmp_path, proto):
+    """A job's shards made by a hazebench of another dataset format (its plan says which) would
+    be labelled with this version: merge refuses them, naming the folder and both versions."""
+    from hazebench.store import DATASET_FORMAT_VERSION, PLAN_FILE
+
+    parts = [tmp_path / f"job{k}" for k in (1, 2)]
+    for k, p in enumerate(parts, 1):
+        job(proto, p, f"{k}/2")
+    plan_path = parts[1] / PLAN_FILE
+    plan = json.loads(plan_path.read_text())
+    plan["hazebench_dataset"] = DATASET_FORMAT_VERSION - 1
+    plan_path.write_text(json.dumps(plan))
+    with pytest.raises(GenerateError, match=rf"job2 holds jobs' shards of dataset format {DATASET_FORMAT_VERSION - 1}"):
+        merge(parts, tmp_path / "merged")
+    assert not (tmp_path / "merged").exists()

@@ -332,8 +332,9 @@ def _select(a: np.ndarray, ranks) -> list:
     most significant 16-bit word) finds the bin that holds each rank, and only that bin's
     values are sorted or partitioned: a pass and a histogram instead of a selection over all
     values (about 5x quicker on 300,000 float32 values, measured in benchmarks/metrics.py).
-    Other dtypes, non-native byte order and small arrays take ``np.partition``."""
-    if a.dtype not in (np.float32, np.float64) or not a.dtype.isnative or a.size < _SMALL:
+    Other dtypes, non-native byte order, strided views and small arrays take ``np.partition``."""
+    if (a.dtype not in (np.float32, np.float64) or not a.dtype.isnative or not a.flags.c_contiguous
+            or a.size < _SMALL):
         part = np.partition(a, tuple(ranks))
         return [part[r] for r in ranks]
     words = a.itemsize // 2
