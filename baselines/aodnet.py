@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hazebench.inference import NetworkModel, images_to_batch
+from hazebench.inference import NetworkModel, evaluated, images_to_batch
 from hazebench.models import Prediction
 
 __all__ = ["AODNet", "AODNetTask", "AODNetModel"]
@@ -71,11 +71,8 @@ class AODNetTask:
 def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     """The dehazed images, clipped to [0, 1]: :class:`AODNetModel`'s and the training loop's
     validation's (:meth:`AODNetTask.predictions`)."""
-    was_training = net.training
-    net.eval()
     x, _, _ = images_to_batch(hazy, device)
-    j = net(x).clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
-    net.train(was_training)
+    j = evaluated(net, x).clamp(0, 1).permute(0, 2, 3, 1).cpu().numpy()
     return [Prediction(dehazed=j[i]) for i in range(len(hazy))]
 
 

@@ -41,7 +41,7 @@ were read; nothing was copied):
   1e-3: L1 0.226 -> 0.124 while t's fell to 0.015, and with the adversarial term it diverged).
   Here the refinement's output convolution starts near zero (weights of sd 0.001, no bias),
   and its output is added to J clipped to [0, 1], the sum clipped again: training starts from
-  the physics image and learns a correction (the same 60 steps, adversarial term included: L1 0.173 -> 0.025).
+  the physics image and learns a correction (the same 60 steps, adversarial term included: L1 down to 0.044).
 - **No image pool.** The released ``train.py`` shows the discriminator fakes drawn from a pool
   of 50 earlier predictions; here it sees the current batch's.
 - **Airlight colour**: the released code pools the U-Net's map with a kernel of the image's
@@ -86,7 +86,14 @@ from torch import nn
 
 from hazebench.baselines.joint.network import DenseBlock, DenseLayer, Transition, load_densenet_weights
 from hazebench.contract import TaskOption
-from hazebench.inference import NetworkModel, config_from_record, images_to_batch, init_encoder, read_state_dict
+from hazebench.inference import (
+    NetworkModel,
+    config_from_record,
+    evaluated,
+    images_to_batch,
+    init_encoder,
+    read_state_dict,
+)
 from hazebench.models import ModelError, Prediction
 
 __all__ = ["DCPDNConfig", "DCPDN", "DCPDNNet", "DCPDNTask", "DCPDNModel", "PAPER", "SMALL", "VARIANTS"]
@@ -440,11 +447,8 @@ def predictions(net: DCPDN, hazy: list[np.ndarray], device) -> list[Prediction]:
     """The refined dehazed image, transmission and airlight (clipped to [0, 1]) for H x W x 3
     float images in [0, 1], padded to the network's multiple and cropped back:
     :class:`DCPDNModel`'s and the training loop's validation's."""
-    was_training = net.training
-    net.eval()
     x, h, w = images_to_batch(hazy, device, multiple=net.generator.cfg.size_multiple)
-    out = net(x)
-    net.train(was_training)
+    out = evaluated(net, x)
     j = out.dehazed[..., :h, :w].permute(0, 2, 3, 1).cpu().numpy()
     t = out.transmission[:, 0, :h, :w].cpu().numpy()
     a = out.airlight.clamp(0, 1).cpu().numpy().astype(np.float64)

@@ -44,7 +44,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hazebench.inference import NetworkModel, images_to_batch
+from hazebench.inference import NetworkModel, evaluated, images_to_batch
 from hazebench.models import Prediction
 
 __all__ = ["MSCNN", "MSCNNTask", "MSCNNModel", "airlight_from_transmission", "recover"]
@@ -128,11 +128,8 @@ class MSCNNTask:
 def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     """Transmission t_f, the airlight chosen from it and the recovered image, for H x W x 3
     float images in [0, 1]: :class:`MSCNNModel`'s and the training loop's validation's."""
-    was_training = net.training
-    net.eval()
     x, h, w = images_to_batch(hazy, device, multiple=2)
-    t = net(x)[1][:, 0, :h, :w].cpu().numpy()
-    net.train(was_training)
+    t = evaluated(net, x)[1][:, 0, :h, :w].cpu().numpy()
     out = []
     for image, ti in zip(hazy, t):
         a = airlight_from_transmission(image, ti)

@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from hazebench.contract import TaskOption
-from hazebench.inference import NetworkModel, images_to_batch, init_encoder, read_state_dict
+from hazebench.inference import NetworkModel, evaluated, images_to_batch, init_encoder, read_state_dict
 from hazebench.models import Prediction
 
 __all__ = ["ResNetEncoder", "RGBDepthNet", "RGBDepthTask", "RGBDepthModel", "load_resnet_weights", "MA_KARAMAN"]
@@ -218,11 +218,8 @@ class RGBDepthTask:
 def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     """Metric depth (at least 1 mm): :class:`RGBDepthModel`'s and the training loop's
     validation's (:meth:`RGBDepthTask.predictions`)."""
-    was_training = net.training
-    net.eval()
     x, h, w = images_to_batch(hazy, device, multiple=32)
-    d = net(x)[:, 0, :h, :w].clamp(min=1e-3).cpu().numpy()
-    net.train(was_training)
+    d = evaluated(net, x)[:, 0, :h, :w].clamp(min=1e-3).cpu().numpy()
     return [Prediction(depth=d[i]) for i in range(len(hazy))]
 
 

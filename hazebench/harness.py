@@ -106,11 +106,11 @@ _SCORERS = 1  # one scorer thread: a second (three threads on two cores) slowed 
 
 
 @contextlib.contextmanager
-def _scorer():
-    """``submit(fn, *args) -> Future``: scorer threads beside this one, with OpenCV on one
-    thread of its own meanwhile; on a one-core machine, or a ``HAZEBENCH_SEQUENTIAL`` run,
-    ``fn`` runs at once here (its result or error wrapped in a finished Future)."""
-    if not overlapped():
+def _scorer(overlap: bool):
+    """``submit(fn, *args) -> Future``: with ``overlap`` (:func:`overlapped`), scorer threads
+    beside this one, with OpenCV on one thread of its own meanwhile; else ``fn`` runs at once
+    here (its result or error wrapped in a finished Future)."""
+    if not overlap:
         def now(fn, *args):
             done: concurrent.futures.Future = concurrent.futures.Future()
             try:
@@ -318,7 +318,8 @@ def evaluate(
     step = batch_size if batched else 1
     if on_progress:
         on_progress(0, len(todo))
-    with _scorer() as submit:
+    overlap = overlapped()  # read once: the run and its record say the same
+    with _scorer(overlap) as submit:
         pending: collections.deque = collections.deque()
 
         def collect(ahead: int) -> None:
@@ -368,5 +369,5 @@ def evaluate(
     tuples.insert(0, "model", name)
     record = write_results(Path(out), tuples, model=model_entry, protocol=protocol, dataset=dataset, flavour=flavour,
                            model_seconds=model_seconds, total_seconds=total_seconds, depth_scoring=depth.as_dict(),
-                           timing=TIMING[overlapped()])
+                           timing=TIMING[overlap])
     return EvaluationResult(Path(out), tuples, record, pd.DataFrame(flavour_rows) if flavours else None)

@@ -330,7 +330,7 @@ class NetworkModel(Model):
                                                 shipped=getattr(self, "shipped_weights", None))
         if weights is None:
             self.weights_path = state["path"]  # recorded with results as if passed with --weights
-        path = state["path"] if weights is None else weights
+        path = state["path"]  # the file read: the shipped one, or ``weights``
         self.provenance = state.get("provenance", {})
         try:
             net = self.build_net(state)
@@ -348,6 +348,17 @@ class NetworkModel(Model):
 
     def predict(self, hazy: np.ndarray) -> Prediction:
         return self.predict_batch([hazy])[0]
+
+
+def evaluated(net: torch.nn.Module, x: torch.Tensor):
+    """``net(x)`` in eval mode, with the network's own mode given back afterwards (also when it
+    raises): the registered networks' predictions and the training loop's validation share it."""
+    was_training = net.training
+    net.eval()
+    try:
+        return net(x)
+    finally:
+        net.train(was_training)
 
 
 def images_to_batch(images, device: torch.device, multiple: int = 1) -> tuple[torch.Tensor, int, int]:

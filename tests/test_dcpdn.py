@@ -13,7 +13,7 @@ from torch import nn  # noqa: E402
 
 from hazebench.baselines.dcpdn import DCPDN, PAPER, SMALL, DCPDNModel, DCPDNNet, DCPDNTask, differences  # noqa: E402
 from hazebench.baselines.joint.network import DenseBlock  # noqa: E402
-from hazebench.models import ModelError, load_model  # noqa: E402
+from hazebench.models import ModelError  # noqa: E402
 from hazebench.train import TrainConfig, export_weights, train  # noqa: E402
 from tests.support import task_loss_on_a_real_batch, tensor_batch  # noqa: E402
 
@@ -156,16 +156,6 @@ def test_trained_weights_load_alone_and_others_are_refused(train_data, tmp_path)
     with pytest.raises(ModelError, match="mscnn") as err:
         DCPDNModel(weights=str(tmp_path / "ms" / "last.pt"))
     assert "\n" not in str(err.value)
-
-
-def test_shipped_weights_are_labelled_and_in_the_demo():
-    from hazebench.demo import demo_models
-
-    model = load_model("dcpdn")
-    p = model.provenance
-    assert p["protocol"].startswith("rooms v") and len(p["dataset_fingerprint"]) == 64 and p["note"]
-    assert model.weights_path.endswith(type(model).shipped_weights) and demo_models()["dcpdn"] == 16
-
 
 
 def test_the_loss_runs_through_distributed_data_parallel(train_data, tmp_path):

@@ -15,7 +15,7 @@ from hazebench.baselines.mscnn import (  # noqa: E402
     airlight_from_transmission,
     recover,
 )
-from hazebench.models import ModelError, load_model  # noqa: E402
+from hazebench.models import ModelError  # noqa: E402
 from hazebench.train import TrainConfig, export_weights, load_checkpoint, train  # noqa: E402
 from tests.support import task_loss_on_a_real_batch  # noqa: E402
 
@@ -111,12 +111,3 @@ def test_weights_of_another_network_are_one_line(tmp_path, train_data):
     with pytest.raises(ModelError, match="aodnet") as err:
         MSCNNModel(weights=str(tmp_path / "aod" / "last.pt"))
     assert "\n" not in str(err.value)
-
-
-def test_shipped_weights_are_labelled_and_in_the_demo():
-    from hazebench.demo import demo_models
-
-    model = load_model("mscnn")
-    p = model.provenance
-    assert p["protocol"].startswith("rooms v") and len(p["dataset_fingerprint"]) == 64 and p["note"]
-    assert model.weights_path.endswith(type(model).shipped_weights) and demo_models()["mscnn"] == 16

@@ -40,6 +40,18 @@ def test_the_networks_load_without_weights(name):
     assert pred.depth.shape == (64, 64) and np.isfinite(pred.depth).all()
 
 
+@pytest.mark.parametrize("name", ["mscnn", "dcpdn"])
+def test_the_table_iv_dehazers_ship_labelled_weights_and_join_the_demo(name):
+    """MSCNN and DCPDN (issue 26) load their shipped file with no --weights, say what they were
+    trained on with a note, and the demo scores each on its declared 16 tuples."""
+    from hazebench.demo import demo_models
+
+    model = load_model(name)
+    p = model.provenance
+    assert p["protocol"].startswith("rooms v") and len(p["dataset_fingerprint"]) == 64 and p["note"]
+    assert model.weights_path.endswith(type(model).shipped_weights) and demo_models()[name] == 16
+
+
 class ConstantDepth(Model):
     """The training split's mean depth everywhere: the floor a depth network must beat."""
 

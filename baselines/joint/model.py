@@ -17,7 +17,14 @@ import torch
 from hazebench.baselines.joint.losses import DEPTH_TERMS, REHAZE_FROM, LossWeights, joint_loss
 from hazebench.baselines.joint.network import PAPER, SMALL, JointConfig, JointNet, load_densenet_weights
 from hazebench.contract import TaskOption
-from hazebench.inference import NetworkModel, config_from_record, images_to_batch, init_encoder, read_state_dict
+from hazebench.inference import (
+    NetworkModel,
+    config_from_record,
+    evaluated,
+    images_to_batch,
+    init_encoder,
+    read_state_dict,
+)
 from hazebench.models import Prediction
 
 __all__ = ["JointTask", "JointModel", "VARIANTS", "DENSENET201_FILE"]
@@ -160,11 +167,8 @@ def predictions(net, hazy: list[np.ndarray], device) -> list[Prediction]:
     the Eq. 2 reconstruction clipped to [0, 1], transmission, airlight, depth (padded to the
     network's multiple of 32 and cropped back). :class:`JointModel` and the training loop's
     validation (:meth:`JointTask.predictions`) both predict through here."""
-    was_training = net.training
-    net.eval()
     x, h, w = images_to_batch(hazy, device, multiple=32)
-    out = net(x)
-    net.train(was_training)
+    out = evaluated(net, x)
     j = out.j_recon.clamp(0, 1)[..., :h, :w].permute(0, 2, 3, 1).cpu().numpy()
     t = out.transmission[:, 0, :h, :w].cpu().numpy()
     d = out.depth[:, 0, :h, :w].cpu().numpy() if out.depth is not None else [None] * len(hazy)
