@@ -470,3 +470,24 @@ def test_compare_flavours_runs_the_model_once_and_shows_the_spread(dataset, tmp_
     res = CliRunner().invoke(main, ["compare-flavours", "--model", "hazy", "--data", str(dataset),
                                     "--flavour", "ms-ssim"])
     assert res.exit_code != 0 and "unknown flavour(s) 'ms-ssim'; valid: 'wang2004'" in res.output
+
+
+@pytest.mark.parametrize("shape", [(64, 80, 3), (57, 41)])
+def test_float64_maps_made_in_bands_of_rows_match_the_independent_implementations(shape, monkeypatch):
+    """float64 maps are made a band of rows at a time (hazebench.metrics.image._BAND_BYTES); with
+    bands of 8 rows, fewer than the window's 10 rows of overlap, every band boundary of every
+    flavour must still give skimage's map (wang2004, skimage-default) and MATLAB's (the reference
+    above), top and bottom rows included."""
+    from hazebench.metrics import image
+
+    monkeypatch.setattr(image, "_BAND_BYTES", 1024)  # the 8-row minimum
+    x = _natural(shape)
+    y = _output(x)
+    channel_axis = -1 if len(shape) == 3 else None
+    _, ref = structural_similarity(x, y, data_range=1.0, channel_axis=channel_axis, gaussian_weights=True,
+                                   sigma=1.5, use_sample_covariance=False, full=True)
+    np.testing.assert_allclose(ssim_map(x, y, data_range=1.0), ref[5:-5, 5:-5], rtol=0, atol=TOL_SSIM_F64_TIGHT)
+    _, ref = structural_similarity(x, y, data_range=1.0, channel_axis=channel_axis, full=True)
+    np.testing.assert_allclose(ssim_map(x, y, data_range=1.0, flavour="skimage-default"), ref[3:-3, 3:-3],
+                               rtol=0, atol=TOL_SSIM_F64_TIGHT)
+    assert abs(ssim(x, y, data_range=1.0, flavour="matlab") - _matlab_reference(x, y, 1.0)) < TOL_SSIM_F64_TIGHT

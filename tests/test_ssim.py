@@ -323,7 +323,7 @@ def test_scratch_memory_is_kept_for_alternating_shapes():
     assert ws.get((64, 64), np.float32, 8)[0] is grey[0]
     ws.MAX_BYTES = 8 * 64 * 64 * 3 * 4  # room for the colour set only
     ws.get((64, 64, 3), np.float32, 8)
-    assert list(ws.sets) == [((64, 64, 3), np.dtype(np.float32))]
+    assert list(ws.sets) == [("", (64, 64, 3), np.dtype(np.float32))]
 
 
 def test_more_noise_scores_lower():

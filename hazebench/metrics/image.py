@@ -386,8 +386,10 @@ class _Workspace(threading.local):
     def __init__(self) -> None:
         self.sets: collections.OrderedDict[tuple, list[np.ndarray]] = collections.OrderedDict()
 
-    def get(self, shape, dtype, n: int) -> list[np.ndarray]:
-        key = (tuple(shape), np.dtype(dtype))
+    def get(self, shape, dtype, n: int, purpose: str = "") -> list[np.ndarray]:
+        """``n`` arrays of ``shape`` and ``dtype``; ``purpose`` keeps sets of one shape apart (a
+        band's arrays and the map can have the same shape)."""
+        key = (purpose, tuple(shape), np.dtype(dtype))
         size = math.prod(shape) * np.dtype(dtype).itemsize
         if n * size > self.MAX_BYTES:
             return [np.empty(shape, dtype) for _ in range(n)]
@@ -405,9 +407,21 @@ class _Workspace(threading.local):
 _workspace = _Workspace()
 
 
+_BAND_BYTES = 4 * 1024 * 1024  # a band's arrays together (measured on 2026-12-21: 2, 4, 8, 16 MB; 4 the quickest)
+_SIMD_ELEMENTS = 64  # a multiple of every SIMD block of OpenCV's and numpy's element-wise loops (AVX-512: 16 x 4)
+
+
 def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float, dtype) -> np.ndarray:
     """The SSIM map over the region where the window fits (``padding="valid"``) or over the
     whole image (``"replicate"``), per channel (or, ``colour="volume"``, per voxel).
+
+    The map is made a band of rows at a time, each band's scratch arrays small enough to stay
+    in the cache together (with whole-image arrays every element-wise step was a trip to
+    memory: at 512 x 512 x 3 the map took about 1.6x as long). A band is filtered with the
+    window's ``r = size // 2`` rows of the image above and below it, so its rows are the very
+    numbers a whole-image filtering gives; for ``"replicate"`` the image's top and bottom rows
+    get their border from ``r`` rows replicated once. float64 pairs are scored by
+    :func:`_band_sum_difference` (four filterings), other pairs by :func:`_band_statistics`.
 
     Returns a view into scratch memory that the next call on this thread overwrites:
     callers reduce it or copy it. ``x`` and ``y`` must not be scratch arrays themselves
@@ -429,32 +443,57 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     # MATLAB's 3-D Gaussian is separable: the same taps along the channels, replicated at the ends
     mixing = _channel_mixing(k, x.shape[2]).astype(dtype) if fl.colour == "volume" and x.ndim == 3 else None
     k = k.astype(dtype)
-    ddepth = cv2.CV_64F if dtype == np.float64 else cv2.CV_32F
     border = cv2.BORDER_REFLECT if valid else cv2.BORDER_REPLICATE  # valid: the border is cropped, any will do
-    shape = x.shape
-    scratch = _workspace.get(shape, dtype, 8 if mixing is None else 9)
-    xs, ys, tmp, mu_x, mu_y, var_x, var_y, cov = scratch[:8]
-
     # SSIM's variances and covariance do not change when both images are shifted by the
     # same constant, so centre them: in float32 this keeps E[x^2] - E[x]^2 from cancelling
-    # away the variance of a bright, flat region. The means are shifted back below.
-    shift = dtype(0.5 * (float(x.mean()) + float(y.mean())))
+    # away the variance of a bright, flat region. The means are shifted back.
+    shift = 0.5 * (float(x.mean()) + float(y.mean()))
+    r = fl.size // 2
+    if not valid:  # the border rows a whole-image filtering would make
+        x = cv2.copyMakeBorder(np.ascontiguousarray(x), r, r, 0, 0, cv2.BORDER_REPLICATE)
+        y = cv2.copyMakeBorder(np.ascontiguousarray(y), r, r, 0, 0, cv2.BORDER_REPLICATE)
+    formula = _band_sum_difference if dtype == np.float64 and not fl.float32_window else _band_statistics
+    n_arrays = (7 if formula is _band_sum_difference else 8) + (mixing is not None)
+    rows_out = x.shape[0] - 2 * r  # rows of the map
+    # Rows per band: a multiple of `align`, so that every band starts a whole number of SIMD
+    # blocks after the image's first element and the element-wise steps (OpenCV's addWeighted
+    # fuses differently in a block's tail) round each pixel as one whole-image pass does
+    align = _SIMD_ELEMENTS // math.gcd(x[0].size, _SIMD_ELEMENTS)
+    rows = _BAND_BYTES // (n_arrays * x[0].size * np.dtype(dtype).itemsize) - 2 * r
+    rows = min(rows_out, max(align, rows // align * align))
+    out = _workspace.get((rows_out,) + x.shape[1:], dtype, 1, "map")[0]
+    band = _workspace.get((rows + 2 * r,) + x.shape[1:], dtype, n_arrays, "band")
+
+    def blur(a: np.ndarray, dst: np.ndarray) -> None:
+        # Separable filtering. cv2 writes into `dst` (same shape and type), reshaped to its
+        # 2-D-plus-channels view; for a volume, into scratch, then mixed along the channels.
+        ddepth = cv2.CV_64F if dtype == np.float64 else cv2.CV_32F
+        if mixing is None:
+            cv2.sepFilter2D(a, ddepth, k, k, dst=dst.reshape(a.shape), borderType=border)
+            return
+        spread = band[-1][: len(dst)]
+        cv2.sepFilter2D(a, ddepth, k, k, dst=spread.reshape(a.shape), borderType=border)
+        channels = len(mixing)
+        if channels <= 4:  # OpenCV's per-pixel matrix product, some 15x faster than numpy's here
+            cv2.transform(spread, mixing, dst=dst)
+        else:
+            np.matmul(spread.reshape(-1, channels), mixing.T, out=dst.reshape(-1, channels))
+
+    for top in range(0, rows_out, rows):
+        n = min(rows, rows_out - top) + 2 * r  # input rows of this band
+        formula(x[top : top + n], y[top : top + n], [a[:n] for a in band], out[top : top + n - 2 * r],
+                blur=blur, r=r, shift=shift, fl=fl, k=k, mixing=mixing, data_range=data_range, dtype=dtype)
+    return out[:, half : w - half]
+
+
+def _band_statistics(x, y, scratch, out, *, blur, r, shift, fl, k, mixing, data_range, dtype) -> None:
+    """One band of the map from the five local statistics (means, variances, covariance): ``x``
+    and ``y`` the band's rows with ``r`` rows of context above and below, ``out`` its
+    ``len(x) - 2 r`` rows of the map."""
+    xs, ys, tmp, mu_x, mu_y, var_x, var_y, cov = scratch[:8]
+    shift = dtype(shift)
     np.subtract(x, shift, out=xs, casting="unsafe")
     np.subtract(y, shift, out=ys, casting="unsafe")
-
-    def blur(a: np.ndarray, out: np.ndarray) -> None:
-        # Separable filtering. cv2 writes into `out` (same shape and type), reshaped to its
-        # 2-D-plus-channels view; for a volume, into scratch, then mixed along the channels.
-        if mixing is None:
-            cv2.sepFilter2D(a, ddepth, k, k, dst=out.reshape(a.shape), borderType=border)
-            return
-        spread = scratch[8]
-        cv2.sepFilter2D(a, ddepth, k, k, dst=spread.reshape(a.shape), borderType=border)
-        if shape[2] <= 4:  # OpenCV's per-pixel matrix product, some 15x faster than numpy's here
-            cv2.transform(spread, mixing, dst=out)
-        else:
-            np.matmul(spread.reshape(-1, shape[2]), mixing.T, out=out.reshape(-1, shape[2]))
-
     # In place on whole, contiguous arrays from here on, with OpenCV's element-wise
     # kernels (faster than numpy's at these sizes). cv2's scalar arguments apply to the
     # first channel only, so constants go in through addWeighted's gamma or numpy.
@@ -464,6 +503,7 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     blur(mul(xs, ys, dst=tmp), cov)
     blur(xs, mu_x)
     blur(ys, mu_y)
+    # on the whole band from here on, context rows included: the same SIMD blocks as one pass
     sub(var_x, mul(mu_x, mu_x, dst=tmp), dst=var_x)
     sub(var_y, mul(mu_y, mu_y, dst=tmp), dst=var_y)
     sub(cov, mul(mu_x, mu_y, dst=tmp), dst=cov)
@@ -501,7 +541,56 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     cv2.addWeighted(tmp, 1.0, mu_y, 1.0, c1, dst=tmp)
     mul(var_x, tmp, dst=var_x)
     cv2.divide(cov, var_x, dst=cov)
-    return cov[half : h - half, half : w - half]
+    out[...] = cov[r : len(x) - r]
+
+
+def _band_sum_difference(x, y, scratch, out, *, blur, r, shift, fl, k, mixing, data_range, dtype) -> None:
+    r"""One band of the map, as :func:`_band_statistics`, in float64 from the sum ``u = x + y``
+    and the difference ``v = x - y`` of the pair: four filterings where the five statistics
+    take five.
+
+    With :math:`\bar a` the window's weighted mean (weights summing to 1) and
+    :math:`V(a) = \overline{a^2} - \bar a^2`, the means and (co)variances enter SSIM only as
+    :math:`4\mu_x\mu_y = \bar u^2 - \bar v^2`, :math:`2(\mu_x^2 + \mu_y^2) = \bar u^2 + \bar v^2`,
+    :math:`4\sigma_{xy} = V(u) - V(v)` and :math:`2(\sigma_x^2 + \sigma_y^2) = V(u) + V(v)`, so
+
+    .. math::
+
+        \mathrm{SSIM} = \frac{(\bar u^2 - \bar v^2 + 2C_1)(V(u) - V(v) + 2C_2)}
+                              {(\bar u^2 + \bar v^2 + 2C_1)(V(u) + V(v) + 2C_2)}.
+
+    ``u`` is centred by twice the pair's mean first (``V`` does not change under a shift; ``v``
+    needs none). Identical images give ``v = 0`` and exactly 1. Agrees with skimage's float64
+    score to ~1e-16. (Not for float32: the boards' numbers were scored by the five statistics.)"""
+    us, vs, tmp, mu_u, mu_v, var_u, var_v = scratch[:7]
+    np.add(x, y, out=us, casting="unsafe")
+    np.subtract(us, 2 * shift, out=us)
+    np.subtract(x, y, out=vs, casting="unsafe")
+    mul, sub, blend = cv2.multiply, cv2.subtract, cv2.addWeighted
+    blur(mul(us, us, dst=tmp), var_u)
+    blur(mul(vs, vs, dst=tmp), var_v)
+    blur(us, mu_u)
+    blur(vs, mu_v)
+    n = len(x) - r  # the band's own rows from here on
+    tmp, mu_u, mu_v, var_u, var_v = (a[r:n] for a in (tmp, mu_u, mu_v, var_u, var_v))
+    sub(var_u, mul(mu_u, mu_u, dst=tmp), dst=var_u)
+    mul(mu_v, mu_v, dst=mu_v)  # the difference's mean squared
+    sub(var_v, mu_v, dst=var_v)
+    if fl.sample_covariance:
+        norm = fl.size**2 / (fl.size**2 - 1)
+        var_u *= norm
+        var_v *= norm
+    np.add(mu_u, 2 * shift, out=mu_u)
+    mul(mu_u, mu_u, dst=mu_u)  # the sum's mean squared, uncentred
+    c1 = 2 * (K1 * data_range) ** 2
+    c2 = 2 * (K2 * data_range) ** 2
+    blend(mu_u, 1.0, mu_v, -1.0, c1, dst=tmp)  # 4 mu_x mu_y + 2 C1
+    blend(mu_u, 1.0, mu_v, 1.0, c1, dst=mu_u)  # 2 (mu_x^2 + mu_y^2) + 2 C1
+    blend(var_u, 1.0, var_v, -1.0, c2, dst=mu_v)  # 4 cov + 2 C2
+    blend(var_u, 1.0, var_v, 1.0, c2, dst=var_u)  # 2 (var_x + var_y) + 2 C2
+    mul(tmp, mu_v, dst=tmp)
+    mul(mu_u, var_u, dst=mu_u)
+    cv2.divide(tmp, mu_u, dst=out)
 
 
 def _ssim_formula(mu_x, mu_y, var_x, var_y, cov, data_range, dtype):
