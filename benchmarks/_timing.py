@@ -1,4 +1,4 @@
-"""Shared timing helper for the benchmark scripts."""
+"""Shared timing helpers for the benchmark scripts."""
 
 from __future__ import annotations
 
@@ -16,3 +16,19 @@ def median_ms(fn, repeat: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(times)
+
+
+def paired_ms(fns, repeat: int) -> list[float]:
+    """Median wall times in milliseconds of each function of ``fns``, timed in turn within every
+    round (one warm-up call each first), so that a change in the machine's load falls on all of
+    them alike instead of on whichever ran in the slow minute. The order is rotated each round."""
+    for fn in fns:
+        fn()
+    times: list[list[float]] = [[] for _ in fns]
+    for r in range(repeat):
+        for j in range(len(fns)):
+            i = (j + r) % len(fns)
+            t0 = time.perf_counter()
+            fns[i]()
+            times[i].append(time.perf_counter() - t0)
+    return [1e3 * statistics.median(t) for t in times]

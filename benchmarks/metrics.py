@@ -9,8 +9,9 @@
   same definitions, and the harness's path for a prediction known up to scale (the median
   scale factor, the scaling, the metrics) against the same in plain numpy (``np.median``).
 
-Prints median milliseconds and the ratio (alternative / ours). Numbers drift with the
-machine; the ratios are the claim.
+Prints median milliseconds and the ratio (alternative / ours). Ours and the alternative are
+timed in turn within every round (``_timing.paired_ms``), so that the machine's load falls on
+both alike. Numbers drift with the machine; the ratios are the claim.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from _timing import median_ms
+from _timing import paired_ms
 from skimage.metrics import structural_similarity
 
 from hazebench.metrics import depth_metrics, median_scale_factor, ssim
@@ -51,12 +52,13 @@ def plain_numpy_depth(pred, gt, min_depth=1e-3, max_depth=10.0):
 def plain_numpy_median_scaled(pred, gt, min_depth=1e-3, max_depth=10.0):
     valid = np.isfinite(gt) & (gt >= min_depth) & (gt <= max_depth) & (pred > 0)
     factor = np.median(gt[valid].astype(np.float64)) / np.median(pred[valid].astype(np.float64))
-    return plain_numpy_depth(pred.astype(np.float64) * factor, gt, min_depth, max_depth)
+    return plain_numpy_depth(pred * pred.dtype.type(factor), gt, min_depth, max_depth)  # scaled as ours is
 
 
 def median_scaled(pred, gt):
-    """What the harness does with a prediction known up to scale (hazebench.scoring)."""
-    return depth_metrics(np.asarray(pred, np.float64) * median_scale_factor(pred, gt), gt)
+    """What the harness does with a prediction known up to scale (hazebench.scoring._depth_inputs):
+    the factor, the prediction multiplied by it in its own dtype (float32), the metrics."""
+    return depth_metrics(pred * pred.dtype.type(median_scale_factor(pred, gt)), gt)
 
 
 def main() -> None:
@@ -71,23 +73,22 @@ def main() -> None:
         y = np.clip(x + 0.1 * rng.standard_normal(shape), 0, 1)
         for dtype in (np.float32, np.float64):
             a, b = x.astype(dtype), y.astype(dtype)
-            ours = median_ms(lambda a=a, b=b: ssim(a, b, data_range=1.0), args.repeat)
-            theirs = median_ms(lambda a=a, b=b: skimage_wang(a, b), args.repeat)
+            ours, theirs = paired_ms([lambda a=a, b=b: ssim(a, b, data_range=1.0),
+                                      lambda a=a, b=b: skimage_wang(a, b)], args.repeat)
             # agreement with skimage in float64, whatever dtype was timed
             diff = abs(ssim(a, b, data_range=1.0) - float(skimage_wang(x, y)))
             rows.append((f"{label} {np.dtype(dtype).name}", "skimage (Wang settings)", ours, theirs, f"{diff:.1e}"))
 
     gt = rng.uniform(0.7, 9.5, (480, 640)).astype(np.float32)
     pred = (gt * rng.lognormal(0, 0.2, gt.shape)).astype(np.float32)
-    ours = median_ms(lambda: depth_metrics(pred, gt), args.repeat)
-    theirs = median_ms(lambda: plain_numpy_depth(pred, gt), args.repeat)
+    ours, theirs = paired_ms([lambda: depth_metrics(pred, gt), lambda: plain_numpy_depth(pred, gt)], args.repeat)
     ref = plain_numpy_depth(pred, gt)
     got = depth_metrics(pred, gt)
     diff = max(abs(getattr(got, k) - v) for k, v in ref.items())
     rows.append(("depth_metrics 480x640", "plain numpy", ours, theirs, f"{diff:.1e}"))
     up_to_scale = (pred * 0.37).astype(np.float32)
-    ours = median_ms(lambda: median_scaled(up_to_scale, gt), args.repeat)
-    theirs = median_ms(lambda: plain_numpy_median_scaled(up_to_scale, gt), args.repeat)
+    ours, theirs = paired_ms([lambda: median_scaled(up_to_scale, gt),
+                              lambda: plain_numpy_median_scaled(up_to_scale, gt)], args.repeat)
     ref, got = plain_numpy_median_scaled(up_to_scale, gt), median_scaled(up_to_scale, gt)
     diff = max(abs(getattr(got, k) - v) for k, v in ref.items())
     rows.append(("+ median scaling 480x640", "plain numpy (np.median)", ours, theirs, f"{diff:.1e}"))

@@ -32,7 +32,7 @@ from hazebench.contract import Prediction, PredictionError, check_prediction
 from hazebench.dataset import INTERPOLATION, resize_depth, resize_unit
 from hazebench.depth_options import DEPTH_ALIGNMENTS, DepthOptions
 from hazebench.metrics import depth_metrics, median_scale_factor
-from hazebench.metrics.depth import crop_mask, scale_shift_align, valid_depth
+from hazebench.metrics.depth import all_valid, crop_mask, scale_shift_align, valid_depth
 from hazebench.metrics.records import FLAVOURED, METRIC_RECORDS, Pair
 from hazebench.protocol import ScoringSpec
 
@@ -105,7 +105,7 @@ def _depth_inputs(sample, pred, scoring, options):
     lo, hi = scoring.depth_range
     # no valid ground truth is the data's fault, not the model's (e.g. a scene beyond the
     # protocol's depth range): nothing to score or scale
-    has_valid = bool(valid_depth(gt, lo, hi).any())
+    has_valid = all_valid(gt, lo, hi) or bool(valid_depth(gt, lo, hi).any())
     factor = shift = math.nan
     if how == "median" and has_valid:
         factor = median_scale_factor(depth, gt, min_depth=lo, max_depth=hi)

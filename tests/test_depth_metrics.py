@@ -248,6 +248,26 @@ def test_valid_range_is_exact_for_float32_ground_truth(bounds):
     assert m.n_valid == 2
 
 
+@pytest.mark.parametrize("bounds", [(0.1, 0.7), (1e-3, 10.0), (0.3, 1 / 3)])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_all_valid_agrees_with_the_mask(bounds, dtype):
+    """all_valid (two reductions) says what valid_depth(...).all() says: each bound's value
+    just inside and just outside in the map's dtype, NaN, infinities, empty maps."""
+    from hazebench.metrics.depth import all_valid, valid_depth
+
+    lo, hi = bounds
+    t = np.dtype(dtype).type
+    inside = [np.nextafter(t(lo), t(1)) if float(t(lo)) < lo else t(lo),
+              np.nextafter(t(hi), t(0)) if float(t(hi)) > hi else t(hi)]
+    outside = [np.nextafter(inside[0], t(0)), np.nextafter(inside[1], t(20))]
+    middle = t((lo + hi) / 2)
+    cases = [[inside[0], middle, inside[1]], *([middle, v] for v in outside),
+             [middle, t(np.nan)], [middle, t(np.inf)], [t(-np.inf), middle], []]
+    for values in cases:
+        g = np.array(values, dtype).reshape(1, -1)
+        assert all_valid(g, lo, hi) == bool(valid_depth(g, lo, hi).all()), values
+
+
 @pytest.mark.parametrize("n", [1, 2, 7, 10, 100001])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_median_scale_uses_numpys_median(n, dtype):
@@ -320,3 +340,34 @@ def test_aggregation_is_the_harness_rule_for_a_split(how):
     for name, value in combined.as_dict().items():
         if name != "n_valid":
             assert split[f"depth_{name}"]["mean"] == pytest.approx(value, rel=1e-12), name
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_selection_is_exact_when_the_sample_misleads(dtype, monkeypatch):
+    """The median's bracket comes from every 64th value; where those are unrepresentative the
+    bracket misses, and the radix selection gives the exact values all the same."""
+    from hazebench.metrics import depth
+
+    misses = []
+    bracketed = depth._bracketed
+
+    def recording(a, ranks):
+        found = bracketed(a, ranks)
+        misses.append(found is None)
+        return found
+
+    monkeypatch.setattr(depth, "_bracketed", recording)
+    rng = np.random.default_rng(7)
+    n = 64 * 3001
+    for kind in ("sampled-high", "uniform", "ties", "sorted"):
+        a = rng.uniform(1.0, 2.0, n)
+        if kind == "sampled-high":
+            a[:: depth._SAMPLE_STEP] = 50.0  # the sample sees only these
+        elif kind == "ties":
+            a = np.round(a, 1)
+        elif kind == "sorted":
+            a.sort()
+        a = a.astype(dtype)
+        k = n // 2
+        assert depth._select(a, (k - 1, k)) == [np.partition(a, k - 1)[k - 1], np.partition(a, k)[k]], kind
+    assert misses == [True, False, False, False]

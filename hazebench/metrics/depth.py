@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import threading
 
 import numpy as np
@@ -47,6 +46,7 @@ __all__ = [
     "median_scale",
     "median_scale_factor",
     "valid_depth",
+    "all_valid",
     "DEPTH_CROPS",
     "crop_mask",
     "scale_shift_fit",
@@ -122,6 +122,15 @@ def valid_depth(g: np.ndarray, min_depth: float, max_depth: float) -> np.ndarray
     return valid
 
 
+def all_valid(g: np.ndarray, min_depth: float, max_depth: float) -> bool:
+    """Whether every pixel of ``g`` is valid (:func:`valid_depth`), from its minimum and maximum
+    alone: two reductions where the mask takes five passes and a temporary (a NaN makes both
+    NaN and the answer False; the bounds compared exactly, as :func:`valid_depth` does)."""
+    if g.size == 0:
+        return True
+    return min_depth <= float(g.min()) and float(g.max()) <= max_depth
+
+
 def _no_valid_pixel(g: np.ndarray, min_depth: float, max_depth: float) -> ValueError:
     return ValueError(
         f"no valid ground-truth pixel: none of the {g.size} is finite and within "
@@ -181,6 +190,8 @@ def _sums(pred: np.ndarray, gt: np.ndarray, min_depth: float, max_depth: float) 
     so that the result does not depend on how the work is laid out. Where every pixel is valid
     (dense ground truth) the map goes through in blocks of whole chunks, each chunk's sum a row
     of one reduction: the same numbers to the bit, with a quarter of the per-chunk calls."""
+    if all_valid(gt, min_depth, max_depth):
+        return _accumulate(pred, gt, None, min_depth, max_depth)
     valid = valid_depth(gt, min_depth, max_depth)
     return _accumulate(pred, gt, None if valid.all() else valid, min_depth, max_depth)
 
@@ -202,8 +213,8 @@ def _accumulate(pred, gt, valid, min_depth: float, max_depth: float) -> dict[str
             g_in, p_in = g_in[v], p_in[v]
         k = g_in.size
         p, g, d, w, ld, r, b = (x[:k] for x in bufs)
-        g[...], p[...] = g_in, p_in
-        np.clip(p, min_depth, max_depth, out=p)
+        g[...] = g_in
+        np.clip(p_in, min_depth, max_depth, out=p, dtype=np.float64)  # in float64, as the bounds are
         n += k
         np.subtract(p, g, out=d)
         np.multiply(d, d, out=w)  # diff^2
@@ -281,9 +292,11 @@ def median_scale_factor(pred, gt, *, min_depth: float = 1e-3, max_depth: float =
         As :func:`depth_metrics`, and when no valid pixel has a positive prediction.
     """
     pred, gt, min_depth, max_depth = _check_maps(pred, gt, min_depth, max_depth)
+    if all_valid(gt, min_depth, max_depth) and float(pred.min()) > 0:  # nothing to leave out: no copies
+        return _median(gt.reshape(-1)) / _median(pred.reshape(-1))
     valid = valid_depth(gt, min_depth, max_depth)
     valid &= pred > 0
-    if valid.all():  # nothing to leave out: no copies
+    if valid.all():
         return _median(gt.reshape(-1)) / _median(pred.reshape(-1))
     if not valid.any():
         raise ValueError(
@@ -312,8 +325,7 @@ def _select(a: np.ndarray, ranks) -> list:
     ``np.partition(a, rank)[rank]`` gives them, by a radix selection.
 
     A positive IEEE float's bit pattern, read as an unsigned integer, orders like its value.
-    So one histogram of each value's top 16 bits (65,536 bins; read in place as every value's
-    most significant 16-bit word) finds the bin that holds each rank, and only that bin's
+    So one histogram of each value's top 16 bits (65,536 bins) finds the bin that holds each rank, and only that bin's
     values are sorted or partitioned: a pass and a histogram instead of a selection over all
     values (the median scale factor of a 480 x 640 float32 map: 8 ms by ``np.partition``,
     1.7 ms so, measured once on 2026-12-20 on this project's 2-core machine).
@@ -322,8 +334,12 @@ def _select(a: np.ndarray, ranks) -> list:
             or a.size < _SMALL):
         part = np.partition(a, tuple(ranks))
         return [part[r] for r in ranks]
-    words = a.itemsize // 2
-    top = a.view(np.uint16)[words - 1 :: words] if sys.byteorder == "little" else a.view(np.uint16)[::words]
+    found = _bracketed(a, ranks)
+    if found is not None:
+        return found
+    # every value's top 16 bits, contiguous (a strided view of them took longer to count and to
+    # compare than this shift takes)
+    top = (a.view(np.uint32 if a.itemsize == 4 else np.uint64) >> (8 * a.itemsize - 16)).astype(np.uint16)
     counts = np.bincount(top, minlength=1 << 16)
     ends = np.cumsum(counts)
     out, members = [], {}
@@ -336,6 +352,39 @@ def _select(a: np.ndarray, ranks) -> list:
         m, i = members[b], r - int(ends[b] - counts[b])
         out.append(m[i] if m.size <= _SORTED else np.partition(m, i)[i])  # a crowded bin: select in it
     return out
+
+
+_SAMPLE_STEP = 64  # every 64th value brackets the ranks
+_SAMPLE_MARGIN = 4.0  # standard deviations of the sample's rank each side of the bracket
+
+
+def _bracketed(a: np.ndarray, ranks) -> list | None:
+    """:func:`_select`'s values by a bracket, or None where the bracket misses them.
+
+    A deterministic sample, every ``_SAMPLE_STEP``-th value, gives two values ``lo <= hi``
+    that should enclose the ranks: the sample's order statistics at the ranks' fractions, less
+    and more ``_SAMPLE_MARGIN`` standard deviations of a sample quantile. One pass then counts
+    the values below ``lo`` and gathers those in ``[lo, hi]``; where the counts show that the
+    ranks lie among them, the values are selected among those few (about 4 % of a map), exact
+    whatever the sample was. About half the radix selection's time on a 480 x 640 map."""
+    n = a.size
+    sample = a[::_SAMPLE_STEP]
+    m = sample.size
+    margin = int(_SAMPLE_MARGIN * math.sqrt(m) / 2) + 2  # p (1 - p) <= 1 / 4
+    j_lo = max(0, min(ranks) * m // n - margin)
+    j_hi = min(m - 1, -(-max(ranks) * m // n) + margin)
+    part = np.partition(sample, (j_lo, j_hi))
+    lo, hi = part[j_lo], part[j_hi]
+    under = a < lo
+    below = int(np.count_nonzero(under))
+    mask = a <= hi
+    mask ^= under  # lo <= a <= hi, as lo <= hi
+    inside = a[mask]
+    if not (below <= min(ranks) and max(ranks) < below + inside.size):
+        return None
+    ranks_in = tuple(r - below for r in ranks)
+    inside = np.partition(inside, ranks_in)
+    return [inside[r] for r in ranks_in]
 
 
 def median_scale(pred, gt, *, min_depth: float = 1e-3, max_depth: float = 10.0) -> np.ndarray:
