@@ -18,7 +18,8 @@
    2 cores its cost on top of the model is about the scorer's time less the model's; run
    with ``HAZEBENCH_SEQUENTIAL=1`` to time the sequential harness in the same way. The SSIM
    of a 512 x 512 colour image alone (five 11 x 11 Gaussian filterings, OpenCV) costs about
-   as much as DCP.
+   as much as DCP. These steps run warm on one tuple; in a run each tuple's arrays are new,
+   and the process's CPU time per tuple is larger than their sum.
 """
 
 from __future__ import annotations

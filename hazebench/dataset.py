@@ -295,11 +295,19 @@ class SplitView(Sequence):
         self._pid = os.getpid()
         self._frame_cache: tuple[Any, Any] = (None, None)
         self._derived: tuple[Any, dict] = (None, {})  # what haze took from the last frame read (_of_frame)
+        self._records: list | None = None  # the rows as named tuples, made on first use (_row)
         self._image_interp = INTERPOLATION[ds.protocol.scoring.image_resize]
         self._map_interp = INTERPOLATION[ds.protocol.scoring.map_resize]
 
     def __len__(self) -> int:
         return len(self.rows)
+
+    def _row(self, i: int):
+        """Row ``i`` of the manifest as a named tuple: attribute access on a pandas row
+        (``rows.iloc[i].frame``) cost about 0.8 ms a tuple, a tenth of reading it."""
+        if self._records is None:
+            self._records = list(self.rows.itertuples(index=False, name="ManifestRow"))
+        return self._records[i]
 
     def _check(self, what: str, arr: np.ndarray, expected: str) -> None:
         """An array read back against its checksum in the manifest (when checking pixels)."""
@@ -310,7 +318,7 @@ class SplitView(Sequence):
         # open HDF5 files cannot be pickled (DataLoader workers started by spawn): reopen there
         state = self.__dict__.copy()
         state["_files"], state["_frame_cache"], state["_index"] = {}, (None, None), {}
-        state["_derived"] = (None, {})
+        state["_derived"], state["_records"] = (None, {}), None  # named tuples of a class made here
         return state
 
     def _h5(self, rel: str) -> h5py.File:
@@ -355,7 +363,7 @@ class SplitView(Sequence):
         checked against the manifest: what haze made on the fly from this dataset starts from
         (:func:`hazebench.online.dataset_frames`). HDF5 keeps the source's depth bit for bit;
         PNG keeps it in whole millimetres."""
-        r = self.rows.iloc[i]
+        r = self._row(i)
         if self.ds.format == "hdf5":
             try:
                 clear, depth = self._hdf5_frame(r)
@@ -420,7 +428,7 @@ class SplitView(Sequence):
             return [self[j] for j in range(*i.indices(len(self)))]
         if not -len(self) <= i < len(self):
             raise IndexError(f"split {self.name!r} has {len(self)} tuples, index {i} is out of range")
-        r = self.rows.iloc[i]
+        r = self._row(i)
         hazy8, clear8, depth, t = self._read(r)
         self._check(f"hazy image of tuple {r.tuple_id}", hazy8, r.hazy_sha256)
         if self.check_pixels and self.ds.protocol.haze.airlight_estimate is not None:

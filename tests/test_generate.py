@@ -19,7 +19,7 @@ from click.testing import CliRunner
 
 from hazebench import open_dataset
 from hazebench.cli import main
-from hazebench.dataset import DatasetError
+from hazebench.dataset import DatasetError, SplitView
 from hazebench.generate import BadFrameError, GenerateError, generate
 from hazebench.haze import draw_parameters
 from hazebench.protocol import load_protocol
@@ -573,10 +573,11 @@ def test_reader_reads_where_the_manifest_says(tmp_path):
         "test/hazy/6_0.png", "test/clear/6.png", "test/depth/6.png", "test/transmission/6_0.png")
     moved = summary.out / "elsewhere"
     moved.mkdir()
+    rows = view.rows.copy()
     for column in ("file", "clear_file", "depth_file", "transmission_file"):
         (summary.out / r[column]).rename(moved / f"{column}.png")
-        view.rows.loc[0, column] = f"elsewhere/{column}.png"
-    again = view[0]
+        rows.loc[0, column] = f"elsewhere/{column}.png"
+    again = SplitView(view.ds, "test", rows, None)[0]  # a view reads its rows once
     for name in ("hazy", "clear", "depth", "transmission"):
         np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
 
