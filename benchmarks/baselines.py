@@ -13,7 +13,10 @@
    in alternating rounds: tuples per second, the model's own time per image, what the
    harness adds on top (reading, resizing, checking, scoring; wall time less the model's) as
    a percentage of the model's time, and the ratio of the two modes.
-3. Where the harness's time goes, step by step on one tuple, next to DCP's own time at the
+3. With ``--networks N`` (needs torch): ``evaluate`` of AOD-Net and the joint network, each
+   with its shipped weights, on the first N tuples with ``--batch-size 4``, overlapped and
+   sequential in turn: the batched inference path, whose model time dwarfs the harness's.
+4. Where the harness's time goes, step by step on one tuple, next to DCP's own time at the
    input size. The harness scores in a thread beside the model (``harness._scorer``), so on
    2 cores its cost on top of the model is about the scorer's time less the model's; run
    with ``HAZEBENCH_SEQUENTIAL=1`` to time the sequential harness in the same way. The SSIM
@@ -94,11 +97,32 @@ def steps(data: Path, repeat: int) -> None:
     print(f"  {'harness steps together':<46} {total:8.2f}")
 
 
+def networks(work: Path, n: int) -> None:
+    """AOD-Net and the joint network, shipped weights, batches of 4, each mode once in turn."""
+    print()
+    print(f"evaluate of the networks on rooms/test, {n} tuples, --batch-size 4:")
+    for name in ("aodnet", "joint"):
+        rates = {}
+        for mode in ("sequential", "overlapped"):
+            os.environ["HAZEBENCH_SEQUENTIAL"] = "1" if mode == "sequential" else "0"
+            shutil.rmtree(work / "results", ignore_errors=True)
+            t0 = time.perf_counter()
+            result = evaluate(name, work / "rooms", out=work / "results", limit=n, batch_size=4)
+            rates[mode] = len(result.tuples) / (time.perf_counter() - t0)
+            print(f"  {name:<7} {mode:<10} {rates[mode]:6.2f} tuples/s; model "
+                  f"{1e3 * result.record['seconds_per_image']:6.1f} ms per image, harness "
+                  f"{1e3 * result.record['harness_seconds_per_image']:5.1f} ms on top")
+        print(f"  {name:<7} ratio: overlapped {rates['overlapped'] / rates['sequential']:.2f}x")
+    os.environ.pop("HAZEBENCH_SEQUENTIAL")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=15)
     parser.add_argument("--tuples", type=int, default=80, help="tuples to evaluate (the rooms test split has 80)")
     parser.add_argument("--rounds", type=int, default=3, help="evaluations of each mode, alternating")
+    parser.add_argument("--networks", type=int, default=0, metavar="N",
+                        help="also evaluate aodnet and joint on N tuples, batched, in both modes (0: not)")
     args = parser.parse_args()
 
     rgb, depth = render_room(99, 0)
@@ -143,6 +167,8 @@ def main() -> None:
             print(f"  {mode:<10} {n} tuples, {rate:5.1f} tuples/s; model {1e3 * model_s:5.1f} ms per image, "
                   f"harness {1e3 * harness_s:5.1f} ms on top ({100 * harness_s / model_s:.0f} % of the model's)")
         print(f"  ratio: overlapped {best['overlapped'] / best['sequential']:.2f}x the sequential harness")
+        if args.networks:
+            networks(work, args.networks)
         steps(work / "rooms", args.repeat)
     finally:
         shutil.rmtree(work, ignore_errors=True)
