@@ -284,13 +284,14 @@ def evaluate(
         return sample, hazy_in
 
     flavour_rows: list[dict[str, Any]] = []  # flavours: per tuple and flavour
+    hazy_sha256 = native.rows.hazy_sha256.tolist()  # once: a pandas lookup per tuple cost 0.3 ms
 
     def score(i, sample, pred):
         row = {"tuple_id": sample.tuple_id, "split": split, "frame": sample.frame, "draw": sample.draw,
                # published pairs have neither (NaN)
                "airlight": float(np.mean(sample.airlight.astype(np.float64))) if sample.airlight is not None
                else float("nan"), "beta": sample.beta if sample.beta is not None else float("nan"),
-               "hazy_sha256": native.rows.hazy_sha256.iat[i]}
+               "hazy_sha256": hazy_sha256[i]}
         extra: list[dict[str, Any]] = []
         try:
             pairs = image_pairs(sample, pred, scoring) if flavours else None  # resized once for both

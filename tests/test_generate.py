@@ -788,6 +788,27 @@ def test_the_image_and_depth_filters_are_undone_exactly():
     assert z[1:, 1:].max() < 256
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint16])
+def test_byte_shuffle_is_hdf5s_own(dtype, tmp_path):
+    """byte_shuffle lays bytes out as HDF5's shuffle filter does (h5py writes a chunk with
+    shuffle, the raw chunk is inflated here), and read_chunk undoes it: odd sizes, any bits."""
+    import zlib
+
+    import h5py
+
+    from hazebench.store import byte_shuffle, byte_unshuffle, read_chunk
+
+    rng = np.random.default_rng(3)
+    arr = rng.integers(0, 256, (1, 37, 29 * np.dtype(dtype).itemsize), dtype=np.uint8).view(dtype)
+    with h5py.File(tmp_path / "s.h5", "w") as f:
+        f.create_dataset("depth", data=arr, chunks=arr.shape, compression="gzip", shuffle=True)
+    with h5py.File(tmp_path / "s.h5", "r") as f:
+        raw = zlib.decompress(f["depth"].id.read_direct_chunk((0, 0, 0))[1])
+        assert byte_shuffle(arr[0]) == raw
+        assert byte_unshuffle(raw, arr.itemsize).tobytes() == arr.tobytes()
+        assert read_chunk(f["depth"], 0).tobytes() == arr[0].tobytes()
+
+
 def test_an_unknown_image_filter_is_refused_naming_the_file(tmp_path):
     import h5py
 
