@@ -428,3 +428,27 @@ def test_error_not_an_image():
         ssim(np.zeros(30), np.zeros(30), data_range=1.0)
     with pytest.raises(ValueError, match=r"real-valued array, got dtype complex128"):
         ssim(np.zeros((30, 30), complex), np.zeros((30, 30), complex), data_range=1.0)
+
+
+@pytest.mark.parametrize("shape", [(512, 512, 3), (512, 512), (480, 640, 3), (480, 640)])
+@pytest.mark.parametrize("flavour", ["wang2004", "skimage-default"])
+def test_float32_maps_in_bands_are_the_whole_image_maps_to_the_bit(shape, flavour, monkeypatch):
+    """The boards were scored with whole-image float32 maps at these sizes: bands of rows, each
+    filtered with its rows of context, must give the same bits pixel for pixel, with OpenCV on
+    one thread as the harness runs it beside the model. (docs/rescore_boards.py checks every
+    board row the same way.)"""
+    import cv2
+
+    from hazebench.metrics import image
+
+    x, y = _pair(shape, 21)
+    x, y = x.astype(np.float32), y.astype(np.float32)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        banded = ssim_map(x, y, data_range=1.0, flavour=flavour)
+        monkeypatch.setattr(image, "_BAND_BYTES", 1 << 40)  # one band: the whole image at once
+        whole = ssim_map(x, y, data_range=1.0, flavour=flavour)
+    finally:
+        cv2.setNumThreads(threads)
+    assert np.array_equal(banded, whole)

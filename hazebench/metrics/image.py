@@ -408,7 +408,6 @@ _workspace = _Workspace()
 
 
 _BAND_BYTES = 4 * 1024 * 1024  # a band's arrays together (measured on 2026-12-21: 2, 4, 8, 16 MB; 4 the quickest)
-_SIMD_ELEMENTS = 64  # a multiple of every SIMD block of OpenCV's and numpy's element-wise loops (AVX-512: 16 x 4)
 
 
 def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float, dtype) -> np.ndarray:
@@ -417,10 +416,15 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
 
     The map is made a band of rows at a time, each band's scratch arrays small enough to stay
     in the cache together (with whole-image arrays every element-wise step was a trip to
-    memory: at 512 x 512 x 3 the map took about 1.6x as long). A band is filtered with the
+    memory: at 512 x 512 x 3 the map took 1.1-1.3x as long in float32, about 2x in float64,
+    measured 2026-12-21). A band is filtered with the
     window's ``r = size // 2`` rows of the image above and below it, so its rows are the very
     numbers a whole-image filtering gives; for ``"replicate"`` the image's top and bottom rows
-    get their border from ``r`` rows replicated once. float64 pairs are scored by
+    get their border from ``r`` rows replicated once. In float32 the map of the boards' sizes
+    (512 and 640 pixels wide, grey or colour) is the whole-image map to the bit; at other widths
+    a few pixels' last bit can differ, as whole-image maps already differed between OpenCV on
+    one thread and on two (OpenCV cuts a large array's element-wise work into stripes, and a
+    stripe boundary inside a vector block rounds the pixels there on another path). float64 pairs are scored by
     :func:`_band_sum_difference` (four filterings), other pairs by :func:`_band_statistics`.
 
     Returns a view into scratch memory that the next call on this thread overwrites:
@@ -455,12 +459,8 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     formula = _band_sum_difference if dtype == np.float64 and not fl.float32_window else _band_statistics
     n_arrays = (7 if formula is _band_sum_difference else 8) + (mixing is not None)
     rows_out = x.shape[0] - 2 * r  # rows of the map
-    # Rows per band: a multiple of `align`, so that every band starts a whole number of SIMD
-    # blocks after the image's first element and the element-wise steps (OpenCV's addWeighted
-    # fuses differently in a block's tail) round each pixel as one whole-image pass does
-    align = _SIMD_ELEMENTS // math.gcd(x[0].size, _SIMD_ELEMENTS)
     rows = _BAND_BYTES // (n_arrays * x[0].size * np.dtype(dtype).itemsize) - 2 * r
-    rows = min(rows_out, max(align, rows // align * align))
+    rows = min(rows_out, max(8, rows))
     out = _workspace.get((rows_out,) + x.shape[1:], dtype, 1, "map")[0]
     band = _workspace.get((rows + 2 * r,) + x.shape[1:], dtype, n_arrays, "band")
 
