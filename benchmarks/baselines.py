@@ -14,8 +14,8 @@
    harness adds on top (reading, resizing, checking, scoring; wall time less the model's) as
    a percentage of the model's time, and the ratio of the two modes.
 3. With ``--networks N`` (needs torch): ``evaluate`` of AOD-Net and the joint network, each
-   with its shipped weights, on the first N tuples with ``--batch-size 4``, overlapped and
-   sequential in turn: the batched inference path, whose model time dwarfs the harness's.
+   with its shipped weights, on the first N tuples with ``--batch-size 4``, after one untimed
+   evaluation, overlapped and sequential in alternating order: the batched inference path.
 4. Where the harness's time goes, step by step on one tuple, next to DCP's own time at the
    input size. The harness scores in a thread beside the model (``harness._scorer``), so on
    2 cores its cost on top of the model is about the scorer's time less the model's; run
@@ -97,21 +97,29 @@ def steps(data: Path, repeat: int) -> None:
     print(f"  {'harness steps together':<46} {total:8.2f}")
 
 
-def networks(work: Path, n: int) -> None:
-    """AOD-Net and the joint network, shipped weights, batches of 4, each mode once in turn."""
+def networks(work: Path, n: int, rounds: int) -> None:
+    """AOD-Net and the joint network, shipped weights, batches of 4: one untimed evaluation
+    first (torch's import, the first model load), then the two modes in alternating order."""
     print()
-    print(f"evaluate of the networks on rooms/test, {n} tuples, --batch-size 4:")
+    print(f"evaluate of the networks on rooms/test, {n} tuples, --batch-size 4, {rounds} rounds of each "
+          "mode alternating (the median round; each includes building the model):")
     for name in ("aodnet", "joint"):
+        shutil.rmtree(work / "results", ignore_errors=True)
+        evaluate(name, work / "rooms", out=work / "results", limit=4, batch_size=4)  # warm-up, untimed
+        runs: dict[str, list[tuple[float, float, float]]] = {"sequential": [], "overlapped": []}
+        for r in range(rounds):
+            for mode in (("sequential", "overlapped") if r % 2 == 0 else ("overlapped", "sequential")):
+                os.environ["HAZEBENCH_SEQUENTIAL"] = "1" if mode == "sequential" else "0"
+                shutil.rmtree(work / "results", ignore_errors=True)
+                t0 = time.perf_counter()
+                result = evaluate(name, work / "rooms", out=work / "results", limit=n, batch_size=4)
+                runs[mode].append((len(result.tuples) / (time.perf_counter() - t0),
+                                   result.record["seconds_per_image"], result.record["harness_seconds_per_image"]))
         rates = {}
-        for mode in ("sequential", "overlapped"):
-            os.environ["HAZEBENCH_SEQUENTIAL"] = "1" if mode == "sequential" else "0"
-            shutil.rmtree(work / "results", ignore_errors=True)
-            t0 = time.perf_counter()
-            result = evaluate(name, work / "rooms", out=work / "results", limit=n, batch_size=4)
-            rates[mode] = len(result.tuples) / (time.perf_counter() - t0)
-            print(f"  {name:<7} {mode:<10} {rates[mode]:6.2f} tuples/s; model "
-                  f"{1e3 * result.record['seconds_per_image']:6.1f} ms per image, harness "
-                  f"{1e3 * result.record['harness_seconds_per_image']:5.1f} ms on top")
+        for mode, rs in runs.items():
+            rates[mode], model_s, harness_s = sorted(rs)[len(rs) // 2]
+            print(f"  {name:<7} {mode:<10} {rates[mode]:6.2f} tuples/s; model {1e3 * model_s:6.1f} ms per image, "
+                  f"harness {1e3 * harness_s:5.1f} ms on top")
         print(f"  {name:<7} ratio: overlapped {rates['overlapped'] / rates['sequential']:.2f}x")
     os.environ.pop("HAZEBENCH_SEQUENTIAL")
 
@@ -168,7 +176,7 @@ def main() -> None:
                   f"harness {1e3 * harness_s:5.1f} ms on top ({100 * harness_s / model_s:.0f} % of the model's)")
         print(f"  ratio: overlapped {best['overlapped'] / best['sequential']:.2f}x the sequential harness")
         if args.networks:
-            networks(work, args.networks)
+            networks(work, args.networks, args.rounds)
         steps(work / "rooms", args.repeat)
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -304,7 +304,8 @@ class SplitView(Sequence):
 
     def _row(self, i: int):
         """Row ``i`` of the manifest as a named tuple: attribute access on a pandas row
-        (``rows.iloc[i].frame``) cost about 0.8 ms a tuple, a tenth of reading it."""
+        (``rows.iloc[i].frame``) cost about 0.8 ms a tuple, a tenth of reading it. The rows are
+        taken once, on the first read: a view does not see later edits of ``rows``."""
         if self._records is None:
             self._records = list(self.rows.itertuples(index=False, name="ManifestRow"))
         return self._records[i]

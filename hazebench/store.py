@@ -412,13 +412,22 @@ def gradient_bits_unfilter(residual: np.ndarray) -> np.ndarray:
     return r.view(np.float32)
 
 
+def _by_opencv(n_bytes: int, itemsize: int) -> bool:
+    # OpenCV's split and merge: 2- to 8-byte elements of a non-empty array (its channel limit
+    # is far above; numpy handles the rest)
+    return n_bytes > 0 and 2 <= itemsize <= 8
+
+
 def byte_shuffle(arr: np.ndarray) -> bytes:
     """HDF5's shuffle filter: byte k of every element together, for k = 0 .. itemsize - 1
     (OpenCV's split of the elements' bytes as channels: 1.7x numpy's transposed copy)."""
     import cv2
 
-    planes = cv2.split(np.ascontiguousarray(arr).view(np.uint8).reshape(-1, 1, arr.dtype.itemsize))
-    return b"".join(p.tobytes() for p in planes)
+    size = arr.dtype.itemsize
+    flat = np.ascontiguousarray(arr).view(np.uint8).reshape(-1, size)
+    if not _by_opencv(flat.size, size):
+        return np.ascontiguousarray(flat.T).tobytes()
+    return b"".join(p.tobytes() for p in cv2.split(flat.reshape(-1, 1, size)))
 
 
 def byte_unshuffle(data: bytes, itemsize: int) -> np.ndarray:
@@ -427,7 +436,10 @@ def byte_unshuffle(data: bytes, itemsize: int) -> np.ndarray:
     1.2-2.5 ms, most of undoing the depth's filters)."""
     import cv2
 
-    return cv2.merge(list(np.frombuffer(data, np.uint8).reshape(itemsize, -1))).reshape(-1)
+    planes = np.frombuffer(data, np.uint8).reshape(itemsize, -1)
+    if not _by_opencv(planes.size, itemsize):
+        return np.ascontiguousarray(planes.T).reshape(-1)
+    return cv2.merge(list(planes)).reshape(-1)
 
 
 class HDF5Writer:

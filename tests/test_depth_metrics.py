@@ -251,8 +251,9 @@ def test_valid_range_is_exact_for_float32_ground_truth(bounds):
 @pytest.mark.parametrize("bounds", [(0.1, 0.7), (1e-3, 10.0), (0.3, 1 / 3)])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_all_valid_agrees_with_the_mask(bounds, dtype):
-    """all_valid (two reductions) says what valid_depth(...).all() says: each bound's value
-    just inside and just outside in the map's dtype, NaN, infinities, empty maps."""
+    """all_valid (two reductions) says what valid_depth(...).all() says of a map with pixels:
+    each bound's value just inside and just outside in the map's dtype, NaN, infinities; an
+    empty map has no valid pixel."""
     from hazebench.metrics.depth import all_valid, valid_depth
 
     lo, hi = bounds
@@ -265,7 +266,7 @@ def test_all_valid_agrees_with_the_mask(bounds, dtype):
              [middle, t(np.nan)], [middle, t(np.inf)], [t(-np.inf), middle], []]
     for values in cases:
         g = np.array(values, dtype).reshape(1, -1)
-        assert all_valid(g, lo, hi) == bool(valid_depth(g, lo, hi).all()), values
+        assert all_valid(g, lo, hi) == (g.size > 0 and bool(valid_depth(g, lo, hi).all())), values
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 10, 100001])

@@ -491,3 +491,39 @@ def test_float64_maps_made_in_bands_of_rows_match_the_independent_implementation
     np.testing.assert_allclose(ssim_map(x, y, data_range=1.0, flavour="skimage-default"), ref[3:-3, 3:-3],
                                rtol=0, atol=TOL_SSIM_F64_TIGHT)
     assert abs(ssim(x, y, data_range=1.0, flavour="matlab") - _matlab_reference(x, y, 1.0)) < TOL_SSIM_F64_TIGHT
+
+
+def test_matlab_keeps_a_single_channel_axis_and_takes_any_integer_type():
+    """MATLAB's replicated border rows are added to any image as it is: an H x W x 1 map stays
+    H x W x 1, and uint32 images are scored (as their float64 values, within float32's error)."""
+    x = _natural((40, 36))
+    y = _output(x)
+    grey = ssim_map(x, y, data_range=1.0, flavour="matlab")
+    single = ssim_map(x[..., None], y[..., None], data_range=1.0, flavour="matlab")
+    assert single.shape == (40, 36, 1)
+    np.testing.assert_allclose(single[..., 0], grey, rtol=0, atol=1e-12)
+    xu, yu = np.rint(x * 1000).astype(np.uint32), np.rint(y * 1000).astype(np.uint32)
+    ref = _matlab_reference(xu.astype(np.float64), yu.astype(np.float64), 1000.0)
+    assert abs(ssim(xu, yu, data_range=1000, flavour="matlab") - ref) < TOL_SSIM_F32_MEAN
+
+
+def test_float64_keeps_its_digits_far_from_zero():
+    """Values near 1e6 (a 10-unit range): the float64 map against one from scipy's filter on the
+    pair centred first, the means shifted back (summing x + y before centring lost ~1e-11)."""
+    rng = np.random.default_rng(8)
+    x = 1e6 + rng.standard_normal((40, 40))
+    y = x + 0.5 * rng.standard_normal((40, 40))
+    c = 1e6
+    k = np.exp(-((np.arange(11) - 5.0) ** 2) / (2 * 1.5**2))
+    k /= k.sum()
+
+    def blur(a):
+        return ndimage.correlate1d(ndimage.correlate1d(a, k, axis=0), k, axis=1)[5:-5, 5:-5]
+
+    xs, ys = x - c, y - c
+    mx, my = blur(xs), blur(ys)
+    vx, vy, cov = blur(xs * xs) - mx * mx, blur(ys * ys) - my * my, blur(xs * ys) - mx * my
+    mx, my = mx + c, my + c
+    c1, c2 = (0.01 * 10) ** 2, (0.03 * 10) ** 2
+    ref = (2 * mx * my + c1) * (2 * cov + c2) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+    np.testing.assert_allclose(ssim_map(x, y, data_range=10.0), ref, rtol=0, atol=1e-13)

@@ -788,7 +788,7 @@ def test_the_image_and_depth_filters_are_undone_exactly():
     assert z[1:, 1:].max() < 256
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint16])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint16, np.uint8, np.complex128])
 def test_byte_shuffle_is_hdf5s_own(dtype, tmp_path):
     """byte_shuffle lays bytes out as HDF5's shuffle filter does (h5py writes a chunk with
     shuffle, the raw chunk is inflated here), and read_chunk undoes it: odd sizes, any bits."""
@@ -807,6 +807,8 @@ def test_byte_shuffle_is_hdf5s_own(dtype, tmp_path):
         assert byte_shuffle(arr[0]) == raw
         assert byte_unshuffle(raw, arr.itemsize).tobytes() == arr.tobytes()
         assert read_chunk(f["depth"], 0).tobytes() == arr[0].tobytes()
+    empty = np.zeros((0, 3), dtype)
+    assert byte_shuffle(empty) == b"" and byte_unshuffle(b"", empty.itemsize).size == 0
 
 
 def test_an_unknown_image_filter_is_refused_naming_the_file(tmp_path):

@@ -123,11 +123,12 @@ def valid_depth(g: np.ndarray, min_depth: float, max_depth: float) -> np.ndarray
 
 
 def all_valid(g: np.ndarray, min_depth: float, max_depth: float) -> bool:
-    """Whether every pixel of ``g`` is valid (:func:`valid_depth`), from its minimum and maximum
-    alone: two reductions where the mask takes five passes and a temporary (a NaN makes both
-    NaN and the answer False; the bounds compared exactly, as :func:`valid_depth` does)."""
+    """Whether ``g`` has pixels and every one is valid (:func:`valid_depth`), from its minimum
+    and maximum alone: two reductions where the mask takes five passes and a temporary (a NaN
+    makes both NaN and the answer False; the bounds compared exactly, as :func:`valid_depth`
+    does). An empty map has no valid pixel: False."""
     if g.size == 0:
-        return True
+        return False
     return min_depth <= float(g.min()) and float(g.max()) <= max_depth
 
 
@@ -354,7 +355,9 @@ def _select(a: np.ndarray, ranks) -> list:
     return out
 
 
-_SAMPLE_STEP = 64  # every 64th value brackets the ranks
+_SAMPLE_STEP = 61  # every 61st value brackets the ranks: prime, so the sample walks across the columns
+# of maps 512 or 640 wide (a step of 64 sampled 10 columns of a 640-wide map, and a left-right
+# slope of depth biased it: the bracket missed on half the real NYU frames' maps)
 _SAMPLE_MARGIN = 4.0  # standard deviations of the sample's rank each side of the bracket
 
 

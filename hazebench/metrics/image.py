@@ -420,11 +420,12 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     measured 2026-12-21). A band is filtered with the
     window's ``r = size // 2`` rows of the image above and below it, so its rows are the very
     numbers a whole-image filtering gives; for ``"replicate"`` the image's top and bottom rows
-    get their border from ``r`` rows replicated once. In float32 the map of the boards' sizes
-    (512 and 640 pixels wide, grey or colour) is the whole-image map to the bit; at other widths
-    a few pixels' last bit can differ, as whole-image maps already differed between OpenCV on
-    one thread and on two (OpenCV cuts a large array's element-wise work into stripes, and a
-    stripe boundary inside a vector block rounds the pixels there on another path). float64 pairs are scored by
+    get their border from ``r`` rows replicated once. In float32 the ``"valid"`` map of the
+    boards' sizes (512 and 640 pixels wide, grey or colour) is the whole-image map to the bit; at
+    other widths, and with ``"replicate"``, a few pixels' last bit can differ, as whole-image maps
+    already differed between OpenCV on one thread and on two (OpenCV cuts a large array's
+    element-wise work into stripes, and a stripe boundary inside a vector block rounds the pixels
+    there on another path). float64 pairs are scored by
     :func:`_band_sum_difference` (four filterings), other pairs by :func:`_band_statistics`.
 
     Returns a view into scratch memory that the next call on this thread overwrites:
@@ -453,9 +454,10 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     # away the variance of a bright, flat region. The means are shifted back.
     shift = 0.5 * (float(x.mean()) + float(y.mean()))
     r = fl.size // 2
-    if not valid:  # the border rows a whole-image filtering would make
-        x = cv2.copyMakeBorder(np.ascontiguousarray(x), r, r, 0, 0, cv2.BORDER_REPLICATE)
-        y = cv2.copyMakeBorder(np.ascontiguousarray(y), r, r, 0, 0, cv2.BORDER_REPLICATE)
+    if not valid:  # the border rows a whole-image filtering would make (np.pad: any dtype, shape kept)
+        rows_pad = ((r, r), (0, 0)) + ((0, 0),) * (x.ndim - 2)
+        x = np.pad(x, rows_pad, mode="edge")
+        y = np.pad(y, rows_pad, mode="edge")
     formula = _band_sum_difference if dtype == np.float64 and not fl.float32_window else _band_statistics
     n_arrays = (7 if formula is _band_sum_difference else 8) + (mixing is not None)
     rows_out = x.shape[0] - 2 * r  # rows of the map
@@ -563,9 +565,11 @@ def _band_sum_difference(x, y, scratch, out, *, blur, r, shift, fl, k, mixing, d
     needs none). Identical images give ``v = 0`` and exactly 1. Agrees with skimage's float64
     score to ~1e-16. (Not for float32: the boards' numbers were scored by the five statistics.)"""
     us, vs, tmp, mu_u, mu_v, var_u, var_v = scratch[:7]
-    np.add(x, y, out=us, casting="unsafe")
-    np.subtract(us, 2 * shift, out=us)
-    np.subtract(x, y, out=vs, casting="unsafe")
+    # each centred before the sum: x + y rounded first loses digits far from zero (values ~1e6)
+    np.subtract(x, shift, out=us, casting="unsafe")
+    np.subtract(y, shift, out=tmp, casting="unsafe")
+    np.subtract(us, tmp, out=vs)
+    np.add(us, tmp, out=us)
     mul, sub, blend = cv2.multiply, cv2.subtract, cv2.addWeighted
     blur(mul(us, us, dst=tmp), var_u)
     blur(mul(vs, vs, dst=tmp), var_v)
