@@ -99,7 +99,8 @@ def steps(data: Path, repeat: int) -> None:
 
 def networks(work: Path, n: int, rounds: int) -> None:
     """AOD-Net and the joint network, shipped weights, batches of 4: one untimed evaluation
-    first (torch's import, the first model load), then the two modes in alternating order."""
+    first (torch's import, the first model load), then overlapped and sequential in alternating
+    order, so that neither always runs first."""
     print()
     print(f"evaluate of the networks on rooms/test, {n} tuples, --batch-size 4, {rounds} rounds of each "
           "mode alternating (the median round; each includes building the model):")
