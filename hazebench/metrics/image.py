@@ -463,6 +463,7 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     rows_out = x.shape[0] - 2 * r  # rows of the map
     rows = _BAND_BYTES // (n_arrays * x[0].size * np.dtype(dtype).itemsize) - 2 * r
     rows = min(rows_out, max(8, rows))
+    rows = -(-rows_out // -(-rows_out // rows))  # bands of even height: no sliver of a last band
     out = _workspace.get((rows_out,) + x.shape[1:], dtype, 1, "map")[0]
     band = _workspace.get((rows + 2 * r,) + x.shape[1:], dtype, n_arrays, "band")
 
@@ -505,7 +506,8 @@ def _band_statistics(x, y, scratch, out, *, blur, r, shift, fl, k, mixing, data_
     blur(mul(xs, ys, dst=tmp), cov)
     blur(xs, mu_x)
     blur(ys, mu_y)
-    # on the whole band from here on, context rows included: the same SIMD blocks as one pass
+    n = len(x) - r  # the band's own rows from here on
+    tmp, mu_x, mu_y, var_x, var_y, cov = (a[r:n] for a in (tmp, mu_x, mu_y, var_x, var_y, cov))
     sub(var_x, mul(mu_x, mu_x, dst=tmp), dst=var_x)
     sub(var_y, mul(mu_y, mu_y, dst=tmp), dst=var_y)
     sub(cov, mul(mu_x, mu_y, dst=tmp), dst=cov)
@@ -542,8 +544,7 @@ def _band_statistics(x, y, scratch, out, *, blur, r, shift, fl, k, mixing, data_
     mul(mu_y, mu_y, dst=mu_y)
     cv2.addWeighted(tmp, 1.0, mu_y, 1.0, c1, dst=tmp)
     mul(var_x, tmp, dst=var_x)
-    cv2.divide(cov, var_x, dst=cov)
-    out[...] = cov[r : len(x) - r]
+    cv2.divide(cov, var_x, dst=out)
 
 
 def _band_sum_difference(x, y, scratch, out, *, blur, r, shift, fl, k, mixing, data_range, dtype) -> None:
