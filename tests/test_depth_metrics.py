@@ -345,7 +345,7 @@ def test_aggregation_is_the_harness_rule_for_a_split(how):
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_selection_is_exact_when_the_sample_misleads(dtype, monkeypatch):
-    """The median's bracket comes from every 64th value; where those are unrepresentative the
+    """The median's bracket comes from every _SAMPLE_STEP-th value; where those are unrepresentative the
     bracket misses, and the radix selection gives the exact values all the same."""
     from hazebench.metrics import depth
 
