@@ -176,6 +176,9 @@ def main() -> None:
             print(f"  {mode:<10} {n} tuples, {rate:5.1f} tuples/s; model {1e3 * model_s:5.1f} ms per image, "
                   f"harness {1e3 * harness_s:5.1f} ms on top ({100 * harness_s / model_s:.0f} % of the model's)")
         print(f"  ratio: overlapped {best['overlapped'] / best['sequential']:.2f}x the sequential harness")
+        shares = sorted(h / m for _, m, h, _ in runs["overlapped"])
+        print(f"  overlapped harness / model, every round: {', '.join(f'{x:.2f}' for x in shares)} "
+              f"(median {shares[len(shares) // 2]:.2f}; the issue asks for at most 1)")
         if args.networks:
             networks(work, args.networks, args.rounds)
         steps(work / "rooms", args.repeat)
