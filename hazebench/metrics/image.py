@@ -463,14 +463,16 @@ def _local_ssim(x: np.ndarray, y: np.ndarray, fl: SSIMFlavour, data_range: float
     rows_out = x.shape[0] - 2 * r  # rows of the map
     rows = _BAND_BYTES // (n_arrays * x[0].size * np.dtype(dtype).itemsize) - 2 * r
     rows = min(rows_out, max(8, rows))
-    rows = -(-rows_out // -(-rows_out // rows))  # bands of even height: no sliver of a last band
+    n_bands = -(-rows_out // rows)
+    rows = -(-rows_out // n_bands)  # bands of even height: no sliver of a last band
     out = _workspace.get((rows_out,) + x.shape[1:], dtype, 1, "map")[0]
     band = _workspace.get((rows + 2 * r,) + x.shape[1:], dtype, n_arrays, "band")
+
+    ddepth = cv2.CV_64F if dtype == np.float64 else cv2.CV_32F
 
     def blur(a: np.ndarray, dst: np.ndarray) -> None:
         # Separable filtering. cv2 writes into `dst` (same shape and type), reshaped to its
         # 2-D-plus-channels view; for a volume, into scratch, then mixed along the channels.
-        ddepth = cv2.CV_64F if dtype == np.float64 else cv2.CV_32F
         if mixing is None:
             cv2.sepFilter2D(a, ddepth, k, k, dst=dst.reshape(a.shape), borderType=border)
             return
