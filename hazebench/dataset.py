@@ -291,6 +291,7 @@ class SplitView(Sequence):
         self.ds, self.name, self.rows, self.size = ds, name, rows, size
         self.check_pixels = ds.check_pixels
         self._files: dict[str, h5py.File] = {}
+        self._readers: dict[tuple[str, str], store.ChunkReader] = {}  # per shard file and dataset
         self._index: dict[str, dict[str, np.ndarray]] = {}  # per shard file: its tuple index arrays
         self._pid = os.getpid()
         self._frame_cache: tuple[Any, Any] = (None, None)
@@ -318,13 +319,13 @@ class SplitView(Sequence):
     def __getstate__(self):
         # open HDF5 files cannot be pickled (DataLoader workers started by spawn): reopen there
         state = self.__dict__.copy()
-        state["_files"], state["_frame_cache"], state["_index"] = {}, (None, None), {}
+        state["_files"], state["_frame_cache"], state["_index"], state["_readers"] = {}, (None, None), {}, {}
         state["_derived"], state["_records"] = (None, {}), None  # named tuples of a class made here
         return state
 
     def _h5(self, rel: str) -> h5py.File:
         if self._pid != os.getpid():  # h5py handles must not cross a fork (DataLoader workers)
-            self._files, self._pid = {}, os.getpid()
+            self._files, self._readers, self._pid = {}, {}, os.getpid()
         if rel not in self._files:
             try:
                 self._files[rel] = h5py.File(self.ds.path / rel, "r")
@@ -332,6 +333,14 @@ class SplitView(Sequence):
                 raise DatasetError(f"{self.ds.path / rel} cannot be opened as HDF5, the file is damaged ({exc}); "
                                    "regenerate the dataset or restore the file") from None
         return self._files[rel]
+
+    def _chunk(self, rel: str, name: str, row) -> np.ndarray:
+        """Row ``row`` of dataset ``name`` in shard file ``rel`` (:class:`hazebench.store.ChunkReader`)."""
+        key = (rel, name)
+        reader = self._readers.get(key) if self._pid == os.getpid() else None
+        if reader is None:
+            reader = self._readers[key] = store.ChunkReader(self._h5(rel)[name])
+        return reader.read(row)
 
     def _check_index(self, r) -> None:
         """The shard's own record of tuple ``r`` (frame, draw, airlight, beta) against the
@@ -395,8 +404,8 @@ class SplitView(Sequence):
     def _hdf5_frame(self, r) -> tuple[np.ndarray, np.ndarray]:
         key = (r.clear_file, int(r.frame_row))
         if self._frame_cache[0] != key:  # the draws of a frame are consecutive: read it once
-            clear = store.read_chunk(self._h5(r.clear_file)["clear"], r.frame_row)
-            depth = store.read_chunk(self._h5(r.depth_file)["depth"], r.frame_row)
+            clear = self._chunk(r.clear_file, "clear", r.frame_row)
+            depth = self._chunk(r.depth_file, "depth", r.frame_row)
             self._check(f"clear image of frame {r.frame}", clear, r.clear_sha256)
             self._check(f"depth of frame {r.frame}", depth, r.stored_depth_sha256)
             self._frame_cache = (key, (clear, depth))
@@ -408,7 +417,7 @@ class SplitView(Sequence):
                 clear, depth = self._hdf5_frame(r)
                 self._check_index(r)
                 # clear is converted (copied) by the caller; depth is handed out, so copy it
-                return store.read_chunk(self._h5(r.file)["hazy"], r.row), clear, depth.copy(), None
+                return self._chunk(r.file, "hazy", r.row), clear, depth.copy(), None
             except store.StoreError as exc:
                 raise DatasetError(str(exc)) from None
         root = self.ds.path
@@ -443,8 +452,8 @@ class SplitView(Sequence):
             seen = None
             if haze.needs_haze_depth(protocol):  # the depth the haze saw
                 seen = self._of_frame(r, "seen", lambda: haze.haze_depth(protocol, clear8, depth))
-            t = haze.transmission(protocol, haze.draw_haze(protocol, int(r.frame), int(r.draw)), depth, seen=seen)
-            t = t.astype(np.float32)
+            of = self._of_frame(r, "transmission", lambda: haze.frame_transmission(protocol, depth, seen=seen))
+            t = of(haze.draw_haze(protocol, int(r.frame), int(r.draw)), depth).astype(np.float32)
         hazy = store.unit_from_uint8(hazy8)
         clear = store.unit_from_uint8(clear8)
         if self.size is not None:
@@ -468,4 +477,4 @@ class SplitView(Sequence):
     def close(self) -> None:
         for f in self._files.values():
             f.close()
-        self._files = {}
+        self._files, self._readers = {}, {}

@@ -286,6 +286,20 @@ def evaluate(
     flavour_rows: list[dict[str, Any]] = []  # flavours: per tuple and flavour
     hazy_sha256 = native.rows.hazy_sha256.tolist()  # once: a pandas lookup per tuple cost 0.3 ms
 
+    # a frame's clear image at the scoring size, made once for the frame's draws (which follow
+    # one another); only the scorer thread uses it. Published pairs: none kept.
+    frame_clear: list[Any] = [None, None]
+    keep_clear = isinstance(ds, HazyDataset)
+
+    def clear_at(sample):
+        if not keep_clear:
+            return None
+        key = (sample.frame, sample.clear.shape)
+        if frame_clear[0] != key:
+            frame_clear[:] = [key, unit_at(sample.clear, scoring.image_score_size or sample.clear.shape[:2],
+                                           scoring.image_resize)]
+        return frame_clear[1]
+
     def score(i, sample, pred):
         row = {"tuple_id": sample.tuple_id, "split": split, "frame": sample.frame, "draw": sample.draw,
                # published pairs have neither (NaN)
@@ -294,7 +308,10 @@ def evaluate(
                "hazy_sha256": hazy_sha256[i]}
         extra: list[dict[str, Any]] = []
         try:
-            pairs = image_pairs(sample, pred, scoring) if flavours else None  # resized once for both
+            # the prediction was checked (check_prediction) and the sample is the dataset's: its
+            # pairs are not validated again; resized once for score_tuple and the flavours
+            pairs = image_pairs(sample, pred, scoring, checked=True,
+                                clear=clear_at(sample) if pred.dehazed is not None else None)
             row.update(score_tuple(sample, pred, scoring, depth, pairs=pairs))
             if flavours:  # the run's own flavour is score_tuple's: not scored again
                 others = score_flavours(sample, pred, scoring, [f for f in flavours if f != scoring.ssim_flavour],

@@ -61,6 +61,7 @@ __all__ = [
     "draw_parameters",
     "tuple_key",
     "transmission",
+    "frame_transmission",
     "beta_field",
     "perlin_field",
     "render",
@@ -407,6 +408,20 @@ def transmission(protocol: Protocol, d: HazeDraw, depth: np.ndarray, *, rgb: np.
         np.exp(t, out=t)
         planes.append(t)
     return np.stack(planes, axis=-1) if channels else planes[0]
+
+
+def frame_transmission(protocol: Protocol, depth: np.ndarray, *, seen: np.ndarray | None = None):
+    """``of(d, depth) -> transmission(protocol, d, depth, seen=seen)`` for the draws ``d`` of
+    one frame of depth ``depth``: the same arrays to the bit, with what the draws share made
+    once. For the paper's haze (homogeneous, one beta, depth over the scene's maximum) that is
+    :func:`hazebench.physics.transmission_of` in float64, and ``of`` ignores its ``depth``; a
+    dataset's reader makes a frame's tuples one after another."""
+    h = protocol.haze
+    if needs_haze_depth(protocol) or h.heterogeneity is not None or per_channel(protocol) or (
+            h.depth_normalisation != "scene-max"):
+        return lambda d, depth: transmission(protocol, d, depth, seen=seen)
+    of_beta = physics.transmission_of(depth, dtype=np.float64)
+    return lambda d, depth: of_beta(d.beta)
 
 
 # -- the image ---------------------------------------------------------------------------------

@@ -30,6 +30,7 @@ from hazebench import _checks
 
 __all__ = [
     "transmission",
+    "transmission_of",
     "synthesize_haze",
     "quantised_haze",
     "check_depth",
@@ -168,7 +169,24 @@ def transmission(depth, *, beta, dtype=np.float32) -> np.ndarray:
     beta = _check_beta(beta)
     dtype = _check_dtype(dtype)
     d = depth.astype(dtype, copy=False)
-    scale = dtype(beta / float(d.max()))
+    return _scaled_transmission(d, float(d.max()), beta, dtype)
+
+
+def transmission_of(depth, *, dtype=np.float32):
+    """``of(beta)``: :func:`transmission` of ``depth`` for beta after beta (the draws of one
+    frame), the same arrays to the bit, with the depth checked, converted to ``dtype`` (a copy
+    of its own: ``depth`` may change meanwhile) and its maximum found once. Raises as
+    :func:`transmission`: for the depth and ``dtype`` here, for a beta when ``of`` is called."""
+    depth = _check_depth(depth)
+    dtype = _check_dtype(dtype)
+    d = depth.astype(dtype)
+    peak = float(d.max())
+    return lambda beta: _scaled_transmission(d, peak, _check_beta(beta), dtype)
+
+
+def _scaled_transmission(d: np.ndarray, peak: float, beta: float, dtype) -> np.ndarray:
+    """Eq. 3 over a checked depth ``d`` already in ``dtype``, with its maximum ``peak``: a new array."""
+    scale = dtype(beta / peak)
     t = d * -scale
     np.exp(t, out=t)
     return t

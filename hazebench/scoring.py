@@ -118,24 +118,30 @@ def _depth_inputs(sample, pred, scoring, options):
     return depth, gt, factor, shift, has_valid, how
 
 
-def image_pairs(sample, pred: Prediction, scoring: ScoringSpec) -> dict[str, Pair]:
+def image_pairs(sample, pred: Prediction, scoring: ScoringSpec, *, checked: bool = False,
+                clear: np.ndarray | None = None) -> dict[str, Pair]:
     """The dehazed image and the transmission against their truths at ``image_score_size``, in the
-    scoring's flavour: what the flavoured metrics (``Metric.flavoured``) score."""
+    scoring's flavour: what the flavoured metrics (``Metric.flavoured``) score.
+
+    ``checked``: ``pred`` came from :func:`check_prediction` and ``sample`` from a dataset, so
+    every pair is finite and within [0, 1] and its metrics need not check that again
+    (:class:`hazebench.metrics.records.Pair`'s ``checked``). ``clear``: ``sample.clear``
+    already at that size (the harness resizes a frame's once for all its draws)."""
     # None (published pairs): each image at its own size
     img_size = scoring.image_score_size or sample.clear.shape[:2]
     flavour = scoring.ssim_flavour
     pairs: dict[str, Pair] = {}
     # samples and checked predictions hold images and transmissions in [0, 1] already
     if pred.dehazed is not None:
-        pairs["dehazed"] = Pair(unit_at(pred.dehazed, img_size, scoring.image_resize),
-                                unit_at(sample.clear, img_size, scoring.image_resize), flavour)
+        truth = unit_at(sample.clear, img_size, scoring.image_resize) if clear is None else clear
+        pairs["dehazed"] = Pair(unit_at(pred.dehazed, img_size, scoring.image_resize), truth, flavour, checked)
     # published pairs have no transmission, airlight or depth to score against
     if pred.transmission is not None and sample.transmission is not None:
         t_pred = unit_at(pred.transmission, img_size, scoring.map_resize)
         t_true = unit_at(sample.transmission, img_size, scoring.map_resize)
         if t_true.ndim == 3:  # per-channel beta: the one-plane prediction against each plane (SSIM's channel mean)
             t_pred = np.repeat(t_pred[..., None], t_true.shape[2], axis=2)
-        pairs["transmission"] = Pair(t_pred, t_true, flavour)
+        pairs["transmission"] = Pair(t_pred, t_true, flavour, checked)
     return pairs
 
 

@@ -402,11 +402,18 @@ def gradient_bits_filter(depth: np.ndarray) -> np.ndarray:
     return ((signed << 1) ^ (signed >> 31)).view(np.float32)  # >> of int32 is arithmetic: 0 or -1
 
 
-def gradient_bits_unfilter(residual: np.ndarray) -> np.ndarray:
+def gradient_bits_unfilter(residual: np.ndarray, *, in_place: bool = False) -> np.ndarray:
     """The inverse of :func:`gradient_bits_filter`: un-zigzag, then the running sums of the bits
-    along the rows and down the columns, modulo 2^32."""
-    z = residual.view(np.uint32)
-    r = (z >> 1) ^ (np.uint32(0) - (z & 1))  # 0 - 1 wraps to all ones: the sign bit spread
+    along the rows and down the columns, modulo 2^32. ``in_place``: undone in ``residual``'s
+    own (writable) memory, with one temporary where the expression took three (each a fresh
+    1.2 MB array for a 640 x 480 map, faulted in again every call: 1.6 ms against 0.2)."""
+    r = residual.view(np.uint32)
+    if not (in_place and r.flags.writeable):
+        r = r.copy()
+    sign = np.bitwise_and(r, np.uint32(1))
+    np.negative(sign, out=sign)  # 0 - 1 wraps to all ones: the sign bit spread
+    np.right_shift(r, np.uint32(1), out=r)
+    np.bitwise_xor(r, sign, out=r)
     np.cumsum(r, axis=1, dtype=np.uint32, out=r)
     np.cumsum(r, axis=0, dtype=np.uint32, out=r)
     return r.view(np.float32)
@@ -612,32 +619,59 @@ def _as_stored(arr: np.ndarray) -> np.ndarray:
 _UNFILTER = {IMAGE_FILTER: gradient_unfilter, DEPTH_FILTER: gradient_bits_unfilter}
 
 
+class ChunkReader:
+    """Rows of one one-image-per-chunk dataset (:func:`read_chunk`), its layout looked up once:
+    h5py's attribute and property lookups cost about 0.2 ms a read, a tenth of inflating an
+    image. Keep one per open dataset (``SplitView`` does); it must not outlive the file."""
+
+    def __init__(self, ds: h5py.Dataset):
+        import deflate as libdeflate
+
+        self.ds = ds
+        self.shape = ds.shape[1:]
+        stored = ds.attrs.get("filter")
+        if stored is not None and stored not in _UNFILTER:
+            raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} is stored with filter {stored!r}, which "
+                             f"this hazebench cannot undo (it knows {', '.join(map(repr, _UNFILTER))})")
+        self.undo = _as_stored if stored is None else _UNFILTER[stored]  # the stored differences summed back
+        self.in_place = stored == DEPTH_FILTER  # undone in the unshuffled buffer, which is this reader's own
+        self.direct = (ds.chunks == (1, *self.shape) and ds.compression == "gzip" and ds.scaleoffset is None
+                       and not ds.fletcher32)
+        self.dtype = ds.dtype
+        self.shuffle = bool(ds.shuffle)
+        self.nbytes = int(np.prod(self.shape)) * self.dtype.itemsize
+        self.offset = (0,) * len(self.shape)
+        self._inflate, self._error = libdeflate.zlib_decompress, libdeflate.DeflateError
+
+    def read(self, row: int) -> np.ndarray:
+        """Row ``row``, inflated and unfiltered: a writable array of its own. A damaged chunk
+        raises :class:`StoreError` naming the file, the dataset and the row."""
+        try:
+            if self.direct:
+                mask, raw = self.ds.id.read_direct_chunk((int(row),) + self.offset)
+                if mask == 0:
+                    data = self._inflate(raw, self.nbytes)
+                    if self.shuffle:
+                        flat, owned = byte_unshuffle(data, self.dtype.itemsize).view(self.dtype), True
+                    else:
+                        flat, owned = np.frombuffer(data, self.dtype), False
+                    if self.in_place and owned:
+                        return self.undo(flat.reshape(self.shape), in_place=True)
+                    return self.undo(flat.reshape(self.shape))
+            return self.undo(self.ds[int(row)])
+        except (self._error, ValueError, OSError) as exc:  # bad stream, checksum or length
+            raise StoreError(f"{self.ds.file.filename}: {self.ds.name.lstrip('/')} row {row} cannot be read, the "
+                             f"file is damaged ({exc}); regenerate the dataset or restore the file") from None
+
+
 def read_chunk(ds: h5py.Dataset, row: int) -> np.ndarray:
     """Row ``row`` of a one-image-per-chunk dataset, inflated with libdeflate (several times
     faster than HDF5's zlib; the stream's Adler-32 and length are checked), with the filter
     its ``filter`` attribute names undone (``"green-gradient"``: :func:`gradient_unfilter`;
     ``"gradient-bits"``: :func:`gradient_bits_unfilter`); falls back to h5py for any other layout. A damaged chunk
-    raises :class:`StoreError` naming the file, the dataset and the row."""
-    import deflate as libdeflate
-
-    shape = ds.shape[1:]
-    stored = ds.attrs.get("filter")
-    if stored is not None and stored not in _UNFILTER:
-        raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} is stored with filter {stored!r}, which this "
-                         f"hazebench cannot undo (it knows {', '.join(map(repr, _UNFILTER))})")
-    undo = _as_stored if stored is None else _UNFILTER[stored]  # the stored differences summed back
-    try:
-        if ds.chunks == (1, *shape) and ds.compression == "gzip" and ds.scaleoffset is None and not ds.fletcher32:
-            mask, raw = ds.id.read_direct_chunk((int(row),) + (0,) * len(shape))
-            if mask == 0:
-                data = libdeflate.zlib_decompress(raw, int(np.prod(shape)) * ds.dtype.itemsize)
-                flat = byte_unshuffle(data, ds.dtype.itemsize).view(ds.dtype) if ds.shuffle else np.frombuffer(
-                    data, ds.dtype)
-                return undo(flat.reshape(shape))
-        return undo(ds[int(row)])
-    except (libdeflate.DeflateError, ValueError, OSError) as exc:  # bad stream, checksum or length
-        raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} row {row} cannot be read, the file is "
-                         f"damaged ({exc}); regenerate the dataset or restore the file") from None
+    raises :class:`StoreError` naming the file, the dataset and the row. Many rows of one
+    dataset: :class:`ChunkReader`."""
+    return ChunkReader(ds).read(row)
 
 
 # -- the dataset's identity --------------------------------------------------------------------

@@ -779,6 +779,17 @@ def test_the_image_and_depth_filters_are_undone_exactly():
     depth[9, 9] = -np.float32(0.0)
     back = gradient_bits_unfilter(gradient_bits_filter(depth))
     assert back.dtype == np.float32 and np.array_equal(back.view(np.uint32), depth.view(np.uint32))
+    # in place (read_chunk's, in its own inflated buffer): the same bits, in that buffer; not in
+    # place, the residuals are left as they were
+    res = gradient_bits_filter(depth)
+    kept = res.copy()
+    assert np.array_equal(gradient_bits_unfilter(res).view(np.uint32), depth.view(np.uint32))
+    assert np.array_equal(res.view(np.uint32), kept.view(np.uint32))
+    inplace = gradient_bits_unfilter(res, in_place=True)
+    assert np.shares_memory(inplace, res) and np.array_equal(inplace.view(np.uint32), depth.view(np.uint32))
+    frozen = gradient_bits_filter(depth)
+    frozen.flags.writeable = False  # a read-only buffer is copied even when asked to work in place
+    assert np.array_equal(gradient_bits_unfilter(frozen, in_place=True).view(np.uint32), depth.view(np.uint32))
     # every sign of residual survives the zigzag: extreme bit patterns side by side
     bits = np.array([[0, 2**32 - 1, 0, 2**31, 2**31 - 1, 1]], np.uint32)
     assert np.array_equal(gradient_bits_unfilter(gradient_bits_filter(bits.view(np.float32))).view(np.uint32), bits)

@@ -107,6 +107,19 @@ def test_paper_haze_is_the_physics_function():
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
 
 
+@pytest.mark.parametrize("option", ["paper", "metric-beta", "beta-ratio", "heterogeneity"])
+def test_a_frames_transmission_maker_is_transmission_to_the_bit(tmp_path, option):
+    """``frame_transmission`` (a dataset's reader makes it once a frame) gives each draw the very
+    array ``transmission`` gives; the paper's haze shares the checked depth, every other haze
+    is ``transmission`` itself."""
+    p = load_protocol("rooms") if option == "paper" else variant(tmp_path, OPTIONS[option])
+    f = frames(1)[0]
+    of = haze.frame_transmission(p, f.depth)
+    for draw in range(3):
+        d = haze.draw_haze(p, f.index, draw)
+        assert of(d, f.depth).tobytes() == haze.transmission(p, d, f.depth).tobytes()
+
+
 # -- on: seeds, independence, physics ------------------------------------------------------------
 
 

@@ -34,6 +34,27 @@ def test_transmission_hand_values():
     assert t.dtype == np.float32
 
 
+def test_transmission_of_a_frame_is_transmission_to_the_bit():
+    """``transmission_of(depth)(beta)``, made once for a frame's draws, is ``transmission``
+    beta by beta, float32 and float64; it keeps a copy of the depth, and refuses what
+    ``transmission`` refuses."""
+    _, depth = _scene()
+    for dtype in (np.float32, np.float64):
+        of = physics.transmission_of(depth, dtype=dtype)
+        for beta in (0.0, 0.4, 1.0, 1.6):
+            t = of(beta)
+            assert t.dtype == dtype and t.tobytes() == physics.transmission(depth, beta=beta, dtype=dtype).tobytes()
+    kept = depth.copy()
+    of = physics.transmission_of(depth, dtype=np.float64)
+    depth *= 2.0  # the caller's array changes afterwards: the maker's copy does not
+    depth[0, 0] = 0.0
+    assert of(1.0).tobytes() == physics.transmission(kept, beta=1.0, dtype=np.float64).tobytes()
+    with pytest.raises(ValueError, match="beta must be >= 0"):
+        of(-0.1)
+    with pytest.raises(ValueError, match="zero everywhere"):
+        physics.transmission_of(np.zeros((4, 4)))
+
+
 def test_haze_hand_value():
     """One pixel by hand: J = 0.2, A = 0.9, t = exp(-0.8): I = 0.2 t + 0.9 (1 - t)."""
     clear = np.full((1, 2, 3), 0.2)

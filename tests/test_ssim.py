@@ -356,6 +356,26 @@ def test_psnr_identical_is_inf():
 # -- errors ----------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_unchecked_values_give_the_checked_scores_to_the_bit(nyu_frame, dtype):
+    """``check_values=False`` (the harness's checked pairs) skips the validation, not a digit of
+    the score; a shape mismatch is still refused, and so is what a flavour needs of the values."""
+    rgb, depth = nyu_frame
+    clear = (rgb / 255.0).astype(dtype)
+    hazy = physics.synthesize_haze(clear, depth, airlight=0.7, beta=0.8)[0].astype(dtype)
+    for flavour in ("wang2004", "dehazeformer", "uint8"):
+        assert ssim(clear, hazy, data_range=1.0, flavour=flavour, check_values=False) == ssim(
+            clear, hazy, data_range=1.0, flavour=flavour)
+        assert psnr(clear, hazy, data_range=1.0, flavour=flavour, check_values=False) == psnr(
+            clear, hazy, data_range=1.0, flavour=flavour)
+    with pytest.raises(ValueError, match="same shape"):
+        ssim(clear, hazy[:-1], data_range=1.0, check_values=False)
+    with pytest.raises(ValueError, match="same shape"):
+        psnr(clear, hazy[..., 0], data_range=1.0, check_values=False)
+    with pytest.raises(ValueError, match="rounds to 8 bits"):  # uint8 checks the values it rounds itself
+        ssim(clear * 2, hazy, data_range=1.0, flavour="uint8", check_values=False)
+
+
 def test_error_unknown_flavour_lists_valid_ones():
     x, y = _pair((20, 20), 18)
     with pytest.raises(

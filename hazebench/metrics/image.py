@@ -214,9 +214,17 @@ def _gaussian_kernel_float32(size: int, sigma: float) -> np.ndarray:
     return (taps.astype(np.float64) / np.float64(total)).astype(np.float32).astype(np.float64)
 
 
-def _check_pair(x, y, data_range) -> tuple[np.ndarray, np.ndarray, float]:
+def _check_pair(x, y, data_range, checked: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+    """The pair as arrays, after every check of the public functions; ``checked``: the caller
+    knows both finite and within ``[0, data_range]`` (the harness's checked prediction against
+    a dataset's truth), so only their shapes are compared, not their values again (four
+    reductions a pair, some 0.4 ms at 512 x 512 x 3)."""
     x = np.asarray(x)
     y = np.asarray(y)
+    if checked:
+        if x.shape != y.shape:
+            raise ValueError(f"x and y must have the same shape, got x {x.shape} and y {y.shape}")
+        return x, y, float(data_range)
     for arr, name in ((x, "x"), (y, "y")):
         if arr.dtype.kind not in "fiu":
             raise ValueError(f"{name} must be a real-valued array, got dtype {arr.dtype}")
@@ -623,10 +631,11 @@ def _global_ssim(x: np.ndarray, y: np.ndarray, data_range: float) -> np.ndarray:
     return _ssim_formula(mu_x, mu_y, var_x, var_y, cov, data_range, np.float64)
 
 
-def _ssim_map_view(x, y, data_range, flavour) -> np.ndarray:
-    """The SSIM map; for the windowed flavours a view into this thread's scratch memory."""
+def _ssim_map_view(x, y, data_range, flavour, checked: bool = False) -> np.ndarray:
+    """The SSIM map; for the windowed flavours a view into this thread's scratch memory.
+    ``checked``: as :func:`_check_pair`."""
     fl = _flavour(flavour)
-    x, y, data_range = _check_pair(x, y, data_range)
+    x, y, data_range = _check_pair(x, y, data_range, checked)
     if fl.converts:
         x, y, data_range = _converted(x, y, data_range, fl)
     if fl.window == "global":
@@ -684,7 +693,7 @@ def ssim_map(x, y, *, data_range, flavour: str = "wang2004") -> np.ndarray:
     return np.array(_ssim_map_view(x, y, data_range, flavour))
 
 
-def ssim(x, y, *, data_range, flavour: str = "wang2004") -> float:
+def ssim(x, y, *, data_range, flavour: str = "wang2004", check_values: bool = True) -> float:
     """Mean structural similarity of two images (the paper's Eq. 8).
 
     The mean of :func:`ssim_map`; for colour images, the mean of the per-channel scores
@@ -702,6 +711,11 @@ def ssim(x, y, *, data_range, flavour: str = "wang2004") -> float:
         ``"skimage-default"``, ``"wang2009"``, ``"global"``, ``"dehazeformer"``,
         ``"y-bt601"``, ``"matlab"``, ``"uint8"``; see :data:`FLAVOURS` and
         ``docs/metrics.md``.
+    check_values : bool
+        Check that both images are finite and that their spread fits ``data_range`` (four
+        reductions, some 0.4 ms at 512 x 512 x 3). ``False`` only where the caller has made
+        sure of that (as the harness has, for a checked prediction against a dataset's truth):
+        the score is the same; values that are not would give a meaningless one.
 
     Returns
     -------
@@ -711,7 +725,8 @@ def ssim(x, y, *, data_range, flavour: str = "wang2004") -> float:
     Raises
     ------
     ValueError
-        As :func:`ssim_map`.
+        As :func:`ssim_map` (with ``check_values=False``: shapes that differ, and what the
+        flavour needs of the values, still).
 
     References
     ----------
@@ -734,10 +749,10 @@ def ssim(x, y, *, data_range, flavour: str = "wang2004") -> float:
     ``skimage.color.rgb2ycbcr``, ``"matlab"`` with a 3-D ``scipy.ndimage`` filter in
     replicate mode (MATLAB itself cannot be installed), ``"uint8"`` with skimage on uint8.
     """
-    return float(np.mean(_ssim_map_view(x, y, data_range, flavour), dtype=np.float64))
+    return float(np.mean(_ssim_map_view(x, y, data_range, flavour, not check_values), dtype=np.float64))
 
 
-def psnr(x, y, *, data_range, flavour: str = "wang2004") -> float:
+def psnr(x, y, *, data_range, flavour: str = "wang2004", check_values: bool = True) -> float:
     r"""Peak signal-to-noise ratio in decibels.
 
     .. math:: \mathrm{PSNR} = 10 \log_{10}\!\left(L^2 / \mathrm{MSE}\right)
@@ -755,6 +770,8 @@ def psnr(x, y, *, data_range, flavour: str = "wang2004") -> float:
         L, the range the values can take (1 for [0, 1], 255 for 8-bit).
     flavour : str
         One of :data:`FLAVOURS` (default ``"wang2004"``), as for :func:`ssim`.
+    check_values : bool
+        As for :func:`ssim`.
 
     Returns
     -------
@@ -768,7 +785,7 @@ def psnr(x, y, *, data_range, flavour: str = "wang2004") -> float:
         needs of the values).
     """
     fl = _flavour(flavour)
-    x, y, data_range = _check_pair(x, y, data_range)
+    x, y, data_range = _check_pair(x, y, data_range, not check_values)
     if fl.converts:
         x, y, data_range = _converted(x, y, data_range, fl)
     if x.dtype == np.float32 and y.dtype == np.float32:

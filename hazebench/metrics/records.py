@@ -43,6 +43,9 @@ class Pair:
     pred: np.ndarray
     truth: np.ndarray
     flavour: str = "wang2004"
+    # both known finite and within [0, 1] (the harness's checked prediction against a dataset's
+    # truth): the image metrics do not validate the values again
+    checked: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,11 +119,11 @@ class Metric:
 
 
 def _ssim(p: Pair) -> float:
-    return ssim(p.pred, p.truth, data_range=1.0, flavour=p.flavour)
+    return ssim(p.pred, p.truth, data_range=1.0, flavour=p.flavour, check_values=not p.checked)
 
 
 def _psnr(p: Pair) -> float:
-    return psnr(p.pred, p.truth, data_range=1.0, flavour=p.flavour)
+    return psnr(p.pred, p.truth, data_range=1.0, flavour=p.flavour, check_values=not p.checked)
 
 
 def _ssim_of_map(p: Pair) -> float:
@@ -129,7 +132,8 @@ def _ssim_of_map(p: Pair) -> float:
     scores each plane alone and averages them, as every other flavour does anyway."""
     fl = FLAVOURS.get(p.flavour)
     if p.truth.ndim == 3 and fl is not None and fl.colour != "channels":
-        return float(np.mean([ssim(p.pred[..., c], p.truth[..., c], data_range=1.0, flavour=p.flavour)
+        return float(np.mean([ssim(p.pred[..., c], p.truth[..., c], data_range=1.0, flavour=p.flavour,
+                                   check_values=not p.checked)
                               for c in range(p.truth.shape[2])]))
     return _ssim(p)
 
