@@ -32,3 +32,22 @@ def paired_ms(fns, repeat: int) -> list[float]:
             fns[i]()
             times[i].append(time.perf_counter() - t0)
     return [1e3 * statistics.median(t) for t in times]
+
+
+def cpu_ticks() -> tuple[int, int] | None:
+    """(steal, all) CPU ticks of this machine so far, from the first line of ``/proc/stat``
+    (Linux; None elsewhere). Steal is time the hypervisor gave this machine's CPUs to others:
+    between two readings, ``steal / all`` is the share of the wall time the benchmark did not get."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def steal_share(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of CPU ticks stolen by the host between two :func:`cpu_ticks` readings."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1])

@@ -34,7 +34,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _timing import median_ms
+from _timing import cpu_ticks, median_ms, steal_share
 
 from hazebench import physics
 from hazebench.baselines.dcp import dark_channel_prior
@@ -155,13 +155,17 @@ def main() -> None:
         # overlapped (the default) and sequential (HAZEBENCH_SEQUENTIAL=1), alternating, so that a
         # change in the machine's load falls on both
         runs: dict[str, list[tuple[float, float, float, int]]] = {"overlapped": [], "sequential": []}
+        steal: list[float | None] = []  # the host's share of each overlapped round's CPU time
         for _ in range(args.rounds):
             for mode in runs:
                 os.environ["HAZEBENCH_SEQUENTIAL"] = "1" if mode == "sequential" else "0"
                 shutil.rmtree(work / "results", ignore_errors=True)
+                ticks = cpu_ticks()
                 t0 = time.perf_counter()
                 result = evaluate("dcp", work / "rooms", out=work / "results", limit=args.tuples)
                 wall = time.perf_counter() - t0
+                if mode == "overlapped":
+                    steal.append(steal_share(ticks, cpu_ticks()))
                 n = len(result.tuples)
                 runs[mode].append((n / wall, result.record["seconds_per_image"],
                                    result.record["harness_seconds_per_image"], n))
@@ -176,9 +180,14 @@ def main() -> None:
             print(f"  {mode:<10} {n} tuples, {rate:5.1f} tuples/s; model {1e3 * model_s:5.1f} ms per image, "
                   f"harness {1e3 * harness_s:5.1f} ms on top ({100 * harness_s / model_s:.0f} % of the model's)")
         print(f"  ratio: overlapped {best['overlapped'] / best['sequential']:.2f}x the sequential harness")
-        shares = sorted(h / m for _, m, h, _ in runs["overlapped"])
+        rounds = sorted((h / m, st) for (_, m, h, _), st in zip(runs["overlapped"], steal))
+        shares = [x for x, _ in rounds]
         print(f"  overlapped harness / model, every round: {', '.join(f'{x:.2f}' for x in shares)} "
               f"(median {shares[len(shares) // 2]:.2f}; the issue asks for at most 1)")
+        if all(st is not None for _, st in rounds):
+            # a hypervisor that takes CPU time away slows one stage while the other waits for it
+            print(f"  the host's CPU steal in those rounds: {', '.join(f'{100 * st:.0f} %' for _, st in rounds)} "
+                  "(/proc/stat; the shares compare only where it is near 0)")
         if args.networks:
             networks(work, args.networks, args.rounds)
         steps(work / "rooms", args.repeat)

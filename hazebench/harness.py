@@ -101,8 +101,54 @@ def overlapped() -> bool:
     return cores >= 2 and os.environ.get("HAZEBENCH_SEQUENTIAL", "") in ("", "0")
 
 
-_AHEAD = 4  # predictions waiting for the scorers at most (each holds a few full-size images)
+_AHEAD = 4  # predictions waiting to be scored at most (each holds a few full-size images)
 _SCORERS = 1  # one scorer thread: a second (three threads on two cores) slowed the model more than it scored
+
+
+def _now(fn, *args) -> concurrent.futures.Future:
+    """``fn(*args)`` run here and now, its result or error wrapped in a finished Future (a
+    Ctrl-C or exit is not an error of the tuple's: it goes on up at once)."""
+    done: concurrent.futures.Future = concurrent.futures.Future()
+    try:
+        done.set_result(fn(*args))
+    except Exception as exc:  # noqa: BLE001 - handed to the caller by result(), in tuple order
+        done.set_exception(exc)
+    return done
+
+
+class _Pending:
+    """The tuples handed to the scorer, oldest first, each ``[future, args]`` (``args`` dropped
+    once scored). Where the main thread would wait for the scorer it scores one itself
+    instead (:meth:`make_room`): the newest the scorer has not started, whose prediction is
+    still warm in this core's cache. With the scorer the busier stage (it was, by 1.6-4 ms a
+    tuple on 2026-12-21), the two stages then share the scoring as their loads allow; every
+    tuple is still scored by the same function, so the rows are those of a sequential run."""
+
+    def __init__(self, submit, fn):
+        self.submit, self.fn = submit, fn
+        self.items: collections.deque = collections.deque()
+
+    def add(self, *args) -> None:
+        self.items.append([self.submit(self.fn, *args), args])
+
+    def unfinished(self) -> list:
+        return [item for item in self.items if not item[0].done()]
+
+    def make_room(self, ahead: int) -> None:
+        """Until at most ``ahead`` tuples are unscored: score one the scorer has not started,
+        else wait for the oldest it is scoring."""
+        while len(waiting := self.unfinished()) > ahead:
+            for item in reversed(waiting):
+                if item[0].cancel():  # not started: this thread's now
+                    item[0] = _now(self.fn, *item[1])
+                    break
+            else:
+                concurrent.futures.wait([item[0] for item in waiting], return_when=concurrent.futures.FIRST_COMPLETED)
+
+    def pop_done(self):
+        """The scored tuples at the front, in order: their results (or errors, raised)."""
+        while self.items and self.items[0][0].done():
+            yield self.items.popleft()[0].result()
 
 
 @contextlib.contextmanager
@@ -111,15 +157,7 @@ def _scorer(overlap: bool):
     beside this one, with OpenCV on one thread of its own meanwhile; else ``fn`` runs at once
     here (its result or error wrapped in a finished Future)."""
     if not overlap:
-        def now(fn, *args):
-            done: concurrent.futures.Future = concurrent.futures.Future()
-            try:
-                done.set_result(fn(*args))
-            except BaseException as exc:  # noqa: BLE001 - handed to the caller by result()
-                done.set_exception(exc)
-            return done
-
-        yield now
+        yield _now
         return
     import cv2
 
@@ -338,11 +376,11 @@ def evaluate(
         on_progress(0, len(todo))
     overlap = overlapped()  # read once: the run and its record say the same
     with _scorer(overlap) as submit:
-        pending: collections.deque = collections.deque()
+        pending = _Pending(submit, score)
 
         def collect(ahead: int) -> None:
-            while pending and (len(pending) > ahead or pending[0].done()):
-                row, extra = pending.popleft().result()
+            pending.make_room(ahead)
+            for row, extra in pending.pop_done():
                 rows.append(row)
                 flavour_rows.extend(extra)
                 if on_progress:
@@ -369,7 +407,7 @@ def evaluate(
             for i, (sample, _), raw in zip(range(start, todo.stop), loaded, raws):
                 pred = check_prediction(name, sample.tuple_id, raw, in_size or sample.hazy.shape[:2],
                                         scale_free=model_scale_free)
-                pending.append(submit(score, i, sample, pred))
+                pending.add(i, sample, pred)
             collect(_AHEAD)
         collect(0)
     total_seconds = time.perf_counter() - t_start

@@ -479,6 +479,51 @@ def test_overlapped_scoring_writes_the_sequential_runs_bytes(data, tmp_path, mon
     assert (one.record["timing"], two.record["timing"]) == (TIMING[False], TIMING[True])
 
 
+def test_the_main_thread_scores_what_a_slow_scorer_has_not_started(data, tmp_path, monkeypatch):
+    """Where the main thread would wait for the scorer it scores a waiting tuple itself
+    (``harness._Pending``): with a scorer slowed on purpose both threads score, the rows are
+    still the sequential run's bytes, and a tuple the main thread scored that cannot be scored
+    fails naming that tuple."""
+    import threading
+    import time
+
+    from hazebench import harness
+
+    if not harness.overlapped():
+        pytest.skip("one core: evaluate never overlaps here, so there is nothing to compare")
+    real = harness.score_tuple
+    scored_by: dict[str, str] = {}
+
+    def slow_scorer(sample, *args, **kw):
+        thread = threading.current_thread().name
+        scored_by[sample.tuple_id] = thread
+        if thread.startswith("hazebench-scorer"):
+            time.sleep(0.1)  # the scorer falls well behind the model
+        return real(sample, *args, **kw)
+
+    monkeypatch.setattr(harness, "score_tuple", slow_scorer)
+    evaluate("dcp", data, out=tmp_path / "overlapped")
+    assert {t.startswith("hazebench-scorer") for t in scored_by.values()} == {True, False}, scored_by
+    monkeypatch.setenv("HAZEBENCH_SEQUENTIAL", "1")
+    evaluate("dcp", data, out=tmp_path / "sequential")
+    monkeypatch.delenv("HAZEBENCH_SEQUENTIAL")
+    assert (tmp_path / "overlapped/tuples.parquet").read_bytes() == (tmp_path / "sequential/tuples.parquet").read_bytes()
+
+    last = max(scored_by)  # submitted last: the newest waiting tuple, so the main thread's
+    assert not scored_by[last].startswith("hazebench-scorer"), scored_by
+
+    def fails_on_last(sample, *args, **kw):
+        if sample.tuple_id == last:
+            scored_by[last] = threading.current_thread().name
+            raise ValueError("no score for this one")
+        return slow_scorer(sample, *args, **kw)
+
+    monkeypatch.setattr(harness, "score_tuple", fails_on_last)
+    with pytest.raises(PredictionError, match=f"tuple {last}: cannot be scored: no score for this one"):
+        evaluate("dcp", data, out=tmp_path / "fails")
+    assert not scored_by[last].startswith("hazebench-scorer")
+
+
 def test_opencv_gets_its_threads_back_after_evaluations_side_by_side(data, tmp_path):
     """Two evaluations in threads (as the demo runs them): OpenCV is on one thread while any
     runs and has its own count back when both are done, whichever ends first."""
