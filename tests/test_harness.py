@@ -507,7 +507,8 @@ def test_the_main_thread_scores_what_a_slow_scorer_has_not_started(data, tmp_pat
     monkeypatch.setenv("HAZEBENCH_SEQUENTIAL", "1")
     evaluate("dcp", data, out=tmp_path / "sequential")
     monkeypatch.delenv("HAZEBENCH_SEQUENTIAL")
-    assert (tmp_path / "overlapped/tuples.parquet").read_bytes() == (tmp_path / "sequential/tuples.parquet").read_bytes()
+    ovl, seq = (tmp_path / mode / "tuples.parquet" for mode in ("overlapped", "sequential"))
+    assert ovl.read_bytes() == seq.read_bytes()
 
     last = max(scored_by)  # submitted last: the newest waiting tuple, so the main thread's
     assert not scored_by[last].startswith("hazebench-scorer"), scored_by
