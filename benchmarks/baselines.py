@@ -12,14 +12,19 @@
    (the default) and sequential (``HAZEBENCH_SEQUENTIAL=1``, the harness before issue 27)
    in alternating rounds: tuples per second, the model's own time per image, what the
    harness adds on top (reading, resizing, checking, scoring; wall time less the model's) as
-   a percentage of the model's time, and the ratio of the two modes.
+   a percentage of the model's time, and the ratio of the two modes; then every overlapped
+   round's share with the host's CPU steal during it (``/proc/stat``: time the hypervisor gave
+   this machine's CPUs to others, which stalls one stage while the other waits for it).
 3. With ``--networks N`` (needs torch): ``evaluate`` of AOD-Net and the joint network, each
    with its shipped weights, on the first N tuples with ``--batch-size 4``, after one untimed
    evaluation, overlapped and sequential in alternating order: the batched inference path.
 4. Where the harness's time goes, step by step on one tuple, next to DCP's own time at the
-   input size. The harness scores in a thread beside the model (``harness._scorer``), so on
-   2 cores its cost on top of the model is about the scorer's time less the model's; run
-   with ``HAZEBENCH_SEQUENTIAL=1`` to time the sequential harness in the same way. The SSIM
+   input size. The harness scores in a thread beside the model (``harness._scorer``), and
+   the model's thread scores a waiting tuple itself where it would wait for that thread
+   (``harness._Pending``), so on 2 cores the harness's cost on top of the model is about
+   half the two's work together less the model's: at most the model's where the harness's
+   steps take at most three times as long as the model. Run with ``HAZEBENCH_SEQUENTIAL=1``
+   to time the sequential harness in the same way. The SSIM
    of a 512 x 512 colour image alone (five 11 x 11 Gaussian filterings, OpenCV) costs about
    as much as DCP. These steps run warm on one tuple; in a run each tuple's arrays are new,
    and the process's CPU time per tuple is larger than their sum.

@@ -364,9 +364,11 @@ def evaluate(
         return {k: v.item() if isinstance(v, np.generic) else v for k, v in row.items()}, extra
 
     # Scoring overlaps the model: scorer threads take each prediction while the main
-    # thread reads and predicts the next tuples (NumPy and OpenCV release the GIL). OpenCV's
-    # own thread pool is cut to one thread meanwhile, so that the two stages do not fight over
-    # the cores; rows come back in tuple order, so the results are those of a sequential run.
+    # thread reads and predicts the next tuples (NumPy and OpenCV release the GIL), and the
+    # main thread scores a waiting tuple itself where it would wait for them (_Pending).
+    # OpenCV's own thread pool is cut to one thread meanwhile, so that the two stages do not
+    # fight over the cores; rows come back in tuple order, so the results are those of a
+    # sequential run.
     rows: list[dict[str, Any]] = []
     model_seconds = 0.0
     t_start = time.perf_counter()
