@@ -109,7 +109,7 @@ def _depth_inputs(sample, pred, scoring, options):
     factor = shift = math.nan
     if how == "median" and has_valid:
         factor = median_scale_factor(depth, gt, min_depth=lo, max_depth=hi)
-        depth = depth * np.float32(factor)
+        np.multiply(depth, np.float32(factor), out=depth)  # in place: np.maximum's copy above
     elif how == "scale-shift" and has_valid:
         disparity = depth if pred.disparity is not None else 1.0 / np.maximum(depth, np.float32(lo))
         depth, factor, shift = scale_shift_align(disparity, gt, min_depth=lo, max_depth=hi, cap=options.cap)

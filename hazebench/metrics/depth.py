@@ -351,9 +351,13 @@ def _select(a: np.ndarray, ranks) -> list:
     return out
 
 
-_SAMPLE_STEP = 61  # every 61st value brackets the ranks: prime, so the sample walks across the columns
+_SAMPLE_STEP = 31  # every 31st value brackets the ranks: prime, so the sample walks across the columns
 # of maps 512 or 640 wide (a step of 64 sampled 10 columns of a 640-wide map, and a left-right
-# slope of depth biased it: the bracket missed on half the real NYU frames' maps)
+# slope of depth biased it: the bracket missed on half the real NYU frames' maps). 31 rather than
+# 61 (2026-12-21): the larger sample narrows the bracket from about 5.6 % of a map to 4 %, and
+# on a map of noise, where gathering the bracket's values mispredicts a branch for each, the
+# median took 0.63-0.73 ms against 0.80-0.90; on the 20 real NYU depth maps of ../shared (as
+# they are, square-rooted and transposed) neither step missed, and both took the same time.
 _SAMPLE_MARGIN = 4.0  # standard deviations of the sample's rank each side of the bracket
 
 
@@ -366,8 +370,8 @@ def _bracketed(a: np.ndarray, ranks) -> list | None:
     the values below ``lo`` and gathers those in ``[lo, hi]``; where the counts show that the
     ranks lie among them, the values are selected among those few (about 4 % of a map), exact
     whatever the sample was. On a 480 x 640 float32 map 0.92 against the radix selection's
-    1.04 ms (the fastest of 60 calls each, interleaved, 2026-12-21): its gather of the bracket's
-    values costs most of what the histogram saves."""
+    1.04 ms with every 61st value (the fastest of 60 calls each, interleaved, 2026-12-21): its
+    gather of the bracket's values costs most of what the histogram saves."""
     n = a.size
     sample = a[::_SAMPLE_STEP]
     m = sample.size
