@@ -117,8 +117,8 @@ def _now(fn, *args) -> concurrent.futures.Future:
 
 
 class _Pending:
-    """The tuples handed to the scorer, oldest first, each ``[future, args]`` (``args`` dropped
-    once scored). Where the main thread would wait for the scorer it scores one itself
+    """The tuples handed to the scorer, oldest first, each ``[future, args]``. Where the main
+    thread would wait for the scorer it scores one itself
     instead (:meth:`make_room`): the newest the scorer has not started, whose prediction is
     still warm in this core's cache. With the scorer the busier stage (it was, by 1.6-4 ms a
     tuple on 2026-12-21), the two stages then share the scoring as their loads allow; every
@@ -325,18 +325,20 @@ def evaluate(
     hazy_sha256 = native.rows.hazy_sha256.tolist()  # once: a pandas lookup per tuple cost 0.3 ms
 
     # a frame's clear image at the scoring size, made once for the frame's draws (which follow
-    # one another); only the scorer thread uses it. Published pairs: none kept.
-    frame_clear: list[Any] = [None, None]
+    # one another), one per scoring thread: the scorer and the main thread score side by side,
+    # each its own frames (_Pending). Published pairs: none kept.
+    frame_clear = threading.local()
     keep_clear = isinstance(ds, HazyDataset)
 
     def clear_at(sample):
         if not keep_clear:
             return None
         key = (sample.frame, sample.clear.shape)
-        if frame_clear[0] != key:
-            frame_clear[:] = [key, unit_at(sample.clear, scoring.image_score_size or sample.clear.shape[:2],
-                                           scoring.image_resize)]
-        return frame_clear[1]
+        kept = getattr(frame_clear, "kept", None)
+        if kept is None or kept[0] != key:
+            kept = frame_clear.kept = (key, unit_at(sample.clear, scoring.image_score_size or sample.clear.shape[:2],
+                                                    scoring.image_resize))
+        return kept[1]
 
     def score(i, sample, pred):
         row = {"tuple_id": sample.tuple_id, "split": split, "frame": sample.frame, "draw": sample.draw,
