@@ -284,6 +284,11 @@ def resize_depth(depth: np.ndarray, size: tuple[int, int], interpolation: int) -
     return out
 
 
+def _own(arr: np.ndarray, handed_out: np.ndarray) -> np.ndarray:
+    """``arr``, copied where it shares memory with ``handed_out``."""
+    return arr.copy() if np.shares_memory(arr, handed_out) else arr
+
+
 class SplitView(Sequence):
     """Indexable tuples of one split; ``view[i]`` is a :class:`Sample`."""
 
@@ -451,7 +456,9 @@ class SplitView(Sequence):
             protocol = self.ds.protocol
             seen = None
             if haze.needs_haze_depth(protocol):  # the depth the haze saw
-                seen = self._of_frame(r, "seen", lambda: haze.haze_depth(protocol, clear8, depth))
+                # a copy where the rule leaves the depth as it is: the memo must not share the
+                # array this sample hands out, which its caller may change
+                seen = self._of_frame(r, "seen", lambda: _own(haze.haze_depth(protocol, clear8, depth), depth))
             of = self._of_frame(r, "transmission", lambda: haze.frame_transmission(protocol, depth, seen=seen))
             t = of(haze.draw_haze(protocol, int(r.frame), int(r.draw)), depth).astype(np.float32)
         hazy = store.unit_from_uint8(hazy8)

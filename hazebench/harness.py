@@ -117,38 +117,46 @@ def _now(fn, *args) -> concurrent.futures.Future:
 
 
 class _Pending:
-    """The tuples handed to the scorer, oldest first, each ``[future, args]``. Where the main
-    thread would wait for the scorer it scores one itself
-    instead (:meth:`make_room`): the newest the scorer has not started, whose prediction is
-    still warm in this core's cache. With the scorer the busier stage (it was, by 1.6-4 ms a
-    tuple on 2026-12-21), the two stages then share the scoring as their loads allow; every
-    tuple is still scored by the same function, so the rows are those of a sequential run."""
+    """The tuples handed to the scorer, oldest first, each ``[future, args]`` (``args``, the
+    sample and its prediction, let go once the tuple is scored). Where the main thread would
+    wait for the scorer it scores one itself instead (:meth:`drain`): the newest the scorer
+    has not started, whose prediction is still warm in this core's cache. With the scorer the
+    busier stage (it was, by 1.6-4 ms a tuple on 2026-12-21), the two stages then share the
+    scoring as their loads allow; every tuple is still scored by the same function, so the rows
+    are those of a sequential run, and they come out in tuple order."""
 
     def __init__(self, submit, fn):
         self.submit, self.fn = submit, fn
         self.items: collections.deque = collections.deque()
 
     def add(self, *args) -> None:
-        self.items.append([self.submit(self.fn, *args), args])
+        item = [self.submit(self.fn, *args), args]
+        # scored (not cancelled): its arrays can go, though its row waits for the older ones
+        item[0].add_done_callback(lambda f, item=item: None if f.cancelled() else item.__setitem__(1, None))
+        self.items.append(item)
 
-    def unfinished(self) -> list:
-        return [item for item in self.items if not item[0].done()]
-
-    def make_room(self, ahead: int) -> None:
-        """Until at most ``ahead`` tuples are unscored: score one the scorer has not started,
-        else wait for the oldest it is scoring."""
-        while len(waiting := self.unfinished()) > ahead:
-            for item in reversed(waiting):
-                if item[0].cancel():  # not started: this thread's now
-                    item[0] = _now(self.fn, *item[1])
-                    break
+    def drain(self, ahead: int):
+        """The scored tuples' results (or errors, raised) in tuple order, until at most
+        ``ahead`` tuples are unscored and at most ``2 * ahead`` held: scoring one the scorer has
+        not started, else waiting for it."""
+        while True:
+            while self.items and self.items[0][0].done():
+                yield self.items.popleft()[0].result()
+            waiting = [item for item in self.items if not item[0].done()]
+            if len(waiting) > ahead:
+                self._score_or_wait(waiting[::-1])  # the newest first
+            elif len(self.items) > 2 * ahead:  # the oldest, unscored, holds scored ones behind it
+                self._score_or_wait(waiting[:1])
             else:
-                concurrent.futures.wait([item[0] for item in waiting], return_when=concurrent.futures.FIRST_COMPLETED)
+                return
 
-    def pop_done(self):
-        """The scored tuples at the front, in order: their results (or errors, raised)."""
-        while self.items and self.items[0][0].done():
-            yield self.items.popleft()[0].result()
+    def _score_or_wait(self, candidates: list) -> None:
+        for item in candidates:
+            args = item[1]
+            if args is not None and item[0].cancel():  # not started: this thread's now
+                item[0], item[1] = _now(self.fn, *args), None
+                return
+        concurrent.futures.wait([item[0] for item in candidates], return_when=concurrent.futures.FIRST_COMPLETED)
 
 
 @contextlib.contextmanager
@@ -367,7 +375,7 @@ def evaluate(
 
     # Scoring overlaps the model: scorer threads take each prediction while the main
     # thread reads and predicts the next tuples (NumPy and OpenCV release the GIL), and the
-    # main thread scores a waiting tuple itself where it would wait for them (_Pending).
+    # main thread scores a waiting tuple itself where it would wait for them (_Pending.drain).
     # OpenCV's own thread pool is cut to one thread meanwhile, so that the two stages do not
     # fight over the cores; rows come back in tuple order, so the results are those of a
     # sequential run.
@@ -383,8 +391,7 @@ def evaluate(
         pending = _Pending(submit, score)
 
         def collect(ahead: int) -> None:
-            pending.make_room(ahead)
-            for row, extra in pending.pop_done():
+            for row, extra in pending.drain(ahead):
                 rows.append(row)
                 flavour_rows.extend(extra)
                 if on_progress:

@@ -503,15 +503,16 @@ def test_the_main_thread_scores_what_a_slow_scorer_has_not_started(data, tmp_pat
 
     monkeypatch.setattr(harness, "score_tuple", slow_scorer)
     evaluate("dcp", data, out=tmp_path / "overlapped")
-    assert {t.startswith("hazebench-scorer") for t in scored_by.values()} == {True, False}, scored_by
+    overlapped_by = dict(scored_by)  # the sequential run below scores every tuple in the main thread
+    assert {t.startswith("hazebench-scorer") for t in overlapped_by.values()} == {True, False}, overlapped_by
     monkeypatch.setenv("HAZEBENCH_SEQUENTIAL", "1")
     evaluate("dcp", data, out=tmp_path / "sequential")
     monkeypatch.delenv("HAZEBENCH_SEQUENTIAL")
     ovl, seq = (tmp_path / mode / "tuples.parquet" for mode in ("overlapped", "sequential"))
     assert ovl.read_bytes() == seq.read_bytes()
 
-    last = max(scored_by)  # submitted last: the newest waiting tuple, so the main thread's
-    assert not scored_by[last].startswith("hazebench-scorer"), scored_by
+    last = max(overlapped_by)  # submitted last (ids are frame and draw, zero-padded): the newest
+    assert not overlapped_by[last].startswith("hazebench-scorer"), overlapped_by  # waiting, so the main thread's
 
     def fails_on_last(sample, *args, **kw):
         if sample.tuple_id == last:
@@ -523,6 +524,39 @@ def test_the_main_thread_scores_what_a_slow_scorer_has_not_started(data, tmp_pat
     with pytest.raises(PredictionError, match=f"tuple {last}: cannot be scored: no score for this one"):
         evaluate("dcp", data, out=tmp_path / "fails")
     assert not scored_by[last].startswith("hazebench-scorer")
+
+
+def test_a_stalled_scorer_holds_a_bounded_number_of_tuples(data, tmp_path, monkeypatch):
+    """While the oldest tuple is still being scored, the main thread scores newer ones and keeps
+    their rows: at most twice ``_AHEAD`` tuples are held (each a full sample and prediction),
+    however long the scorer stalls; the rows are all there, in order."""
+    import threading
+    import time
+
+    from hazebench import harness
+
+    if not harness.overlapped():
+        pytest.skip("one core: evaluate never overlaps here")
+    real = harness.score_tuple
+
+    def stalling(sample, *args, **kw):
+        if threading.current_thread().name.startswith("hazebench-scorer"):
+            time.sleep(0.3)  # a stall (host CPU steal, a collection) on the scorer's side
+        return real(sample, *args, **kw)
+
+    held = []
+    add = harness._Pending.add
+
+    def counting(self, *args):
+        add(self, *args)
+        held.append(len(self.items))
+
+    monkeypatch.setattr(harness, "score_tuple", stalling)
+    monkeypatch.setattr(harness._Pending, "add", counting)
+    monkeypatch.setattr(harness, "_AHEAD", 1)
+    result = evaluate("dcp", data, out=tmp_path / "r")
+    assert max(held) <= 2 * 1 + 1 and len(held) == 8, held
+    assert list(result.tuples.tuple_id) == sorted(result.tuples.tuple_id)
 
 
 def test_opencv_gets_its_threads_back_after_evaluations_side_by_side(data, tmp_path):

@@ -345,6 +345,21 @@ def test_a_realistic_dataset_reads_back_and_guards_its_draws(tmp_path):
         open_dataset(tmp_path / "hdf5")
 
 
+def test_a_samples_depth_changed_by_its_caller_leaves_the_next_draw_alone(tmp_path):
+    """A sky rule that finds no sky leaves the depth as it is; the reader's memo of the depth the
+    haze saw must then not be the array it handed out with the frame's first draw, or a caller
+    who edits that sample's depth changes the next draw's transmission."""
+    p = variant(tmp_path, PAPER_HAZE + 'sky_depth = "max"\n', train=2, test=1)
+    generate_rooms(p, tmp_path / "d", frames_per_shard=2)
+    want = [open_dataset(tmp_path / "d")["train"][i].transmission for i in (0, 1)]
+    split = open_dataset(tmp_path / "d")["train"]
+    assert split.rows.frame.iloc[0] == split.rows.frame.iloc[1]  # two draws of one frame
+    first = split[0]
+    assert np.array_equal(first.transmission, want[0])
+    first.depth[: first.depth.shape[0] // 2] = 0.5  # the caller's array, the caller's business
+    assert np.array_equal(split[1].transmission, want[1])
+
+
 def test_the_shipped_option_protocols_load_and_round_trip():
     for name in ("lee2020-metric", "lee2020-realistic", "rooms-realistic"):
         p = load_protocol(name)

@@ -374,6 +374,11 @@ def test_unchecked_values_give_the_checked_scores_to_the_bit(nyu_frame, dtype):
         psnr(clear, hazy[..., 0], data_range=1.0, check_values=False)
     with pytest.raises(ValueError, match="rounds to 8 bits"):  # uint8 checks the values it rounds itself
         ssim(clear * 2, hazy, data_range=1.0, flavour="uint8", check_values=False)
+    for fn in (ssim, psnr):  # what costs no pass over the values is checked all the same
+        with pytest.raises(ValueError, match="data_range must be > 0"):
+            fn(clear, hazy, data_range=-1.0, check_values=False)
+        with pytest.raises(ValueError, match="H x W"):
+            fn(clear[0, :, 0], hazy[0, :, 0], data_range=1.0, check_values=False)
 
 
 def test_error_unknown_flavour_lists_valid_ones():

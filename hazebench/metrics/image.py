@@ -217,14 +217,10 @@ def _gaussian_kernel_float32(size: int, sigma: float) -> np.ndarray:
 def _check_pair(x, y, data_range, checked: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
     """The pair as arrays, after every check of the public functions; ``checked``: the caller
     knows both finite and within ``[0, data_range]`` (the harness's checked prediction against
-    a dataset's truth), so only their shapes are compared, not their values again (four
-    reductions a pair, some 0.4 ms at 512 x 512 x 3)."""
+    a dataset's truth), so their values are not looked at again (four reductions a pair, some
+    0.4 ms at 512 x 512 x 3); dtypes, shapes and ``data_range`` are checked all the same."""
     x = np.asarray(x)
     y = np.asarray(y)
-    if checked:
-        if x.shape != y.shape:
-            raise ValueError(f"x and y must have the same shape, got x {x.shape} and y {y.shape}")
-        return x, y, float(data_range)
     for arr, name in ((x, "x"), (y, "y")):
         if arr.dtype.kind not in "fiu":
             raise ValueError(f"{name} must be a real-valued array, got dtype {arr.dtype}")
@@ -238,6 +234,8 @@ def _check_pair(x, y, data_range, checked: bool = False) -> tuple[np.ndarray, np
     data_range = _checks.real_scalar(data_range, "data_range")
     if data_range <= 0:
         raise ValueError(f"data_range must be > 0, got {data_range!r}")
+    if checked:
+        return x, y, data_range
     ranges = []
     for arr, name in ((x, "x"), (y, "y")):
         lo, hi = _checks.finite_range(arr, name)
@@ -725,8 +723,8 @@ def ssim(x, y, *, data_range, flavour: str = "wang2004", check_values: bool = Tr
     Raises
     ------
     ValueError
-        As :func:`ssim_map` (with ``check_values=False``: shapes that differ, and what the
-        flavour needs of the values, still).
+        As :func:`ssim_map` (with ``check_values=False`` all but the checks of the values:
+        NaN, inf, a spread beyond ``data_range``).
 
     References
     ----------
