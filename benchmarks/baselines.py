@@ -14,7 +14,9 @@
    harness adds on top (reading, resizing, checking, scoring; wall time less the model's) as
    a percentage of the model's time, and the ratio of the two modes; then every overlapped
    round's share with the host's CPU steal during it (``/proc/stat``: time the hypervisor gave
-   this machine's CPUs to others, which stalls one stage while the other waits for it).
+   this machine's CPUs to others, which stalls one stage while the other waits for it), and
+   the harness's and DCP's CPU time per tuple in one sequential run on one thread: the work
+   itself (the process's CPU time, writing the results included, less DCP's own).
 3. With ``--networks N`` (needs torch): ``evaluate`` of AOD-Net and the joint network, each
    with its shipped weights, on the first N tuples with ``--batch-size 4``, after one untimed
    evaluation, overlapped and sequential in alternating order: the batched inference path.
@@ -100,6 +102,42 @@ def steps(data: Path, repeat: int) -> None:
         total += ms if i else 0.0
         print(f"  {label:<46} {ms:8.2f}")
     print(f"  {'harness steps together':<46} {total:8.2f}")
+
+
+def work_per_tuple(data: Path, tuples: int) -> None:
+    """The harness's and DCP's CPU time per tuple in one sequential evaluation with OpenCV on
+    one thread: the work itself, which the host's CPU steal does not blur as it blurs wall
+    time. Two cores can hide a harness of at most three times the model's work (the wall time
+    is then half of the two together, twice the model's), and only where they overlap fully."""
+    import cv2
+
+    from hazebench.models import load_model
+
+    dcp, spent = load_model("dcp"), [0.0]
+    predict = dcp.predict
+
+    def timed(hazy):  # DCP's own CPU time, as the process's is taken below
+        t = time.thread_time()
+        try:
+            return predict(hazy)
+        finally:
+            spent[0] += time.thread_time() - t
+
+    dcp.predict = timed
+    before, threads = os.environ.get("HAZEBENCH_SEQUENTIAL"), cv2.getNumThreads()
+    os.environ["HAZEBENCH_SEQUENTIAL"] = "1"
+    cv2.setNumThreads(1)
+    try:
+        shutil.rmtree(data.parent / "results", ignore_errors=True)
+        t0 = time.process_time()
+        n = len(evaluate("dcp", data, out=data.parent / "results", limit=tuples, model=dcp).tuples)
+        cpu = (time.process_time() - t0) / n
+    finally:
+        cv2.setNumThreads(threads)
+        os.environ.pop("HAZEBENCH_SEQUENTIAL") if before is None else os.environ.update(HAZEBENCH_SEQUENTIAL=before)
+    model = spent[0] / n
+    print(f"  work per tuple (sequential, OpenCV on one thread, CPU time): harness {1e3 * (cpu - model):.1f} ms, "
+          f"DCP {1e3 * model:.1f} ms: {(cpu - model) / model:.2f}x (two cores hide at most 3x)")
 
 
 def networks(work: Path, n: int, rounds: int) -> None:
@@ -193,6 +231,7 @@ def main() -> None:
             # a hypervisor that takes CPU time away slows one stage while the other waits for it
             print(f"  the host's CPU steal in those rounds: {', '.join(f'{100 * st:.0f} %' for _, st in rounds)} "
                   "(/proc/stat; the shares compare only where it is near 0)")
+        work_per_tuple(work / "rooms", args.tuples)
         if args.networks:
             networks(work, args.networks, args.rounds)
         steps(work / "rooms", args.repeat)
