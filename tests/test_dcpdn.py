@@ -4,6 +4,8 @@ own player, a short training, and loading its weights."""
 
 from __future__ import annotations
 
+import gc
+
 import numpy as np
 import pytest
 
@@ -164,6 +166,7 @@ def test_the_loss_runs_through_distributed_data_parallel(train_data, tmp_path):
     import torch.distributed as dist
 
     dist.init_process_group("gloo", init_method=f"file://{tmp_path / 'rendezvous'}", rank=0, world_size=1)
+    ddp = terms = None
     try:
         task = DCPDNTask("small")
         ddp = torch.nn.parallel.DistributedDataParallel(task.build().train())
@@ -171,4 +174,9 @@ def test_the_loss_runs_through_distributed_data_parallel(train_data, tmp_path):
         terms["total"].backward()
         assert all(p.grad is not None for p in ddp.parameters())
     finally:
+        # the wrapper's reducer holds the group: let it go first. Freed after the group was
+        # destroyed (when the test's frame went), its destructor once waited forever on the
+        # group's threads (a clean-clone CI run on 2026-12-21, stuck in ~ProcessGroupGloo)
+        del ddp, terms
+        gc.collect()
         dist.destroy_process_group()
