@@ -35,6 +35,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import tempfile
@@ -104,6 +105,21 @@ def steps(data: Path, repeat: int) -> None:
     print(f"  {'harness steps together':<46} {total:8.2f}")
 
 
+@contextlib.contextmanager
+def harness_mode(mode: str):
+    """evaluate ``"sequential"`` or ``"overlapped"`` (``HAZEBENCH_SEQUENTIAL``) within the block;
+    the variable as it was afterwards."""
+    before = os.environ.get("HAZEBENCH_SEQUENTIAL")
+    os.environ["HAZEBENCH_SEQUENTIAL"] = "1" if mode == "sequential" else "0"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("HAZEBENCH_SEQUENTIAL")
+        else:
+            os.environ["HAZEBENCH_SEQUENTIAL"] = before
+
+
 def work_per_tuple(data: Path, tuples: int) -> None:
     """The harness's and DCP's CPU time per tuple in one sequential evaluation with OpenCV on
     one thread: the work itself, which the host's CPU steal does not blur as it blurs wall
@@ -124,17 +140,16 @@ def work_per_tuple(data: Path, tuples: int) -> None:
             spent[0] += time.thread_time() - t
 
     dcp.predict = timed
-    before, threads = os.environ.get("HAZEBENCH_SEQUENTIAL"), cv2.getNumThreads()
-    os.environ["HAZEBENCH_SEQUENTIAL"] = "1"
+    threads = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
         shutil.rmtree(data.parent / "results", ignore_errors=True)
         t0 = time.process_time()
-        n = len(evaluate("dcp", data, out=data.parent / "results", limit=tuples, model=dcp).tuples)
+        with harness_mode("sequential"):
+            n = len(evaluate("dcp", data, out=data.parent / "results", limit=tuples, model=dcp).tuples)
         cpu = (time.process_time() - t0) / n
     finally:
         cv2.setNumThreads(threads)
-        os.environ.pop("HAZEBENCH_SEQUENTIAL") if before is None else os.environ.update(HAZEBENCH_SEQUENTIAL=before)
     model = spent[0] / n
     print(f"  work per tuple (sequential, OpenCV on one thread, CPU time): harness {1e3 * (cpu - model):.1f} ms, "
           f"DCP {1e3 * model:.1f} ms: {(cpu - model) / model:.2f}x (two cores hide at most 3x)")
@@ -153,10 +168,10 @@ def networks(work: Path, n: int, rounds: int) -> None:
         runs: dict[str, list[tuple[float, float, float]]] = {"sequential": [], "overlapped": []}
         for r in range(rounds):
             for mode in (("sequential", "overlapped") if r % 2 == 0 else ("overlapped", "sequential")):
-                os.environ["HAZEBENCH_SEQUENTIAL"] = "1" if mode == "sequential" else "0"
                 shutil.rmtree(work / "results", ignore_errors=True)
                 t0 = time.perf_counter()
-                result = evaluate(name, work / "rooms", out=work / "results", limit=n, batch_size=4)
+                with harness_mode(mode):
+                    result = evaluate(name, work / "rooms", out=work / "results", limit=n, batch_size=4)
                 runs[mode].append((len(result.tuples) / (time.perf_counter() - t0),
                                    result.record["seconds_per_image"], result.record["harness_seconds_per_image"]))
         rates = {}
@@ -165,7 +180,6 @@ def networks(work: Path, n: int, rounds: int) -> None:
             print(f"  {name:<7} {mode:<10} {rates[mode]:6.2f} tuples/s; model {1e3 * model_s:6.1f} ms per image, "
                   f"harness {1e3 * harness_s:5.1f} ms on top")
         print(f"  {name:<7} ratio: overlapped {rates['overlapped'] / rates['sequential']:.2f}x")
-    os.environ.pop("HAZEBENCH_SEQUENTIAL")
 
 
 def main() -> None:
@@ -201,18 +215,17 @@ def main() -> None:
         steal: list[float | None] = []  # the host's share of each overlapped round's CPU time
         for _ in range(args.rounds):
             for mode in runs:
-                os.environ["HAZEBENCH_SEQUENTIAL"] = "1" if mode == "sequential" else "0"
                 shutil.rmtree(work / "results", ignore_errors=True)
                 ticks = cpu_ticks()
                 t0 = time.perf_counter()
-                result = evaluate("dcp", work / "rooms", out=work / "results", limit=args.tuples)
+                with harness_mode(mode):
+                    result = evaluate("dcp", work / "rooms", out=work / "results", limit=args.tuples)
                 wall = time.perf_counter() - t0
                 if mode == "overlapped":
                     steal.append(steal_share(ticks, cpu_ticks()))
                 n = len(result.tuples)
                 runs[mode].append((n / wall, result.record["seconds_per_image"],
                                    result.record["harness_seconds_per_image"], n))
-        os.environ.pop("HAZEBENCH_SEQUENTIAL")
         print()
         print(f"evaluate --model dcp on rooms/test, {args.rounds} rounds of each mode alternating "
               f"(the median round of each):")

@@ -62,7 +62,9 @@ def median_scaled(pred, gt):
     """What the harness does with a prediction known up to scale (hazebench.scoring._depth_inputs):
     the factor, the prediction multiplied by it in its own dtype (float32) into the copy the
     harness has made of it anyway, the metrics."""
-    own = _OWN.setdefault((pred.shape, pred.dtype), np.empty_like(pred))
+    own = _OWN.get((pred.shape, pred.dtype))
+    if own is None:  # once, not in every timed call
+        own = _OWN[(pred.shape, pred.dtype)] = np.empty_like(pred)
     return depth_metrics(np.multiply(pred, pred.dtype.type(median_scale_factor(pred, gt)), out=own), gt)
 
 

@@ -405,8 +405,9 @@ def gradient_bits_filter(depth: np.ndarray) -> np.ndarray:
 def gradient_bits_unfilter(residual: np.ndarray, *, in_place: bool = False) -> np.ndarray:
     """The inverse of :func:`gradient_bits_filter`: un-zigzag, then the running sums of the bits
     along the rows and down the columns, modulo 2^32. ``in_place``: undone in ``residual``'s
-    own (writable) memory, with one temporary where the expression took three (each a fresh
-    1.2 MB array for a 640 x 480 map, faulted in again every call: 1.6 ms against 0.2)."""
+    own memory where it is writable (else in a copy), with one temporary where the expression
+    took three fresh 1.2 MB arrays for a 640 x 480 map: the whole unfilter 0.6-0.7 ms against
+    2.3-2.7, timed on a rooms depth chunk as the reader inflates it, 2026-12-21."""
     r = residual.view(np.uint32)
     if not (in_place and r.flags.writeable):
         r = r.copy()
@@ -634,7 +635,8 @@ class ChunkReader:
             raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} is stored with filter {stored!r}, which "
                              f"this hazebench cannot undo (it knows {', '.join(map(repr, _UNFILTER))})")
         self.undo = _as_stored if stored is None else _UNFILTER[stored]  # the stored differences summed back
-        self.in_place = stored == DEPTH_FILTER  # undone in the unshuffled buffer, which is this reader's own
+        # undone in the read's own buffer (a read-only one, inflated bytes, is copied by the filter)
+        self.in_place = stored == DEPTH_FILTER
         self.direct = (ds.chunks == (1, *self.shape) and ds.compression == "gzip" and ds.scaleoffset is None
                        and not ds.fletcher32)
         self.dtype = ds.dtype
@@ -647,18 +649,17 @@ class ChunkReader:
         """Row ``row``, inflated and unfiltered: a writable array of its own. A damaged chunk
         raises :class:`StoreError` naming the file, the dataset and the row."""
         try:
+            arr = None
             if self.direct:
                 mask, raw = self.ds.id.read_direct_chunk((int(row),) + self.offset)
                 if mask == 0:
                     data = self._inflate(raw, self.nbytes)
-                    if self.shuffle:
-                        flat, owned = byte_unshuffle(data, self.dtype.itemsize).view(self.dtype), True
-                    else:
-                        flat, owned = np.frombuffer(data, self.dtype), False
-                    if self.in_place and owned:
-                        return self.undo(flat.reshape(self.shape), in_place=True)
-                    return self.undo(flat.reshape(self.shape))
-            return self.undo(self.ds[int(row)])
+                    flat = (byte_unshuffle(data, self.dtype.itemsize).view(self.dtype) if self.shuffle
+                            else np.frombuffer(data, self.dtype))
+                    arr = flat.reshape(self.shape)
+            if arr is None:
+                arr = self.ds[int(row)]
+            return self.undo(arr, in_place=True) if self.in_place else self.undo(arr)
         except (self._error, ValueError, OSError) as exc:  # bad stream, checksum or length
             raise StoreError(f"{self.ds.file.filename}: {self.ds.name.lstrip('/')} row {row} cannot be read, the "
                              f"file is damaged ({exc}); regenerate the dataset or restore the file") from None

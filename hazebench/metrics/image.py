@@ -214,11 +214,12 @@ def _gaussian_kernel_float32(size: int, sigma: float) -> np.ndarray:
     return (taps.astype(np.float64) / np.float64(total)).astype(np.float32).astype(np.float64)
 
 
-def _check_pair(x, y, data_range, checked: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
-    """The pair as arrays, after every check of the public functions; ``checked``: the caller
-    knows both finite and within ``[0, data_range]`` (the harness's checked prediction against
-    a dataset's truth), so their values are not looked at again (four reductions a pair, some
-    0.4 ms at 512 x 512 x 3); dtypes, shapes and ``data_range`` are checked all the same."""
+def _check_pair(x, y, data_range, check_values: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
+    """The pair as arrays, after every check of the public functions. ``check_values=False``:
+    the caller knows both finite and within ``[0, data_range]`` (the harness's checked
+    prediction against a dataset's truth), so their values are not looked at again (four
+    reductions a pair, some 0.4 ms at 512 x 512 x 3); dtypes, shapes and ``data_range`` are
+    checked all the same."""
     x = np.asarray(x)
     y = np.asarray(y)
     for arr, name in ((x, "x"), (y, "y")):
@@ -234,7 +235,7 @@ def _check_pair(x, y, data_range, checked: bool = False) -> tuple[np.ndarray, np
     data_range = _checks.real_scalar(data_range, "data_range")
     if data_range <= 0:
         raise ValueError(f"data_range must be > 0, got {data_range!r}")
-    if checked:
+    if not check_values:
         return x, y, data_range
     ranges = []
     for arr, name in ((x, "x"), (y, "y")):
@@ -629,11 +630,11 @@ def _global_ssim(x: np.ndarray, y: np.ndarray, data_range: float) -> np.ndarray:
     return _ssim_formula(mu_x, mu_y, var_x, var_y, cov, data_range, np.float64)
 
 
-def _ssim_map_view(x, y, data_range, flavour, checked: bool = False) -> np.ndarray:
+def _ssim_map_view(x, y, data_range, flavour, check_values: bool = True) -> np.ndarray:
     """The SSIM map; for the windowed flavours a view into this thread's scratch memory.
-    ``checked``: as :func:`_check_pair`."""
+    ``check_values``: as :func:`_check_pair`."""
     fl = _flavour(flavour)
-    x, y, data_range = _check_pair(x, y, data_range, checked)
+    x, y, data_range = _check_pair(x, y, data_range, check_values)
     if fl.converts:
         x, y, data_range = _converted(x, y, data_range, fl)
     if fl.window == "global":
@@ -747,7 +748,7 @@ def ssim(x, y, *, data_range, flavour: str = "wang2004", check_values: bool = Tr
     ``skimage.color.rgb2ycbcr``, ``"matlab"`` with a 3-D ``scipy.ndimage`` filter in
     replicate mode (MATLAB itself cannot be installed), ``"uint8"`` with skimage on uint8.
     """
-    return float(np.mean(_ssim_map_view(x, y, data_range, flavour, not check_values), dtype=np.float64))
+    return float(np.mean(_ssim_map_view(x, y, data_range, flavour, check_values), dtype=np.float64))
 
 
 def psnr(x, y, *, data_range, flavour: str = "wang2004", check_values: bool = True) -> float:
@@ -783,7 +784,7 @@ def psnr(x, y, *, data_range, flavour: str = "wang2004", check_values: bool = Tr
         needs of the values).
     """
     fl = _flavour(flavour)
-    x, y, data_range = _check_pair(x, y, data_range, not check_values)
+    x, y, data_range = _check_pair(x, y, data_range, check_values)
     if fl.converts:
         x, y, data_range = _converted(x, y, data_range, fl)
     if x.dtype == np.float32 and y.dtype == np.float32:
