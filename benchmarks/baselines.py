@@ -151,8 +151,11 @@ def work_per_tuple(data: Path, tuples: int) -> None:
     finally:
         cv2.setNumThreads(threads)
     model = spent[0] / n
+    ratio = (cpu - model) / model
+    # fully overlapped, this work would take half its sum: the harness adding (ratio - 1) / 2 of DCP's time
     print(f"  work per tuple (sequential, OpenCV on one thread, CPU time): harness {1e3 * (cpu - model):.1f} ms, "
-          f"DCP {1e3 * model:.1f} ms: {(cpu - model) / model:.2f}x (two cores hide at most 3x)")
+          f"DCP {1e3 * model:.1f} ms: {ratio:.2f}x (two cores hide at most 3x; fully overlapped, the harness "
+          f"would add {(ratio - 1) / 2:.2f} of DCP's time)")
 
 
 def networks(work: Path, n: int, rounds: int) -> None:
