@@ -388,10 +388,10 @@ def transmission(protocol: Protocol, d: HazeDraw, depth: np.ndarray, *, rgb: np.
             seen = haze_depth(protocol, rgb, depth)
         depth = seen
     depth = physics.check_depth(depth)
+    if _paper_transmission(protocol):
+        return physics.transmission(depth, beta=d.beta, dtype=np.float64)
     field = beta_field(protocol, d, depth.shape)
     channels = per_channel(protocol)
-    if field is None and not channels and h.depth_normalisation == "scene-max":
-        return physics.transmission(depth, beta=d.beta, dtype=np.float64)
     dd = depth.astype(np.float64)
     peak = float(dd.max())
     norm = peak if h.depth_normalisation == "scene-max" else 1.0
@@ -410,15 +410,19 @@ def transmission(protocol: Protocol, d: HazeDraw, depth: np.ndarray, *, rgb: np.
     return np.stack(planes, axis=-1) if channels else planes[0]
 
 
+def _paper_transmission(protocol: Protocol) -> bool:
+    """Whether the protocol's transmission is the paper's Eq. 3 (:func:`hazebench.physics.transmission`):
+    homogeneous haze, one beta for every channel, depth over the scene's maximum."""
+    h = protocol.haze
+    return h.heterogeneity is None and not per_channel(protocol) and h.depth_normalisation == "scene-max"
+
+
 def frame_transmission(protocol: Protocol, depth: np.ndarray, *, seen: np.ndarray | None = None):
     """``of(d, depth) -> transmission(protocol, d, depth, seen=seen)`` for the draws ``d`` of
     one frame of depth ``depth``: the same arrays to the bit, with what the draws share made
-    once. For the paper's haze (homogeneous, one beta, depth over the scene's maximum) that is
-    :func:`hazebench.physics.transmission_of` in float64, and ``of`` ignores its ``depth``; a
-    dataset's reader makes a frame's tuples one after another."""
-    h = protocol.haze
-    if needs_haze_depth(protocol) or h.heterogeneity is not None or per_channel(protocol) or (
-            h.depth_normalisation != "scene-max"):
+    once. For the paper's haze on the stored depth that is
+    :func:`hazebench.physics.transmission_of` in float64, and ``of`` ignores its ``depth``."""
+    if needs_haze_depth(protocol) or not _paper_transmission(protocol):
         return lambda d, depth: transmission(protocol, d, depth, seen=seen)
     of_beta = physics.transmission_of(depth, dtype=np.float64)
     return lambda d, depth: of_beta(d.beta)

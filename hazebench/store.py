@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -617,7 +618,10 @@ def _as_stored(arr: np.ndarray) -> np.ndarray:
     return arr.copy()  # a writable array of its own, not a view of the inflated buffer
 
 
-_UNFILTER = {IMAGE_FILTER: gradient_unfilter, DEPTH_FILTER: gradient_bits_unfilter}
+# how ChunkReader undoes each ``filter``, given a read's own array: the depth's in that array
+# (a read-only one, inflated bytes without a shuffle, is copied by the filter)
+_UNFILTER = {IMAGE_FILTER: gradient_unfilter,
+             DEPTH_FILTER: functools.partial(gradient_bits_unfilter, in_place=True)}
 
 
 class ChunkReader:
@@ -635,8 +639,6 @@ class ChunkReader:
             raise StoreError(f"{ds.file.filename}: {ds.name.lstrip('/')} is stored with filter {stored!r}, which "
                              f"this hazebench cannot undo (it knows {', '.join(map(repr, _UNFILTER))})")
         self.undo = _as_stored if stored is None else _UNFILTER[stored]  # the stored differences summed back
-        # undone in the read's own buffer (a read-only one, inflated bytes, is copied by the filter)
-        self.in_place = stored == DEPTH_FILTER
         self.direct = (ds.chunks == (1, *self.shape) and ds.compression == "gzip" and ds.scaleoffset is None
                        and not ds.fletcher32)
         self.dtype = ds.dtype
@@ -659,7 +661,7 @@ class ChunkReader:
                     arr = flat.reshape(self.shape)
             if arr is None:
                 arr = self.ds[int(row)]
-            return self.undo(arr, in_place=True) if self.in_place else self.undo(arr)
+            return self.undo(arr)
         except (self._error, ValueError, OSError) as exc:  # bad stream, checksum or length
             raise StoreError(f"{self.ds.file.filename}: {self.ds.name.lstrip('/')} row {row} cannot be read, the "
                              f"file is damaged ({exc}); regenerate the dataset or restore the file") from None
