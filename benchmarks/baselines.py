@@ -30,18 +30,27 @@
    of a 512 x 512 colour image alone (five 11 x 11 Gaussian filterings, OpenCV) costs about
    as much as DCP. These steps run warm on one tuple; in a run each tuple's arrays are new,
    and the process's CPU time per tuple is larger than their sum.
+5. What the GIL costs the two threads (``--gil-rounds``, 0 to skip): the SSIM of a 512 x 512
+   colour image called over and over, alone, beside DCP running in a thread of the same
+   process, and beside DCP running in a process of its own, in turn in every round; the SSIM's
+   wall and CPU time per call and DCP's time per call. Each thread gives up the GIL for every
+   OpenCV or NumPy call and must win it back after; a thread that waits for it does not run,
+   so its wall time exceeds its CPU time, and the other thread's calls wait the same way.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from _timing import cpu_ticks, median_ms, steal_share
 
 from hazebench import physics
@@ -158,6 +167,102 @@ def work_per_tuple(data: Path, tuples: int) -> None:
           f"would add {(ratio - 1) / 2:.2f} of DCP's time)")
 
 
+def _dcp_input():
+    """The 512 x 512 hazy input DCP gets in the harness (a rendered room, hazed, resized as the
+    rooms protocol resizes it), after five DCP calls on the 640 x 480 float64 frame: the warm
+    state of this script's process, in whichever process calls it."""
+    from hazebench.scoring import unit_at
+
+    rgb, depth = render_room(99, 0)
+    hazy, _ = physics.synthesize_haze(rgb / 255.0, depth, airlight=0.85, beta=1.0)
+    for _ in range(5):
+        dark_channel_prior(hazy)
+    return unit_at(hazy.astype(np.float32), (512, 512), "bilinear")
+
+
+def _dcp_loop(running, stop, out) -> None:
+    """DCP on :func:`_dcp_input` over and over while ``running`` is set, until ``stop``; its
+    milliseconds per call of each running spell go to ``out`` (a queue)."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    hazy = _dcp_input()
+    while not stop.is_set():
+        if not running.wait(0.05):
+            continue
+        n, t0 = 0, time.perf_counter()
+        while running.is_set():
+            dark_channel_prior(hazy)
+            n += 1
+        out.put(1e3 * (time.perf_counter() - t0) / max(n, 1))
+
+
+def gil(rounds: int, seconds: float = 1.5) -> None:
+    """The SSIM of a 512 x 512 colour image over and over for ``seconds``: alone, beside DCP
+    running in a thread of this process, and beside DCP running in a process of its own, the
+    three in turn in every round; its wall and CPU time per call (the wall time above the CPU
+    time is time the thread did not run: waiting for the GIL, or the host's steal) and DCP's
+    time per call. The harness's scorer thread and the model's thread are such a pair."""
+    import multiprocessing
+    import queue
+    import threading
+
+    import cv2
+
+    from hazebench.metrics import ssim
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # as the overlapped harness runs
+    hazy = _dcp_input()
+    x = dark_channel_prior(hazy).dehazed
+    y = np.ascontiguousarray(hazy[::-1])  # any other image of the same size: the arithmetic is the same
+
+    def ssim_spell() -> tuple[float, float]:
+        n, t0, c0 = 0, time.perf_counter(), time.thread_time()
+        while time.perf_counter() - t0 < seconds:
+            ssim(x, y, data_range=1.0)
+            n += 1
+        return 1e3 * (time.perf_counter() - t0) / n, 1e3 * (time.thread_time() - c0) / n
+
+    ctx = multiprocessing.get_context("spawn")
+    p_running, p_stop, p_out = ctx.Event(), ctx.Event(), ctx.Queue()
+    other = ctx.Process(target=_dcp_loop, args=(p_running, p_stop, p_out), daemon=True)
+    other.start()
+    t_running, t_stop, t_out = threading.Event(), threading.Event(), queue.Queue()
+    beside = threading.Thread(target=_dcp_loop, args=(t_running, t_stop, t_out), daemon=True)
+    beside.start()
+    time.sleep(3.0)  # the process's imports and warm-up
+    ticks = cpu_ticks()
+    rows: dict[str, list[tuple[float, float, float]]] = {"alone": [], "thread": [], "process": []}
+    try:
+        for _ in range(rounds):
+            wall, cpu = ssim_spell()
+            rows["alone"].append((wall, cpu, math.nan))
+            for name, running, out in (("thread", t_running, t_out), ("process", p_running, p_out)):
+                running.set()
+                time.sleep(0.2)  # DCP under way
+                wall, cpu = ssim_spell()
+                running.clear()
+                rows[name].append((wall, cpu, out.get(timeout=60)))
+    finally:
+        t_stop.set()
+        p_stop.set()
+        beside.join(timeout=10)
+        other.join(timeout=10)
+        cv2.setNumThreads(threads)
+    print()
+    print(f"what the GIL costs: SSIM of a 512 x 512 colour image for {seconds:g} s at a time, {rounds} rounds "
+          "of the three in turn (medians; wall above CPU time is time the thread waited):")
+    labels = {"alone": "alone", "thread": "beside DCP in a thread", "process": "beside DCP in another process"}
+    for name, rs in rows.items():
+        wall, cpu, dcp = (statistics.median(v) for v in zip(*rs))
+        also = "" if name == "alone" else f"; DCP {dcp:5.1f} ms a call"
+        print(f"  {labels[name]:<31} SSIM {wall:5.1f} ms a call, CPU {cpu:5.1f} ms{also}")
+    stolen = steal_share(ticks, cpu_ticks())
+    if stolen is not None:
+        print(f"  the host's CPU steal meanwhile: {100 * stolen:.0f} %")
+
+
 def networks(work: Path, n: int, rounds: int) -> None:
     """AOD-Net and the joint network, shipped weights, batches of 4: one untimed evaluation
     first (torch's import, the first model load), then overlapped and sequential in alternating
@@ -192,6 +297,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3, help="evaluations of each mode, alternating")
     parser.add_argument("--networks", type=int, default=0, metavar="N",
                         help="also evaluate aodnet and joint on N tuples, batched, in both modes (0: not)")
+    parser.add_argument("--gil-rounds", type=int, default=5, metavar="N",
+                        help="rounds of the SSIM alone, beside DCP in a thread and in a process (0: not)")
     args = parser.parse_args()
 
     rgb, depth = render_room(99, 0)
@@ -251,6 +358,8 @@ def main() -> None:
         if args.networks:
             networks(work, args.networks, args.rounds)
         steps(work / "rooms", args.repeat)
+        if args.gil_rounds:
+            gil(args.gil_rounds)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
