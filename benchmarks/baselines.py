@@ -167,26 +167,37 @@ def work_per_tuple(data: Path, tuples: int) -> None:
           f"would add {(ratio - 1) / 2:.2f} of DCP's time)")
 
 
+def _frame():
+    """The 640 x 480 frame every part of this script times on: a rendered room, clear and hazed
+    (float64 in [0, 1])."""
+    rgb, depth = render_room(99, 0)
+    clear = rgb / 255.0
+    hazy, _ = physics.synthesize_haze(clear, depth, airlight=0.85, beta=1.0)
+    return clear, hazy
+
+
 def _dcp_input():
-    """The 512 x 512 hazy input DCP gets in the harness (a rendered room, hazed, resized as the
-    rooms protocol resizes it), after five DCP calls on the 640 x 480 float64 frame: the warm
-    state of this script's process, in whichever process calls it."""
+    """The frame's clear and hazy images at 512 x 512 (float32, resized as the rooms protocol
+    resizes them: DCP's input in the harness, and its truth), after five DCP calls on the
+    640 x 480 float64 hazy frame: the warm state of this script's process, in whichever
+    process calls it."""
     from hazebench.scoring import unit_at
 
-    rgb, depth = render_room(99, 0)
-    hazy, _ = physics.synthesize_haze(rgb / 255.0, depth, airlight=0.85, beta=1.0)
+    clear, hazy = _frame()
     for _ in range(5):
         dark_channel_prior(hazy)
-    return unit_at(hazy.astype(np.float32), (512, 512), "bilinear")
+    return tuple(unit_at(a.astype(np.float32), (512, 512), "bilinear") for a in (clear, hazy))
 
 
-def _dcp_loop(running, stop, out) -> None:
-    """DCP on :func:`_dcp_input` over and over while ``running`` is set, until ``stop``; its
-    milliseconds per call of each running spell go to ``out`` (a queue)."""
+def _dcp_loop(running, stop, out, hazy=None) -> None:
+    """DCP on ``hazy`` [default: :func:`_dcp_input`'s, made here] over and over while
+    ``running`` is set, until ``stop``; its milliseconds per call of each running spell go to
+    ``out`` (a queue)."""
     import cv2
 
     cv2.setNumThreads(1)
-    hazy = _dcp_input()
+    if hazy is None:
+        hazy = _dcp_input()[1]
     while not stop.is_set():
         if not running.wait(0.05):
             continue
@@ -213,14 +224,13 @@ def gil(rounds: int, seconds: float = 1.5) -> None:
 
     threads = cv2.getNumThreads()
     cv2.setNumThreads(1)  # as the overlapped harness runs
-    hazy = _dcp_input()
-    x = dark_channel_prior(hazy).dehazed
-    y = np.ascontiguousarray(hazy[::-1])  # any other image of the same size: the arithmetic is the same
+    clear, hazy = _dcp_input()
+    dehazed = dark_channel_prior(hazy).dehazed  # the harness's pair: DCP's dehazed image and the clear one
 
     def ssim_spell() -> tuple[float, float]:
         n, t0, c0 = 0, time.perf_counter(), time.thread_time()
         while time.perf_counter() - t0 < seconds:
-            ssim(x, y, data_range=1.0)
+            ssim(dehazed, clear, data_range=1.0)
             n += 1
         return 1e3 * (time.perf_counter() - t0) / n, 1e3 * (time.thread_time() - c0) / n
 
@@ -229,7 +239,7 @@ def gil(rounds: int, seconds: float = 1.5) -> None:
     other = ctx.Process(target=_dcp_loop, args=(p_running, p_stop, p_out), daemon=True)
     other.start()
     t_running, t_stop, t_out = threading.Event(), threading.Event(), queue.Queue()
-    beside = threading.Thread(target=_dcp_loop, args=(t_running, t_stop, t_out), daemon=True)
+    beside = threading.Thread(target=_dcp_loop, args=(t_running, t_stop, t_out, hazy), daemon=True)
     beside.start()
     time.sleep(3.0)  # the process's imports and warm-up
     ticks = cpu_ticks()
@@ -301,8 +311,7 @@ def main() -> None:
                         help="rounds of the SSIM alone, beside DCP in a thread and in a process (0: not)")
     args = parser.parse_args()
 
-    rgb, depth = render_room(99, 0)
-    hazy, _ = physics.synthesize_haze(rgb / 255.0, depth, airlight=0.85, beta=1.0)
+    _, hazy = _frame()
     ours = median_ms(lambda: dark_channel_prior(hazy), args.repeat)
     print(f"{'DCP on one 640 x 480 frame':<40} {'ms':>8}")
     print(f"{'hazebench dark_channel_prior':<40} {ours:8.2f}")
