@@ -41,7 +41,8 @@ class DatasetError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class Sample:
-    """One hazy tuple. Images H x W x 3 float32 in [0, 1]; maps H x W float32."""
+    """One hazy tuple. Images H x W x 3 float32 in [0, 1]; maps H x W float32. Each array is
+    the sample's own, but for a view with ``shared_frames`` (:meth:`HazyDataset.split`)."""
 
     tuple_id: str
     split: str
@@ -135,12 +136,19 @@ class HazyDataset:
     def __getitem__(self, split: str) -> SplitView:
         return self.split(split)
 
-    def split(self, name: str, *, size: tuple[int, int] | str | None = None) -> SplitView:
+    def split(self, name: str, *, size: tuple[int, int] | str | None = None,
+              shared_frames: bool = False) -> SplitView:
         """The tuples of split ``name``.
 
         ``size``: ``None`` for the stored (native) size, ``(height, width)``, or ``"input"``
         for the protocol's model input size; images are resized with the protocol's
         ``image_resize`` method and maps with ``map_resize``.
+
+        ``shared_frames``: the draws of a frame read one after another hand out one clear
+        image and one depth map between them, read-only, made once for the frame (the harness
+        reads so: lee2020 has four draws a frame, and converting and copying the frame's arrays
+        for each draw cost 1-2 ms a tuple). By default every sample's arrays are its own and
+        writable.
         """
         if name not in self.record.splits:
             raise DatasetError(f"{self.path} has no split {name!r}; it has {', '.join(self.splits)}")
@@ -151,7 +159,7 @@ class HazyDataset:
         ):
             raise DatasetError(f'size must be None, "input" or (height, width), got {size!r}')
         rows = self.manifest[self.manifest["split"] == name].reset_index(drop=True)
-        return SplitView(self, name, rows, size)
+        return SplitView(self, name, rows, size, shared_frames=shared_frames)
 
     def verify(self, on_progress=None, *, files: bool = True) -> int:
         """The full check (``hazebench verify``): every data file against its checksum in
@@ -289,11 +297,20 @@ def _own(arr: np.ndarray, handed_out: np.ndarray) -> np.ndarray:
     return arr.copy() if np.shares_memory(arr, handed_out) else arr
 
 
+def _read_only(arr: np.ndarray) -> np.ndarray:
+    """``arr`` made read-only (a view where it is the caller's own array that stays writable)."""
+    view = arr.view()
+    view.flags.writeable = False
+    return view
+
+
 class SplitView(Sequence):
     """Indexable tuples of one split; ``view[i]`` is a :class:`Sample`."""
 
-    def __init__(self, ds: HazyDataset, name: str, rows, size: tuple[int, int] | None):
+    def __init__(self, ds: HazyDataset, name: str, rows, size: tuple[int, int] | None, *,
+                 shared_frames: bool = False):
         self.ds, self.name, self.rows, self.size = ds, name, rows, size
+        self.shared_frames = shared_frames  # HazyDataset.split's
         self.check_pixels = ds.check_pixels
         self._files: dict[str, h5py.File] = {}
         self._readers: dict[tuple[str, str], store.ChunkReader] = {}  # per shard file and dataset
@@ -422,7 +439,9 @@ class SplitView(Sequence):
                 clear, depth = self._hdf5_frame(r)
                 self._check_index(r)
                 # clear is converted (copied) by the caller; depth is handed out, so copy it
-                return self._chunk(r.file, "hazy", r.row), clear, depth.copy(), None
+                # (shared frames: made read-only by the caller instead)
+                return (self._chunk(r.file, "hazy", r.row), clear, depth if self.shared_frames else depth.copy(),
+                        None)
             except store.StoreError as exc:
                 raise DatasetError(str(exc)) from None
         root = self.ds.path
@@ -462,14 +481,24 @@ class SplitView(Sequence):
             of = self._of_frame(r, "transmission", lambda: haze.frame_transmission(protocol, depth, seen=seen))
             t = of(haze.draw_haze(protocol, int(r.frame), int(r.draw)), depth).astype(np.float32)
         hazy = store.unit_from_uint8(hazy8)
-        clear = store.unit_from_uint8(clear8)
         if self.size is not None:
             hazy = resize_unit(hazy, self.size, self._image_interp)
-            clear = resize_unit(clear, self.size, self._image_interp)
-            depth = resize_depth(depth, self.size, self._map_interp)
             t = resize_unit(t, self.size, self._map_interp)
+        if self.shared_frames:  # made once for the frame's draws, read-only
+            clear, depth = self._of_frame(r, "frame",
+                                          lambda: tuple(map(_read_only, self._as_handed_out(clear8, depth))))
+        else:
+            clear, depth = self._as_handed_out(clear8, depth)
         air = np.array([r.airlight_r, r.airlight_g, r.airlight_b], np.float32)
         return Sample(r.tuple_id, self.name, int(r.frame), int(r.draw), air, float(r.beta), hazy, clear, depth, t)
+
+    def _as_handed_out(self, clear8: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A frame's clear image (float32 in [0, 1]) and depth, at this view's size."""
+        clear = store.unit_from_uint8(clear8)
+        if self.size is not None:
+            clear = resize_unit(clear, self.size, self._image_interp)
+            depth = resize_depth(depth, self.size, self._map_interp)
+        return clear, depth
 
     def torch(self):
         """This split as a ``torch.utils.data.Dataset`` of dicts of CHW tensors (needs torch)."""

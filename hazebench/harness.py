@@ -293,7 +293,7 @@ def evaluate(
     model_spec = canonical_spec(model_spec)
     name = str(model.name)
     scoring = ds.protocol.scoring
-    native = ds.split(split)
+    native = ds.split(split, shared_frames=True)  # read-only frame arrays, made once for a frame's draws
     n = len(native) if limit is None else min(limit, len(native))
     if n == 0:
         raise ModelError(f"split {split!r} of {ds.path} has no tuples")

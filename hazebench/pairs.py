@@ -238,7 +238,9 @@ class PairSet:
                 "clear_file": str(p.clear.relative_to(self.path)), "height": hazy.shape[0], "width": hazy.shape[1]}))
         return pd.DataFrame(rows, columns=None if rows else ["tuple_id", "split", "frame", "draw", "hazy_sha256"])
 
-    def split(self, name: str = "test", *, size=None):
+    def split(self, name: str = "test", *, size=None, shared_frames: bool = False):
+        """The pairs, as :meth:`hazebench.dataset.HazyDataset.split` (``shared_frames``: no
+        effect, each pair's images are its own)."""
         if name != "test":
             raise PairsError(f"{self.path}: a folder of pairs has one split, 'test'; got {name!r}")
         if size is not None:

@@ -146,6 +146,46 @@ def test_reader_gives_exact_transmission_and_unit_images(lee2020_dataset):
     assert ds.split("test", size=(240, 320))[1].transmission.shape == (240, 320)
 
 
+def _shared_against_own(path, size) -> None:
+    """Every tuple of a view with ``shared_frames`` against the same tuple of a plain view:
+    the same arrays to the bit; the frame's clear image and depth one read-only pair for all
+    its draws, the draw's own arrays writable and its own."""
+    ds = open_dataset(path)
+    own, shared = ds.split("test", size=size), ds.split("test", size=size, shared_frames=True)
+    samples = [shared[i] for i in range(len(shared))]
+    for i, s in enumerate(samples):
+        o = own[i]
+        for name in ("hazy", "clear", "depth", "transmission"):
+            a, b = getattr(s, name), getattr(o, name)
+            assert a.dtype == b.dtype and a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
+        assert not (s.clear.flags.writeable or s.depth.flags.writeable)
+        assert s.hazy.flags.writeable and s.transmission.flags.writeable
+        assert o.clear.flags.writeable and o.depth.flags.writeable
+    frames = [s.frame for s in samples]
+    assert len(set(frames)) < len(frames)  # the test needs frames with several draws
+    for a, b in zip(samples, samples[1:]):
+        same = a.frame == b.frame
+        assert np.shares_memory(a.clear, b.clear) == same and np.shares_memory(a.depth, b.depth) == same
+        assert not np.shares_memory(a.hazy, b.hazy) and not np.shares_memory(a.transmission, b.transmission)
+    assert not np.shares_memory(own[0].clear, own[1].clear) and not np.shares_memory(own[0].depth, own[1].depth)
+    with pytest.raises(ValueError, match="read-only"):
+        samples[0].clear[0, 0, 0] = 0.5
+    with pytest.raises(ValueError, match="read-only"):
+        samples[0].depth[0, 0] = 1.0
+    np.testing.assert_array_equal(shared[0].clear, own[0].clear)  # nothing changed, read again
+
+
+@pytest.mark.parametrize("size", [None, (240, 320)])
+def test_shared_frames_hand_out_one_read_only_clear_image_and_depth_per_frame(lee2020_dataset, size):
+    _shared_against_own(lee2020_dataset, size)
+
+
+def test_shared_frames_in_the_png_format(tmp_path):
+    png, _ = rooms_run(tmp_path, "png", fmt="png")
+    _shared_against_own(png.out, None)
+
+
 def test_draws_fall_in_the_protocol_ranges(tmp_path):
     summary, proto = rooms_run(tmp_path)
     m = pd.read_parquet(summary.out / "manifest.parquet")
