@@ -12,17 +12,24 @@ from torch.utils.data import Dataset
 TENSOR_KEYS = ("hazy", "clear", "transmission", "depth", "airlight", "beta")
 
 
+def _tensor(a) -> torch.Tensor:
+    """``torch.from_numpy(a)``, of a copy where ``a`` is read-only (a shared frame's array,
+    :meth:`hazebench.dataset.HazyDataset.split`): a tensor must not write into it."""
+    return torch.from_numpy(a if a.flags.writeable else a.copy())
+
+
 def sample_tensors(s) -> dict[str, torch.Tensor]:
     """``hazy``, ``clear`` (3 x H x W), ``transmission`` (1 or 3 x H x W), ``depth`` (1 x H x W), ``airlight``
-    (3,) and ``beta`` (scalar) of one dataset sample, as float32 tensors."""
+    (3,) and ``beta`` (scalar) of one dataset sample, as float32 tensors, none sharing memory
+    with a read-only array of the sample."""
     return {
-        "hazy": torch.from_numpy(s.hazy).permute(2, 0, 1).contiguous(),
-        "clear": torch.from_numpy(s.clear).permute(2, 0, 1).contiguous(),
+        "hazy": _tensor(s.hazy).permute(2, 0, 1).contiguous(),
+        "clear": _tensor(s.clear).permute(2, 0, 1).contiguous(),
         # one plane, or one per channel where the protocol's beta is per channel
-        "transmission": (torch.from_numpy(s.transmission)[None] if s.transmission.ndim == 2
-                         else torch.from_numpy(s.transmission).permute(2, 0, 1).contiguous()),
-        "depth": torch.from_numpy(s.depth)[None],
-        "airlight": torch.from_numpy(s.airlight),
+        "transmission": (_tensor(s.transmission)[None] if s.transmission.ndim == 2
+                         else _tensor(s.transmission).permute(2, 0, 1).contiguous()),
+        "depth": _tensor(s.depth)[None],
+        "airlight": _tensor(s.airlight),
         "beta": torch.tensor(s.beta, dtype=torch.float32),
     }
 

@@ -42,7 +42,8 @@ class DatasetError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class Sample:
     """One hazy tuple. Images H x W x 3 float32 in [0, 1]; maps H x W float32. Each array is
-    the sample's own, but for a view with ``shared_frames`` (:meth:`HazyDataset.split`)."""
+    the sample's own and writable, but ``clear`` and ``depth`` from a view with
+    ``shared_frames`` (:meth:`HazyDataset.split`): read-only, and shared by the frame's draws."""
 
     tuple_id: str
     split: str
@@ -148,7 +149,7 @@ class HazyDataset:
         image and one depth map between them, read-only, made once for the frame (the harness
         reads so: lee2020 has four draws a frame, and converting and copying the frame's arrays
         for each draw cost 1-2 ms a tuple). By default every sample's arrays are its own and
-        writable.
+        writable. ``torch()`` of such a view copies them into its tensors.
         """
         if name not in self.record.splits:
             raise DatasetError(f"{self.path} has no split {name!r}; it has {', '.join(self.splits)}")

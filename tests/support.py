@@ -254,3 +254,41 @@ def site_inputs(tmp_path: Path) -> dict[str, Any]:
         update_leaderboard(board, leaderboard_row(res.record))
         runs.append(out)
     return {"data": data, "board": board, "results": runs}
+
+
+def check_shared_frames(path, size=None) -> None:
+    """Every tuple of a view with ``shared_frames`` against the same tuple of a plain view:
+    the same arrays to the bit; the frame's clear image and depth one read-only pair for all
+    its draws, the draw's own arrays writable and its own; read out of order too."""
+    from hazebench import open_dataset
+
+    ds = open_dataset(path)
+    own, shared = ds.split("test", size=size), ds.split("test", size=size, shared_frames=True)
+    samples = [shared[i] for i in range(len(shared))]
+    for i, s in enumerate(samples):
+        o = own[i]
+        for name in ("hazy", "clear", "depth", "transmission"):
+            a, b = getattr(s, name), getattr(o, name)
+            assert a.dtype == b.dtype and a.shape == b.shape
+            np.testing.assert_array_equal(a, b)
+        assert not (s.clear.flags.writeable or s.depth.flags.writeable)
+        assert s.hazy.flags.writeable and s.transmission.flags.writeable
+        assert o.clear.flags.writeable and o.depth.flags.writeable
+    frames = [s.frame for s in samples]
+    assert len(set(frames)) < len(frames)  # the test needs frames with several draws
+    for a, b in zip(samples, samples[1:]):
+        same = a.frame == b.frame
+        assert np.shares_memory(a.clear, b.clear) == same and np.shares_memory(a.depth, b.depth) == same
+        assert not np.shares_memory(a.hazy, b.hazy) and not np.shares_memory(a.transmission, b.transmission)
+    assert not np.shares_memory(own[0].clear, own[1].clear) and not np.shares_memory(own[0].depth, own[1].depth)
+    with pytest.raises(ValueError, match="read-only"):
+        samples[0].clear[0, 0, 0] = 0.5
+    with pytest.raises(ValueError, match="read-only"):
+        samples[0].depth[0, 0] = 1.0
+    np.testing.assert_array_equal(shared[0].clear, own[0].clear)  # nothing changed, read again
+    last = len(shared) - 1  # backwards, with the frame read in between: each its own frame's
+    for i in (last, 0, last, 1):
+        shared.frame(0)
+        s, o = shared[i], own[i]
+        np.testing.assert_array_equal(s.clear, o.clear)
+        np.testing.assert_array_equal(s.depth, o.depth)

@@ -24,7 +24,14 @@ from hazebench.generate import BadFrameError, GenerateError, generate
 from hazebench.haze import draw_parameters
 from hazebench.protocol import load_protocol
 from hazebench.sources import FolderSource, NYUSource, RoomsSource
-from tests.support import generate_rooms, nyu_real_frames, require_shared, small_rooms_protocol, write_nyu_mat
+from tests.support import (
+    check_shared_frames,
+    generate_rooms,
+    nyu_real_frames,
+    require_shared,
+    small_rooms_protocol,
+    write_nyu_mat,
+)
 
 
 def rooms_run(tmp_path, out_name="out", **kw):
@@ -146,44 +153,14 @@ def test_reader_gives_exact_transmission_and_unit_images(lee2020_dataset):
     assert ds.split("test", size=(240, 320))[1].transmission.shape == (240, 320)
 
 
-def _shared_against_own(path, size) -> None:
-    """Every tuple of a view with ``shared_frames`` against the same tuple of a plain view:
-    the same arrays to the bit; the frame's clear image and depth one read-only pair for all
-    its draws, the draw's own arrays writable and its own."""
-    ds = open_dataset(path)
-    own, shared = ds.split("test", size=size), ds.split("test", size=size, shared_frames=True)
-    samples = [shared[i] for i in range(len(shared))]
-    for i, s in enumerate(samples):
-        o = own[i]
-        for name in ("hazy", "clear", "depth", "transmission"):
-            a, b = getattr(s, name), getattr(o, name)
-            assert a.dtype == b.dtype and a.shape == b.shape
-            np.testing.assert_array_equal(a, b)
-        assert not (s.clear.flags.writeable or s.depth.flags.writeable)
-        assert s.hazy.flags.writeable and s.transmission.flags.writeable
-        assert o.clear.flags.writeable and o.depth.flags.writeable
-    frames = [s.frame for s in samples]
-    assert len(set(frames)) < len(frames)  # the test needs frames with several draws
-    for a, b in zip(samples, samples[1:]):
-        same = a.frame == b.frame
-        assert np.shares_memory(a.clear, b.clear) == same and np.shares_memory(a.depth, b.depth) == same
-        assert not np.shares_memory(a.hazy, b.hazy) and not np.shares_memory(a.transmission, b.transmission)
-    assert not np.shares_memory(own[0].clear, own[1].clear) and not np.shares_memory(own[0].depth, own[1].depth)
-    with pytest.raises(ValueError, match="read-only"):
-        samples[0].clear[0, 0, 0] = 0.5
-    with pytest.raises(ValueError, match="read-only"):
-        samples[0].depth[0, 0] = 1.0
-    np.testing.assert_array_equal(shared[0].clear, own[0].clear)  # nothing changed, read again
-
-
 @pytest.mark.parametrize("size", [None, (240, 320)])
 def test_shared_frames_hand_out_one_read_only_clear_image_and_depth_per_frame(lee2020_dataset, size):
-    _shared_against_own(lee2020_dataset, size)
+    check_shared_frames(lee2020_dataset, size)
 
 
 def test_shared_frames_in_the_png_format(tmp_path):
     png, _ = rooms_run(tmp_path, "png", fmt="png")
-    _shared_against_own(png.out, None)
+    check_shared_frames(png.out, None)
 
 
 def test_draws_fall_in_the_protocol_ranges(tmp_path):
@@ -393,6 +370,17 @@ def test_torch_adapter(tmp_path):
     item = open_dataset(summary.out).split("test").torch()[0]
     assert item["hazy"].shape == (3, 96, 128) and item["depth"].shape == (1, 96, 128)
     assert item["hazy"].dtype == torch.float32 and item["tuple_id"] == "00006_0"
+    import warnings
+
+    with warnings.catch_warnings():  # torch warns of a tensor made from a read-only array
+        warnings.simplefilter("error")
+        shared = open_dataset(summary.out).split("test", shared_frames=True).torch()
+        for i in (0, 1):  # the frame's two draws
+            a, b = shared[i], open_dataset(summary.out).split("test").torch()[i]
+            for k in ("hazy", "clear", "transmission", "depth", "airlight"):
+                assert torch.equal(a[k], b[k]), k
+            a["depth"][0, 0, 0] = -1.0  # the tensor is its own: the frame's shared depth is untouched
+            assert shared.view[i].depth[0, 0] > 0
 
 
 # -- errors before anything is written --------------------------------------------------------

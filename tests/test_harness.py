@@ -479,6 +479,26 @@ def test_overlapped_scoring_writes_the_sequential_runs_bytes(data, tmp_path, mon
     assert (one.record["timing"], two.record["timing"]) == (TIMING[False], TIMING[True])
 
 
+def test_shared_frames_score_as_a_plain_views_samples(data, tmp_path, monkeypatch):
+    """The harness reads its split with ``shared_frames`` (a frame's clear image and depth made
+    once, read-only): the same tuples.parquet, byte for byte, as from samples of their own."""
+    from hazebench.dataset import HazyDataset
+
+    shared = evaluate("dcp", data, out=tmp_path / "shared")
+    split = HazyDataset.split
+    asked = []
+
+    def own_arrays(self, name, **kw):
+        asked.append(kw.get("shared_frames"))
+        return split(self, name, **{**kw, "shared_frames": False})
+
+    monkeypatch.setattr(HazyDataset, "split", own_arrays)
+    own = evaluate("dcp", data, out=tmp_path / "own")
+    assert asked == [True]  # the harness asks for shared frames
+    assert (tmp_path / "shared" / "tuples.parquet").read_bytes() == (tmp_path / "own" / "tuples.parquet").read_bytes()
+    assert shared.tuples["ssim_dehazed"].notna().all() and own.tuples["depth_rmse"].notna().all()
+
+
 def test_the_main_thread_scores_what_a_slow_scorer_has_not_started(data, tmp_path, monkeypatch):
     """Where the main thread would wait for the scorer it scores a waiting tuple itself
     (``harness._Pending``): with a scorer slowed on purpose both threads score, the rows are

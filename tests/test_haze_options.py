@@ -16,7 +16,7 @@ from hazebench import haze, open_dataset
 from hazebench.dataset import DatasetError
 from hazebench.protocol import Protocol, ProtocolError, builtin_protocols, load_protocol, recorded_protocol
 from hazebench.sources import RoomsSource
-from tests.support import generate_rooms, small_rooms_protocol
+from tests.support import check_shared_frames, generate_rooms, small_rooms_protocol
 
 PAPER_HAZE = """[haze]
 draws_per_frame = 2
@@ -426,6 +426,19 @@ def test_frames_of_another_protocol(tmp_path):
     path.write_text(re.sub(r"count = 4\nframes = .*", 'frames = { protocol = "rooms", split = "test" }', text)
                     .replace("stop = 6 }", "stop = 3 }").replace("count = 6", "count = 3"))
     assert load_protocol(path).splits["test"] == load_protocol("rooms").splits["test"]
+
+
+@pytest.mark.parametrize("option", ["beta-ratio", "sky-and-fill"])
+def test_shared_frames_under_haze_options(tmp_path, option):
+    """A view with ``shared_frames`` gives a plain view's arrays where the transmission has a
+    plane per channel, and where the haze sees another depth than the stored one (sky rule and
+    fill: the memo of that depth and the shared depth side by side)."""
+    table = OPTIONS["beta-ratio"] if option == "beta-ratio" else PAPER_HAZE + 'sky_depth = "max"\nfill = "guided"\n'
+    p = variant(tmp_path, table, train=1, test=2)
+    per_channel = option == "beta-ratio"
+    assert (haze.per_channel(p), haze.needs_haze_depth(p)) == (per_channel, not per_channel)
+    generate_rooms(p, tmp_path / "d", frames_per_shard=2)
+    check_shared_frames(tmp_path / "d")
 
 
 def test_models_score_and_train_on_a_per_channel_transmission(tmp_path):
