@@ -546,7 +546,7 @@ def _validation_scores(task, model, ds, split: str, idx: list[int], device) -> d
     from hazebench.contract import check_prediction
     from hazebench.scoring import score_tuple, unit_at
 
-    native = ds.split(split)
+    native = ds.split(split, shared_frames=True)  # read-only frame arrays, made once for its draws
     scoring = ds.protocol.scoring
     sums: dict[str, list[float]] = {m: [] for m in VAL_METRICS}
     for i in idx:
