@@ -65,9 +65,9 @@ def open_dataset(path: str | os.PathLike, *, check_pixels: bool = True) -> HazyD
     path : path-like
         The folder.
     check_pixels : bool
-        Check every hazy image read, and every frame's clear image and depth (HDF5; the clear
-        image in PNG folders, whose depth is quantised), against the manifest's checksums
-        (about 1 ms each).
+        Check every hazy image read (and a PNG folder's transmission), and every frame's clear
+        image and depth as stored (in a PNG folder the millimetre map), once for the frame's
+        draws read one after another, against the manifest's checksums (about 1 ms each).
 
     Raises
     ------
@@ -397,21 +397,11 @@ class SplitView(Sequence):
         (:func:`hazebench.online.dataset_frames`). HDF5 keeps the source's depth bit for bit;
         PNG keeps it in whole millimetres."""
         r = self._row(i)
-        if self.ds.format == "hdf5":
-            try:
-                clear, depth = self._hdf5_frame(r)
-            except store.StoreError as exc:
-                raise DatasetError(str(exc)) from None
-            return Frame(int(r.frame), str(r.frame_name), clear.copy(), depth.copy())
-        root = self.ds.path
         try:
-            clear = store.read_png(root / r.clear_file, colour=True)
-            depth_mm = store.read_png(root / r.depth_file, colour=False)
+            clear, depth = self._stored_frame(r)
         except store.StoreError as exc:
             raise DatasetError(str(exc)) from None
-        self._check(f"clear image of frame {r.frame}", clear, r.clear_sha256)
-        self._check(f"depth of frame {r.frame}", depth_mm, r.stored_depth_sha256)
-        return Frame(int(r.frame), str(r.frame_name), clear, store.depth_from_png(depth_mm))
+        return Frame(int(r.frame), str(r.frame_name), clear.copy(), depth.copy())
 
     def _of_frame(self, r, what: str, make):
         """What ``make()`` derives from row ``r``'s frame (its clear image and depth), made once
@@ -424,39 +414,40 @@ class SplitView(Sequence):
             made[what] = make()
         return made[what]
 
-    def _hdf5_frame(self, r) -> tuple[np.ndarray, np.ndarray]:
+    def _stored_frame(self, r) -> tuple[np.ndarray, np.ndarray]:
+        """Row ``r``'s frame as stored, its clear image (uint8) and depth (float32 metres),
+        checked against the manifest; read once for the frame's draws, which follow one another
+        (kept here: callers copy what they hand out). Raises :class:`store.StoreError`."""
         key = (r.clear_file, int(r.frame_row))
-        if self._frame_cache[0] != key:  # the draws of a frame are consecutive: read it once
-            clear = self._chunk(r.clear_file, "clear", r.frame_row)
-            depth = self._chunk(r.depth_file, "depth", r.frame_row)
+        if self._frame_cache[0] != key:
+            if self.ds.format == "hdf5":
+                clear = self._chunk(r.clear_file, "clear", r.frame_row)
+                stored = depth = self._chunk(r.depth_file, "depth", r.frame_row)
+            else:  # PNG keeps the depth in whole millimetres, its checksum of those
+                clear = store.read_png(self.ds.path / r.clear_file, colour=True)
+                stored = store.read_png(self.ds.path / r.depth_file, colour=False)
+                depth = store.depth_from_png(stored)
             self._check(f"clear image of frame {r.frame}", clear, r.clear_sha256)
-            self._check(f"depth of frame {r.frame}", depth, r.stored_depth_sha256)
+            self._check(f"depth of frame {r.frame}", stored, r.stored_depth_sha256)
             self._frame_cache = (key, (clear, depth))
         return self._frame_cache[1]
 
     def _read(self, r) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        if self.ds.format == "hdf5":
-            try:
-                clear, depth = self._hdf5_frame(r)
-                self._check_index(r)
-                # clear is converted (copied) by the caller; depth is handed out, so copy it
-                # (shared frames: made read-only by the caller instead)
-                return (self._chunk(r.file, "hazy", r.row), clear, depth if self.shared_frames else depth.copy(),
-                        None)
-            except store.StoreError as exc:
-                raise DatasetError(str(exc)) from None
-        root = self.ds.path
         try:
-            hazy = store.read_png(root / r.file, colour=True)
-            clear = store.read_png(root / r.clear_file, colour=True)
-            depth_mm = store.read_png(root / r.depth_file, colour=False)
-            t16 = store.read_png(root / r.transmission_file, colour=haze.per_channel(self.ds.protocol))
+            clear, depth = self._stored_frame(r)
+            if self.ds.format == "hdf5":
+                self._check_index(r)
+                hazy, t = self._chunk(r.file, "hazy", r.row), None
+            else:
+                hazy = store.read_png(self.ds.path / r.file, colour=True)
+                t16 = store.read_png(self.ds.path / r.transmission_file, colour=haze.per_channel(self.ds.protocol))
+                self._check(f"transmission of tuple {r.tuple_id}", t16, r.transmission_sha256)
+                t = store.transmission_from_png(t16)
         except store.StoreError as exc:
             raise DatasetError(str(exc)) from None
-        self._check(f"clear image of frame {r.frame}", clear, r.clear_sha256)
-        self._check(f"depth of frame {r.frame}", depth_mm, r.stored_depth_sha256)
-        self._check(f"transmission of tuple {r.tuple_id}", t16, r.transmission_sha256)
-        return hazy, clear, store.depth_from_png(depth_mm), store.transmission_from_png(t16)
+        # clear is converted (copied) by the caller; depth is handed out, so copy it (shared
+        # frames: made read-only by the caller instead)
+        return hazy, clear, depth if self.shared_frames else depth.copy(), t
 
     def __getitem__(self, i):
         if isinstance(i, slice):

@@ -158,6 +158,29 @@ def test_shared_frames_hand_out_one_read_only_clear_image_and_depth_per_frame(le
     check_shared_frames(lee2020_dataset, size)
 
 
+def test_png_reader_decodes_a_frame_once_for_its_draws(tmp_path, monkeypatch):
+    """As the HDF5 reader does: a frame's clear and depth PNGs are decoded and checked once for
+    the draws read one after another; each draw's hazy image and transmission every time."""
+    from hazebench import store
+
+    png, _ = rooms_run(tmp_path, "png", fmt="png")
+    view = open_dataset(png.out)["test"]
+    read = store.read_png
+    decoded: list[str] = []
+
+    def counted(path, colour):
+        decoded.append(Path(path).parent.name)
+        return read(path, colour)
+
+    monkeypatch.setattr(store, "read_png", counted)
+    frames = [view[i].frame for i in range(len(view))]
+    n_frames, n_tuples = len(set(frames)), len(frames)
+    assert n_frames < n_tuples
+    assert sorted(set(decoded)) == ["clear", "depth", "hazy", "transmission"]
+    assert [decoded.count(k) for k in ("clear", "depth", "hazy", "transmission")] == [n_frames, n_frames, n_tuples,
+                                                                                      n_tuples]
+
+
 def test_shared_frames_in_the_png_format(tmp_path):
     png, _ = rooms_run(tmp_path, "png", fmt="png")
     check_shared_frames(png.out, None)
