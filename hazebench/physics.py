@@ -168,7 +168,9 @@ def transmission(depth, *, beta, dtype=np.float32) -> np.ndarray:
     depth = _check_depth(depth)
     beta = _check_beta(beta)
     dtype = _check_dtype(dtype)
-    d = depth.astype(dtype, copy=False)
+    # a depth that widens to dtype exactly is scaled as it is (the product is taken in dtype);
+    # one that narrows is rounded first, and its maximum taken of the rounded values
+    d = depth if np.can_cast(depth.dtype, dtype, "safe") else depth.astype(dtype)
     return _scaled_transmission(d, float(d.max()), beta, dtype)
 
 
@@ -185,9 +187,11 @@ def transmission_of(depth, *, dtype=np.float32):
 
 
 def _scaled_transmission(d: np.ndarray, peak: float, beta: float, dtype) -> np.ndarray:
-    """Eq. 3 over a checked depth ``d`` already in ``dtype``, with its maximum ``peak``: a new array."""
+    """Eq. 3 over a checked depth ``d`` in ``dtype`` or one that widens to it exactly, with its
+    maximum ``peak``: a new array in ``dtype``, the same bits as ``d.astype(dtype) * -scale``
+    exponentiated (the product is taken in ``dtype`` either way; no widened copy is made)."""
     scale = dtype(beta / peak)
-    t = d * -scale
+    t = np.multiply(d, -scale, dtype=dtype)
     np.exp(t, out=t)
     return t
 
@@ -288,16 +292,23 @@ def quantised_haze(clear, depth, *, airlight, beta) -> tuple[np.ndarray, np.ndar
     # loops over a trailing axis of 3 run several times slower than over whole rows
     h, w = t.shape
     grey = a255[0] == a255[1] == a255[2]
-    veil = np.multiply(1.0 - t, a255[0]) if grey else (1.0 - t)[..., None] * a255
     flat = clear.reshape(h, 3 * w)
     out = np.empty((h, 3 * w), np.uint8)
     rows = max(1, _HAZE_BAND_VALUES // (3 * w))
-    band = np.empty((rows, 3 * w), np.float64)
+    band, spread = np.empty((2, rows, 3 * w), np.float64)
+    veil = np.empty((rows, w) if grey else (rows, w, 3), np.float64)  # the veil 255 A (1 - t), a band at a time
     for r0 in range(0, h, rows):
         r1 = min(h, r0 + rows)
-        b = band[: r1 - r0]
-        np.multiply(flat[r0:r1], cv2.merge([t[r0:r1]] * 3).reshape(r1 - r0, 3 * w), out=b)
-        b += cv2.merge([veil[r0:r1]] * 3).reshape(r1 - r0, 3 * w) if grey else veil[r0:r1].reshape(r1 - r0, 3 * w)
+        n = r1 - r0
+        b, s, v = band[:n], spread[:n], veil[:n]
+        np.multiply(flat[r0:r1], cv2.merge([t[r0:r1]] * 3, dst=s.reshape(n, w, 3)).reshape(n, 3 * w), out=b)
+        if grey:
+            np.multiply(np.subtract(1.0, t[r0:r1], out=v), a255[0], out=v)
+            b += cv2.merge([v] * 3, dst=s.reshape(n, w, 3)).reshape(n, 3 * w)
+        else:
+            one_minus = np.subtract(1.0, t[r0:r1], out=s.reshape(-1)[: n * w].reshape(n, w))
+            np.multiply(one_minus[..., None], a255, out=v)
+            b += v.reshape(n, 3 * w)
         np.rint(b, out=b)
         out[r0:r1] = b  # 0..255 after rounding: the cast is exact
     return out.reshape(clear.shape), t

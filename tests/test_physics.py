@@ -55,6 +55,20 @@ def test_transmission_of_a_frame_is_transmission_to_the_bit():
         physics.transmission_of(np.zeros((4, 4)))
 
 
+def test_transmission_of_another_dtypes_depth_is_the_converted_depths():
+    """A float32 depth scored in float64 (the generator's case) gives the bits of the depth
+    widened first, and a float64 depth in float32 those of the depth rounded first, its maximum
+    the rounded values' (the product is taken in the result's dtype either way)."""
+    _, depth = _scene()
+    d32 = (depth * 1.37).astype(np.float32)
+    want = np.exp(d32.astype(np.float64) * -np.float64(1.3 / float(d32.max())))
+    assert physics.transmission(d32, beta=1.3, dtype=np.float64).tobytes() == want.tobytes()
+    r = depth.astype(np.float32)  # depth's float64 values are not float32 ones: rounding moves them
+    want = np.exp(r * -np.float32(1.3 / float(r.max())))
+    got = physics.transmission(depth, beta=1.3, dtype=np.float32)
+    assert got.dtype == np.float32 and got.tobytes() == want.tobytes()
+
+
 def test_haze_hand_value():
     """One pixel by hand: J = 0.2, A = 0.9, t = exp(-0.8): I = 0.2 t + 0.9 (1 - t)."""
     clear = np.full((1, 2, 3), 0.2)
