@@ -36,13 +36,14 @@ COLOUR_SCALE = 25.0
 def sky_mask(depth: np.ndarray) -> np.ndarray:
     """The pixels of ``depth`` with no value (0) that are 4-connected to the top row through
     other such pixels."""
-    from scipy import ndimage
+    import cv2
 
     missing = np.asarray(depth) <= 0
     if not missing[0].any():
         return np.zeros_like(missing)
-    labels, _ = ndimage.label(missing)  # 4-connectivity: the default cross structure
-    top = np.unique(labels[0][labels[0] > 0])
+    # the connected regions of missing pixels (label 0: measured pixels), neighbours across edges only
+    _, labels = cv2.connectedComponents(missing.view(np.uint8), connectivity=4, ltype=cv2.CV_32S)
+    top = np.unique(labels[0][missing[0]])
     return np.isin(labels, top)
 
 

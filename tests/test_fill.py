@@ -29,6 +29,23 @@ def test_sky_is_the_missing_region_that_reaches_the_top_row():
     assert not sky_mask(np.ones((3, 3))).any()
 
 
+def test_sky_mask_matches_scipys_labelling():
+    """Against ``scipy.ndimage.label`` (4-connectivity, its default cross) on random holes,
+    dense enough that regions touch corner to corner (which 4-connectivity keeps apart), and
+    on a diagonal staircase from the top row, which only 8-connectivity would join."""
+    rng = np.random.default_rng(3)
+    for density in (0.3, 0.45, 0.6):
+        d = np.where(rng.random((41, 57)) < density, 0.0, 2.0)
+        labels, _ = ndimage.label(d <= 0)
+        want = np.isin(labels, np.unique(labels[0][labels[0] > 0]))
+        np.testing.assert_array_equal(sky_mask(d), want)
+    stairs = np.ones((5, 5))
+    stairs[np.arange(5), np.arange(5)] = 0  # (0, 0), (1, 1), ...: corners touch, edges do not
+    want = np.zeros((5, 5), bool)
+    want[0, 0] = True
+    np.testing.assert_array_equal(sky_mask(stairs), want)
+
+
 def test_the_fill_keeps_what_was_measured_and_reproduces_a_constant():
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)

@@ -61,6 +61,17 @@ _IMPORT_COSTS = {
         "assert r.exit_code == 2 and \"needs torch: pip install 'hazebench[nets]'\" in r.output, r.output\n"
         "assert 'Traceback' not in r.output\n"
         "assert 'torch' not in {m.split('.')[0] for m in sys.modules if sys.modules[m] is not None}\n"),
+    # scipy is not a dependency of the default install (it comes with the test extra)
+    "no scipy": (
+        "import sys; sys.modules['scipy'] = None\n"
+        "import numpy as np\n"
+        "import hazebench.cli, hazebench.demo, hazebench.generate, hazebench.harness, hazebench.report\n"
+        "from hazebench import fetch, sources\n"
+        "from hazebench.fill import fill_depth, sky_mask\n"
+        "from hazebench.sources.matv5 import MatV5Error, read_numeric\n"
+        "d = np.ones((8, 8)); d[0] = 0; d[1, 3] = 0; d[5, 5] = 0\n"
+        "assert sky_mask(d).sum() == 9 and fill_depth(np.zeros((8, 8, 3), np.uint8), d).min() > 0\n"
+        "assert 'scipy' not in {m.split('.')[0] for m in sys.modules if sys.modules[m] is not None}\n"),
     "the models without the training loop": (
         "import sys, importlib.util\n"
         "if importlib.util.find_spec('torch') is None: sys.exit(0)\n"

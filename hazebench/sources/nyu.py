@@ -19,6 +19,7 @@ import cv2
 import h5py
 import numpy as np
 
+from hazebench.sources import matv5
 from hazebench.sources.base import Frame, Source, SourceError
 
 __all__ = ["NYUSource", "read_nyu_splits", "NYU_HEIGHT", "NYU_WIDTH"]
@@ -158,19 +159,17 @@ def read_nyu_splits(path: str | os.PathLike) -> dict[str, tuple[int, ...]]:
         A missing file, a file without those variables, or indices that are not a disjoint
         cover of 1..N.
     """
-    import scipy.io  # scikit-image's dependency; only needed here
-
     path = Path(path)
     if not path.is_file():
         raise SourceError(f"splits file not found: {path}")
     try:
-        m = scipy.io.loadmat(path)
-    except Exception as exc:  # scipy raises several types for a bad file
+        m = matv5.read_numeric(path)
+    except matv5.MatV5Error as exc:
         raise SourceError(f"{path} is not a readable MATLAB v5 .mat file: {exc}") from None
     out = {}
     for key, split in (("trainNdxs", "train"), ("testNdxs", "test")):
         if key not in m:
-            raise SourceError(f"{path} has no {key!r}; found {sorted(k for k in m if not k.startswith('__'))}")
+            raise SourceError(f"{path} has no numeric variable {key!r}; its numeric variables: {sorted(m) or 'none'}")
         out[split] = tuple(sorted(int(i) - 1 for i in np.asarray(m[key]).ravel()))
     both = out["train"] + out["test"]
     if min(both) < 0 or len(set(both)) != len(both) or sorted(both) != list(range(len(both))):
