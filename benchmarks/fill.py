@@ -1,6 +1,6 @@
 """How well the haze's depth fill guesses depth it is not given, on real NYU frames.
 
-    python benchmarks/fill.py [--reference ../shared/data]
+    python benchmarks/fill.py [--reference ../shared/data]      (needs the test extra: scipy)
 
 The NYU labeled frames of ``../shared/data`` with dense (in-painted) depth are the truth. Holes
 are punched into them four ways, and each fill's error is measured on the punched pixels only:

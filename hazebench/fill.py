@@ -39,6 +39,8 @@ def sky_mask(depth: np.ndarray) -> np.ndarray:
     import cv2
 
     missing = np.asarray(depth) <= 0
+    if missing.ndim != 2:
+        raise ValueError(f"depth must be an H x W map, got shape {missing.shape}")
     if not missing[0].any():
         return np.zeros_like(missing)
     # the connected regions of missing pixels (label 0: measured pixels), neighbours across edges only

@@ -27,6 +27,8 @@ def test_sky_is_the_missing_region_that_reaches_the_top_row():
     expected[1, 2:5] = True
     np.testing.assert_array_equal(sky, expected)
     assert not sky_mask(np.ones((3, 3))).any()
+    with pytest.raises(ValueError, match=r"depth must be an H x W map, got shape \(2, 3, 1\)"):
+        sky_mask(np.zeros((2, 3, 1)))
 
 
 def test_sky_mask_matches_scipys_labelling():

@@ -6,6 +6,8 @@ from MathWorks' "MAT-File Format" document in both byte orders, and on damaged f
 from __future__ import annotations
 
 import struct
+import subprocess
+import sys
 import warnings
 import zlib
 
@@ -23,8 +25,8 @@ def _same_as_scipy(path) -> dict:
         warnings.simplefilter("ignore", np.exceptions.ComplexWarning)
         theirs = scipy.io.loadmat(path, mat_dtype=True)
     ours = read_numeric(path)
-    for name, value in ours.items():
-        assert value.dtype == theirs[name].dtype and value.shape == theirs[name].shape, name
+    for name, value in ours.items():  # ours in native byte order, scipy's in the file's
+        assert value.dtype == theirs[name].dtype.newbyteorder("=") and value.shape == theirs[name].shape, name
         np.testing.assert_array_equal(value, theirs[name])
     return ours
 
@@ -63,21 +65,31 @@ def _element(kind: int, payload: bytes, order: str) -> bytes:
     return struct.pack(order + "II", kind, len(payload)) + payload + b"\0" * (-len(payload) % 8)
 
 
-def _hand_built(order: str, values: list[int], compress: bool) -> bytes:
-    """A 1 x N double named ``idx``, its values stored as uint16 (data type 4), written from
-    the format document: header text, subsystem offset, version 0x0100 and the endian mark."""
+def _header(order: str) -> bytes:
+    """Header text, subsystem offset, version 0x0100 and the endian mark."""
     mark = b"IM" if order == "<" else b"MI"
-    header = b"MATLAB 5.0 MAT-file, hand-built".ljust(116) + b"\0" * 8 + struct.pack(order + "H", 0x0100) + mark
-    flags = _element(6, struct.pack(order + "II", 6, 0), order)  # miUINT32: class mxDOUBLE_CLASS (6)
-    dims = _element(5, struct.pack(order + "ii", 1, len(values)), order)  # miINT32
-    name = _element(1, b"idx", order)  # miINT8, the small form
-    real = _element(4, struct.pack(order + f"{len(values)}H", *values), order)  # miUINT16
-    body = flags + dims + name + real
-    matrix = struct.pack(order + "II", 14, len(body)) + body  # miMATRIX
+    return b"MATLAB 5.0 MAT-file, hand-built".ljust(116) + b"\0" * 8 + struct.pack(order + "H", 0x0100) + mark
+
+
+def _matrix(order: str, name: bytes, dims, real: bytes, *, real_type: int = 4, cls: int = 6,
+            flags_type: int = 6) -> bytes:
+    """An miMATRIX element (14): array flags (miUINT32, class ``cls``, by default mxDOUBLE_CLASS),
+    dimensions (miINT32), name (miINT8) and the real part, stored as ``real_type`` (miUINT16)."""
+    flags = _element(flags_type, struct.pack(order + "II", cls, 0) if flags_type == 6 else struct.pack(order + "d", 6),
+                     order)
+    body = flags + _element(5, struct.pack(order + f"{len(dims)}i", *dims), order) + _element(1, name, order)
+    body += _element(real_type, real, order)
+    return struct.pack(order + "II", 14, len(body)) + body
+
+
+def _hand_built(order: str, values: list[int], compress: bool, name: bytes = b"idx") -> bytes:
+    """A 1 x N double named ``idx``, its values stored as uint16 (data type 4), written from
+    the format document."""
+    matrix = _matrix(order, name, (1, len(values)), struct.pack(order + f"{len(values)}H", *values))
     if compress:
         packed = zlib.compress(matrix)
-        return header + struct.pack(order + "II", 15, len(packed)) + packed  # miCOMPRESSED
-    return header + matrix
+        return _header(order) + struct.pack(order + "II", 15, len(packed)) + packed  # miCOMPRESSED
+    return _header(order) + matrix
 
 
 @pytest.mark.parametrize("order", ["<", ">"])
@@ -89,8 +101,7 @@ def test_file_built_from_the_format_document(tmp_path, order, compress):
     got = read_numeric(path)
     assert list(got) == ["idx"] and got["idx"].dtype == np.float64 and got["idx"].shape == (1, len(values))
     np.testing.assert_array_equal(got["idx"].ravel(), values)
-    if order == "<":  # scipy reads it alike (it has no say here for big-endian files it cannot write)
-        _same_as_scipy(path)
+    _same_as_scipy(path)  # scipy reads both byte orders (it writes only the machine's)
 
 
 def test_errors(tmp_path):
@@ -98,7 +109,12 @@ def test_errors(tmp_path):
     cases = {
         "short.mat": (good[:100], r"shorter than a MATLAB 5 header"),
         "hdf5.mat": (b"\x89HDF\r\n\x1a\n".ljust(200, b"\0"), r"no MATLAB 5 header .* a v7\.3 \.mat is HDF5"),
-        "version.mat": (good[:124] + b"\x00\x02" + good[126:], r"version 0x0200, where 0x0100 was expected"),
+        "version.mat": (good[:124] + b"\x00\x02" + good[126:], r"version 0x0200, .* a v7\.3 \.mat is HDF5"),
+        "flags.mat": (_header("<") + _matrix("<", b"x", (1, 1), b"\1\0", flags_type=9), r"without its array flags"),
+        "dims.mat": (_header("<") + _matrix("<", b"x", (0, -1), b""), r"dimensions \(0, -1\): at least two, none neg"),
+        "size.mat": (_header("<") + _matrix("<", b"x", (2, 2), b"\1\0" * 3), r"is 2 x 2 but holds 3 values"),
+        "class.mat": (_header("<") + _matrix("<", b"x", (1, 2), struct.pack("<2d", 1.5, 2), real_type=9, cls=9),
+                      r"class uint8 holds values outside that class"),
         "cut.mat": (good[:-6], r"past the end: the file is cut short"),
         "zlib.mat": (good[:128] + struct.pack("<II", 15, 8) + b"notzlib!", r"does not inflate"),
     }
@@ -112,3 +128,34 @@ def test_errors(tmp_path):
     (tmp_path / "other.mat").write_bytes(good)
     with pytest.raises(SourceError, match=r"has no numeric variable 'trainNdxs'; its numeric variables: \['idx'\]"):
         read_nyu_splits(tmp_path / "other.mat")
+    for values in ([1.0, np.nan], [1.0, 2.5], []):  # NaN, a fraction, no frame at all
+        for key in ("trainNdxs", "testNdxs"):
+            split = {"trainNdxs": np.array([[1.0], [2.0]]), "testNdxs": np.array([[3.0]])}
+            split[key] = np.array(values, float).reshape(-1, 1)
+            scipy.io.savemat(tmp_path / "bad.mat", split)
+            with pytest.raises(SourceError, match=rf"{key} must hold frame numbers .*"):
+                read_nyu_splits(tmp_path / "bad.mat")
+
+
+def test_other_kinds_are_passed_over(tmp_path):
+    """A variable of a class that is not read (here 17, an opaque object, which has no
+    dimensions element) is passed over, and the numeric one after it is read."""
+    opaque_body = _element(6, struct.pack("<II", 17, 0), "<") + _element(1, b"obj", "<")
+    opaque = struct.pack("<II", 14, len(opaque_body)) + opaque_body
+    path = tmp_path / "mixed.mat"
+    path.write_bytes(_header("<") + opaque + _matrix("<", b"idx", (1, 2), struct.pack("<2H", 4, 5)))
+    got = read_numeric(path)
+    assert list(got) == ["idx"] and got["idx"].tolist() == [[4.0, 5.0]]
+
+
+def test_splits_read_without_scipy():
+    """The default install has no scipy: the real splits.mat is read in a process where
+    importing scipy fails."""
+    require_shared()
+    code = ("import sys; sys.modules['scipy'] = None\n"
+            "from hazebench.sources import read_nyu_splits\n"
+            "s = read_nyu_splits(sys.argv[1])\n"
+            "assert len(s['train']) == 795 and len(s['test']) == 654, s\n")
+    done = subprocess.run([sys.executable, "-c", code, str(SHARED_DATA / "nyu_meta" / "splits.mat")],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr

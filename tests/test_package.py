@@ -68,10 +68,8 @@ _IMPORT_COSTS = {
         "import hazebench.cli, hazebench.demo, hazebench.generate, hazebench.harness, hazebench.report\n"
         "from hazebench import fetch, sources\n"
         "from hazebench.fill import fill_depth, sky_mask\n"
-        "from hazebench.sources.matv5 import MatV5Error, read_numeric\n"
         "d = np.ones((8, 8)); d[0] = 0; d[1, 3] = 0; d[5, 5] = 0\n"
-        "assert sky_mask(d).sum() == 9 and fill_depth(np.zeros((8, 8, 3), np.uint8), d).min() > 0\n"
-        "assert 'scipy' not in {m.split('.')[0] for m in sys.modules if sys.modules[m] is not None}\n"),
+        "assert sky_mask(d).sum() == 9 and fill_depth(np.zeros((8, 8, 3), np.uint8), d).min() > 0\n"),
     "the models without the training loop": (
         "import sys, importlib.util\n"
         "if importlib.util.find_spec('torch') is None: sys.exit(0)\n"

@@ -328,6 +328,26 @@ def test_quantised_haze_is_rounded_float64_haze(nyu_frame):
         assert hazy8.dtype == np.uint8 and t.dtype == np.float64
 
 
+@pytest.mark.parametrize("band_values", [1, 3 * 13 * 2, 3 * 13 * 5 + 7, 1 << 16])
+def test_quantised_haze_whatever_the_band(monkeypatch, band_values):
+    """The haze is made a band of rows at a time: bands of one row, of two, of a height that
+    does not divide the image's, and the whole image in one give the rounded float64 haze of
+    the formula written out, grey and per-channel airlight, float32 and float64 depth."""
+    monkeypatch.setattr(physics, "_HAZE_BAND_VALUES", band_values)
+    rng = np.random.default_rng(5)
+    rgb = rng.integers(0, 256, (11, 13, 3), dtype=np.uint8)
+    for depth in (rng.uniform(0, 9, (11, 13)), rng.uniform(0, 9, (11, 13)).astype(np.float32)):
+        for airlight in (0.8, (0.6, 0.75, 0.95)):
+            hazy8, t = physics.quantised_haze(rgb, depth, airlight=airlight, beta=1.3)
+            t_want = np.exp(-1.3 * depth.astype(np.float64) / float(depth.max()))
+            a255 = np.broadcast_to(np.asarray(airlight, np.float64) * 255.0, (3,))
+            want = np.rint(rgb * t_want[..., None] + (1.0 - t_want[..., None]) * a255)
+            np.testing.assert_allclose(t, t_want, rtol=1e-15, atol=0)
+            # the bytes: equal wherever the formula is not within rounding error of a half
+            near_half = np.abs((rgb * t_want[..., None] + (1.0 - t_want[..., None]) * a255) % 1 - 0.5) < 1e-9
+            assert np.array_equal(hazy8[~near_half], want.astype(np.uint8)[~near_half])
+
+
 def test_quantised_haze_hand_value():
     """clear 51 (J = 0.2), A = 0.9, t = exp(-0.8) at the far pixel: 255 I = 51 t + 229.5 (1 - t)
     = 149.25..., stored as 149."""

@@ -19,6 +19,7 @@ tests compare the two on the real ``splits.mat`` and on files scipy writes.
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 import zlib
@@ -71,7 +72,8 @@ def read_numeric(path: str | os.PathLike) -> dict[str, np.ndarray]:
     order = "<" if mark == b"IM" else ">"
     (version,) = struct.unpack(order + "H", data[124:126])
     if version != 0x0100:
-        raise MatV5Error(f"MATLAB 5 version {version:#06x}, where 0x0100 was expected")
+        hint = ": a v7.3 .mat is HDF5, read it with h5py" if version == 0x0200 else ""
+        raise MatV5Error(f"MATLAB 5 version {version:#06x}, where 0x0100 was expected{hint}")
     out: dict[str, np.ndarray] = {}
     pos = _HEADER
     while pos < len(data):
@@ -121,20 +123,39 @@ def _typed(kind: int, body: bytes, order: str) -> np.ndarray:
 def _matrix(body: bytes, order: str) -> tuple[str, np.ndarray | None]:
     """A matrix's name and value (None for a kind that is not read)."""
     kind, flags, pos = _element(body, 0, order)
+    if kind != 6 or len(flags) != 8:  # miUINT32: the flags word, then nzmax
+        raise MatV5Error("a variable without its array flags (two uint32)")
+    word = int(np.frombuffer(flags, order + "u4")[0])
+    cls = word & 0xFF
+    if cls not in _MX_CLASSES or word & _COMPLEX:
+        return "", None  # text, cells, structures, objects, sparse or complex arrays: not read
     kind_dims, dims, pos = _element(body, pos, order)
     kind_name, name, pos = _element(body, pos, order)
-    if _typed(kind, flags, order).size < 1 or kind_dims != 5 or kind_name not in (1, 2):
-        raise MatV5Error("a variable without its array flags, dimensions and name")
-    word = int(_typed(kind, flags, order)[0])
-    cls, name = word & 0xFF, name.decode("ascii", "replace")
+    if kind_dims != 5 or kind_name not in (1, 2):  # miINT32 dimensions, miINT8 (or miUINT8) name
+        raise MatV5Error("a numeric variable without its dimensions and name")
+    name = name.decode("ascii", "replace")
     shape = tuple(int(d) for d in _typed(kind_dims, dims, order))
-    if cls not in _MX_CLASSES or word & _COMPLEX:
-        return name, None  # text, cells, structures, sparse or complex arrays: not read
+    if len(shape) < 2 or min(shape) < 0:
+        raise MatV5Error(f"variable {name!r} has dimensions {shape}: at least two, none negative")
     kind_real, real, _ = _element(body, pos, order)
     values = _typed(kind_real, real, order)
-    if values.size != int(np.prod(shape)):
+    if values.size != math.prod(shape):
         raise MatV5Error(f"variable {name!r} is {' x '.join(map(str, shape))} but holds {values.size} values")
     dtype = np.dtype(bool) if word & _LOGICAL else np.dtype(_MX_CLASSES[cls])
+    if dtype.kind in "biu" and not _fits(values, dtype):
+        raise MatV5Error(f"variable {name!r} of class {dtype.name} holds values outside that class")
     # stored in the smallest type that holds the values: cast back to the class (exact), then
     # column-major to row-major
     return name, np.ascontiguousarray(values.astype(dtype).reshape(shape, order="F"))
+
+
+def _fits(values: np.ndarray, dtype: np.dtype) -> bool:
+    """Whether stored values convert to an integer or logical class exactly (a damaged file's
+    fraction, NaN or out-of-range value would be cut or wrapped)."""
+    if values.size == 0 or np.can_cast(values.dtype, dtype, "safe"):
+        return True
+    lo, hi = (0, 1) if dtype.kind == "b" else (np.iinfo(dtype).min, np.iinfo(dtype).max)
+    if values.dtype.kind == "f":
+        return bool(np.isfinite(values).all() and np.array_equal(values, np.trunc(values))
+                    and values.min() >= lo and values.max() <= hi)
+    return bool(int(values.min()) >= lo and int(values.max()) <= hi)

@@ -164,13 +164,16 @@ def read_nyu_splits(path: str | os.PathLike) -> dict[str, tuple[int, ...]]:
         raise SourceError(f"splits file not found: {path}")
     try:
         m = matv5.read_numeric(path)
-    except matv5.MatV5Error as exc:
+    except (matv5.MatV5Error, OSError) as exc:
         raise SourceError(f"{path} is not a readable MATLAB v5 .mat file: {exc}") from None
     out = {}
     for key, split in (("trainNdxs", "train"), ("testNdxs", "test")):
         if key not in m:
             raise SourceError(f"{path} has no numeric variable {key!r}; its numeric variables: {sorted(m) or 'none'}")
-        out[split] = tuple(sorted(int(i) - 1 for i in np.asarray(m[key]).ravel()))
+        v = np.asarray(m[key], np.float64).ravel()
+        if not (v.size and np.isfinite(v).all() and np.array_equal(v, np.trunc(v))):
+            raise SourceError(f"{path}: {key} must hold frame numbers (whole, finite, at least one), got {v[:5]}")
+        out[split] = tuple(sorted(int(i) - 1 for i in v))
     both = out["train"] + out["test"]
     if min(both) < 0 or len(set(both)) != len(both) or sorted(both) != list(range(len(both))):
         raise SourceError(f"{path}: trainNdxs and testNdxs must be a disjoint cover of 1..N")
