@@ -295,10 +295,18 @@ def _pyplot():
     return plt
 
 
-def _save_figure(fig, plt, out: Path) -> list[Path]:
+FIGURE_FORMATS = ("png", "svg")
+
+
+def _save_figure(fig, plt, out: Path, formats: Sequence[str] = FIGURE_FORMATS) -> list[Path]:
+    """``fig`` written as ``out`` in each of ``formats`` (each file atomically), then closed."""
+    unknown = [f for f in formats if f not in FIGURE_FORMATS]
+    if unknown or not formats:
+        plt.close(fig)
+        raise ValueError(f"figure formats must be some of {', '.join(FIGURE_FORMATS)}, got {list(formats)}")
     out.parent.mkdir(parents=True, exist_ok=True)
     written = []
-    for path in (out.with_suffix(".png"), out.with_suffix(".svg")):
+    for path in (out.with_suffix(f".{f}") for f in formats):
         with _io.atomic_path(path) as tmp:
             fig.savefig(tmp, format=path.suffix[1:], dpi=110)
         written.append(path)
@@ -307,9 +315,10 @@ def _save_figure(fig, plt, out: Path) -> list[Path]:
 
 
 def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, metric: str = "ssim_dehazed",
-                      bins: int = 6) -> list[Path]:
+                      bins: int = 6, formats: Sequence[str] = FIGURE_FORMATS) -> list[Path]:
     """``metric`` against beta and against airlight, one line per model with its 95 % bootstrap
-    band (frames resampled) per bin; writes ``out`` (.png) and the same as .svg."""
+    band (frames resampled) per bin; writes ``out`` in each of ``formats`` (default .png and
+    .svg) and returns the paths written."""
     plt = _pyplot()
     results = [load_results(d) for d in result_dirs]
     _check_same_data(results, result_dirs)
@@ -343,7 +352,7 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
     protocol = results[0][1]["protocol"]  # the run record's, as written
     fig.suptitle(f"{metric} against haze: {protocol['name']} v{protocol['version']}, "
                  f"{results[0][1]['dataset']['split']} split (95% intervals)", fontsize=10)
-    return _save_figure(fig, plt, Path(out))
+    return _save_figure(fig, plt, Path(out), formats)
 
 
 # -- the realism report's picture --------------------------------------------------------------

@@ -156,6 +156,23 @@ def test_no_rows_and_no_metric_are_said_plainly(runs, tmp_path):
         haze_density_plot([hazy], tmp_path / "p.png", metric="depth_rmse")
 
 
+def test_the_plot_writes_the_formats_asked_for(runs, tmp_path):
+    """PNG and SVG by default; ``formats=("png",)`` (the site's) the PNG alone, a real PNG; an
+    unknown format is refused before anything is written."""
+    pytest.importorskip("matplotlib")
+    from hazebench.report import haze_density_plot
+
+    _, hazy, _ = runs
+    both = haze_density_plot([hazy], tmp_path / "a.png")
+    assert [p.name for p in both] == ["a.png", "a.svg"] and all(p.is_file() for p in both)
+    only = haze_density_plot([hazy], tmp_path / "b.png", formats=("png",))
+    assert only == [tmp_path / "b.png"] and not (tmp_path / "b.svg").exists()
+    assert only[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match=r"figure formats must be some of png, svg, got \['pdf'\]"):
+        haze_density_plot([hazy], tmp_path / "c.png", formats=("pdf",))
+    assert not list(tmp_path.glob("c.*"))
+
+
 def test_two_runs_of_one_model_are_told_apart(runs, tmp_path):
     from hazebench.harness import load_results
     from hazebench.report import _run_labels
