@@ -165,9 +165,11 @@ def transmission(depth, *, beta, dtype=np.float32) -> np.ndarray:
     from raw Kinect depth therefore leaves holes clear; use the in-painted NYU
     ``depths`` (dense, no zeros) as the paper does.
     """
-    depth = _check_depth(depth)
-    beta = _check_beta(beta)
-    dtype = _check_dtype(dtype)
+    return _transmission(_check_depth(depth), _check_beta(beta), _check_dtype(dtype))
+
+
+def _transmission(depth: np.ndarray, beta: float, dtype) -> np.ndarray:
+    """:func:`transmission` of a checked depth, beta and dtype."""
     # a depth that widens to dtype exactly is scaled as it is (the product is taken in dtype);
     # one that narrows is rounded first, and its maximum taken of the rounded values
     d = depth if np.can_cast(depth.dtype, dtype, "safe") else depth.astype(dtype)
@@ -238,7 +240,7 @@ def synthesize_haze(clear, depth, *, airlight, beta, dtype=np.float32) -> tuple[
     _checks.require_same_hw(clear, "clear", depth, "depth")
     dtype = _check_dtype(dtype)
     a = as_airlight(airlight).astype(dtype) if dtype == np.float32 else _airlight64(airlight)
-    t = transmission(depth, beta=beta, dtype=dtype)
+    t = _transmission(depth, _check_beta(beta), dtype)  # the depth checked once, above
     hazy = clear.astype(dtype, copy=True)
     hazy -= a
     hazy *= t[..., None]
@@ -284,7 +286,7 @@ def quantised_haze(clear, depth, *, airlight, beta) -> tuple[np.ndarray, np.ndar
     depth = _check_depth(depth)
     _checks.require_same_hw(clear, "clear", depth, "depth")
     a255 = _airlight64(airlight) * 255.0
-    t = transmission(depth, beta=beta, dtype=np.float64)
+    t = _transmission(depth, _check_beta(beta), np.float64)  # the depth checked once, above
     import cv2
 
     # in row bands that stay in the cache, with every value of the image beside its own

@@ -298,12 +298,16 @@ def _pyplot():
 FIGURE_FORMATS = ("png", "svg")
 
 
-def _save_figure(fig, plt, out: Path, formats: Sequence[str] = FIGURE_FORMATS) -> list[Path]:
-    """``fig`` written as ``out`` in each of ``formats`` (each file atomically), then closed."""
-    unknown = [f for f in formats if f not in FIGURE_FORMATS]
-    if unknown or not formats:
-        plt.close(fig)
+def _check_formats(formats: Sequence[str]) -> tuple[str, ...]:
+    formats = tuple(formats)
+    if not formats or any(f not in FIGURE_FORMATS for f in formats):
         raise ValueError(f"figure formats must be some of {', '.join(FIGURE_FORMATS)}, got {list(formats)}")
+    return formats
+
+
+def _save_figure(fig, plt, out: Path, formats: Sequence[str] = FIGURE_FORMATS) -> list[Path]:
+    """``fig`` written as ``out`` in each of ``formats`` (checked by the caller; each file
+    atomically), then closed."""
     out.parent.mkdir(parents=True, exist_ok=True)
     written = []
     for path in (out.with_suffix(f".{f}") for f in formats):
@@ -319,6 +323,7 @@ def haze_density_plot(result_dirs: Sequence[str | Path], out: str | Path, *, met
     """``metric`` against beta and against airlight, one line per model with its 95 % bootstrap
     band (frames resampled) per bin; writes ``out`` in each of ``formats`` (default .png and
     .svg) and returns the paths written."""
+    formats = _check_formats(formats)
     plt = _pyplot()
     results = [load_results(d) for d in result_dirs]
     _check_same_data(results, result_dirs)

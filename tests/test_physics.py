@@ -341,10 +341,11 @@ def test_quantised_haze_whatever_the_band(monkeypatch, band_values):
             hazy8, t = physics.quantised_haze(rgb, depth, airlight=airlight, beta=1.3)
             t_want = np.exp(-1.3 * depth.astype(np.float64) / float(depth.max()))
             a255 = np.broadcast_to(np.asarray(airlight, np.float64) * 255.0, (3,))
-            want = np.rint(rgb * t_want[..., None] + (1.0 - t_want[..., None]) * a255)
+            value = rgb * t_want[..., None] + (1.0 - t_want[..., None]) * a255
+            want = np.rint(value)
             np.testing.assert_allclose(t, t_want, rtol=1e-15, atol=0)
             # the bytes: equal wherever the formula is not within rounding error of a half
-            near_half = np.abs((rgb * t_want[..., None] + (1.0 - t_want[..., None]) * a255) % 1 - 0.5) < 1e-9
+            near_half = np.abs(value % 1 - 0.5) < 1e-9
             assert np.array_equal(hazy8[~near_half], want.astype(np.uint8)[~near_half])
 
 

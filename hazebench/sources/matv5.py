@@ -67,7 +67,7 @@ def read_numeric(path: str | os.PathLike) -> dict[str, np.ndarray]:
     if len(data) < _HEADER:
         raise MatV5Error(f"{len(data)} bytes: shorter than a MATLAB 5 header ({_HEADER} bytes)")
     mark = data[126:128]
-    if mark not in (b"IM", b"MI") or data[:4] == b"\x89HDF":
+    if mark not in (b"IM", b"MI"):
         raise MatV5Error(f"no MATLAB 5 header (its first bytes are {data[:24]!r}; a v7.3 .mat is HDF5)")
     order = "<" if mark == b"IM" else ">"
     (version,) = struct.unpack(order + "H", data[124:126])
